@@ -1,0 +1,165 @@
+"""The evaluation grid: named test conditions (fog level + one degradation) as data, in one place.
+
+A condition says how an episode's sensors are degraded: the in-simulation fog level and, optionally,
+one image corruption applied to one modality at one severity. The paper's grid is ``PAPER_GRID``;
+``resolve`` also accepts any corruption name (``"snow"`` degrades RGB, ``"depth_snow"``-style
+``depth_`` names degrade depth) so further conditions need no code.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+DEFAULT_SEVERITY = 3
+MODALITIES = ("rgb", "depth")
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One sensor condition: fog level in the simulator plus an optional corruption of one modality."""
+
+    name: str
+    """The condition's name as used by ``make``, the CLIs and the tables (e.g. ``"snow"``)."""
+    fog: float = 0.0
+    """In-simulation fog density, 0 (clear) to 100 (dense)."""
+    modality: str | None = None
+    """``"rgb"`` or ``"depth"``: the sensor the corruption degrades; ``None`` for no corruption."""
+    corruption: str | None = None
+    """Name of the corruption in ``uno_gym.degrade`` (``None``: no corruption)."""
+    severity: int = DEFAULT_SEVERITY
+    """Corruption severity, 1 (mild) to 5 (strong)."""
+    in_distribution: bool = False
+    """True for the conditions perception and policies are trained on (fog 0 and fog 50)."""
+
+    def with_severity(self, severity: int) -> Condition:
+        """The same condition at another severity (validated)."""
+        _check_severity(severity)
+        return replace(self, severity=int(severity))
+
+
+def _fog(level: int, in_dist: bool) -> Condition:
+    return Condition(name=f"fog_{level}", fog=float(level), in_distribution=in_dist)
+
+
+def _rgb(corruption: str) -> Condition:
+    return Condition(name=corruption, modality="rgb", corruption=corruption)
+
+
+def _depth(corruption: str) -> Condition:
+    return Condition(name=f"depth_{corruption}", modality="depth", corruption=corruption)
+
+
+PAPER_GRID: tuple[Condition, ...] = (
+    _fog(0, True),
+    _fog(50, True),
+    _fog(100, False),
+    _rgb("motion_blur"),
+    _rgb("frost"),
+    _rgb("snow"),
+    _rgb("brightness"),
+    _rgb("blackout"),
+    _rgb("impulse_noise"),
+    _depth("gaussian_noise"),
+    _depth("shot_noise"),
+    _depth("impulse_noise"),
+)
+"""The paper's twelve test conditions (Tables I-III), in table order."""
+
+TRAIN_CONDITIONS: tuple[Condition, ...] = tuple(c for c in PAPER_GRID if c.in_distribution)
+OOD_CONDITIONS: tuple[Condition, ...] = tuple(c for c in PAPER_GRID if not c.in_distribution)
+_BY_NAME = {c.name: c for c in PAPER_GRID}
+_FOG_RE = re.compile(r"^fog_(\d+(?:\.\d+)?)$")
+
+
+def _check_severity(severity: int) -> None:
+    if not isinstance(severity, (int,)) or isinstance(severity, bool) or not 1 <= severity <= 5:
+        raise ValueError(f"severity must be an integer from 1 to 5, got {severity!r}")
+
+
+def names() -> tuple[str, ...]:
+    """Names of the paper grid's conditions, in table order."""
+    return tuple(_BY_NAME)
+
+
+def resolve(name: str | Condition, severity: int | None = None) -> Condition:
+    """Turn a condition name into a ``Condition``.
+
+    Accepts a paper-grid name, ``fog_N`` for any N in 0..100, ``"clean"``, a bare RGB corruption name,
+    or ``depth_<corruption>``. ``severity`` overrides the default severity of 3.
+    """
+    from uno_gym import degrade
+
+    if isinstance(name, Condition):
+        cond = name
+    elif not isinstance(name, str):
+        raise ValueError(f"condition must be a name (str), got {type(name).__name__}")
+    elif name in _BY_NAME:
+        cond = _BY_NAME[name]
+    elif name in ("clean", "none"):
+        cond = _BY_NAME["fog_0"]
+    elif m := _FOG_RE.match(name):
+        level = float(m.group(1))
+        if not 0 <= level <= 100:
+            raise ValueError(f"fog level must be within 0..100, got {level:g} in {name!r}")
+        cond = Condition(name=name, fog=level, in_distribution=level in (0.0, 50.0))
+    elif name.startswith("depth_") and name[len("depth_") :] in degrade.names("depth"):
+        cond = _depth(name[len("depth_") :])
+    elif name in degrade.names("rgb"):
+        cond = _rgb(name)
+    else:
+        raise ValueError(
+            f"unknown condition {name!r}; valid: the paper grid {list(_BY_NAME)}, 'fog_N' (N in 0..100), "
+            f"an RGB corruption {list(degrade.names('rgb'))}, or 'depth_' + a depth corruption "
+            f"{list(degrade.names('depth'))}"
+        )
+    if severity is not None:
+        cond = cond.with_severity(severity)
+    return cond
+
+
+SCHEDULES: dict[str, tuple[tuple[int, str], ...]] = {
+    "fog_rolling_in": ((0, "fog_0"), (15, "fog_25"), (30, "fog_50"), (45, "fog_75"), (60, "fog_100")),
+    "rgb_camera_failing": ((0, "fog_0"), (30, "blackout")),
+    "depth_sensor_failing": ((0, "fog_0"), (30, "depth_dropout")),
+}
+"""Named mid-episode schedules: (control step from which it applies, condition name)."""
+
+
+def resolve_schedule(
+    schedule: str | Sequence[tuple[int, str | Condition]] | Mapping[int, str | Condition],
+    severity: int | None = None,
+) -> tuple[tuple[int, Condition], ...]:
+    """Normalise a schedule (a name of ``SCHEDULES``, a mapping step -> condition, or (step, condition)
+    pairs) into sorted (step, Condition) pairs starting at step 0."""
+    if isinstance(schedule, str):
+        if schedule not in SCHEDULES:
+            raise ValueError(f"unknown schedule {schedule!r}; valid: {list(SCHEDULES)}")
+        pairs = SCHEDULES[schedule]
+    elif isinstance(schedule, Mapping):
+        pairs = tuple(schedule.items())
+    else:
+        pairs = tuple(schedule)
+    if not pairs:
+        raise ValueError("schedule must name at least one (step, condition) pair")
+    out = []
+    for item in pairs:
+        try:
+            step, cond = item
+        except (TypeError, ValueError):
+            raise ValueError(f"schedule entries must be (step, condition) pairs, got {item!r}") from None
+        if not isinstance(step, (int, np.integer)) or step < 0:
+            raise ValueError(f"schedule steps must be non-negative integers, got {step!r}")
+        out.append((int(step), resolve(cond, severity)))
+    out.sort(key=lambda p: p[0])
+    if out[0][0] != 0:
+        out.insert(0, (0, _BY_NAME["fog_0"]))
+    return tuple(out)
+
+
+def is_schedule_name(name: str) -> bool:
+    """True if ``name`` names a mid-episode schedule rather than a single condition."""
+    return name in SCHEDULES

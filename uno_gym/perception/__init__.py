@@ -1,0 +1,1 @@
+"""Perception study: datasets, training, shipped front-ends."""
