@@ -14,15 +14,17 @@ import numpy as np
 from gymnasium import spaces
 
 from uno_gym import conditions as cond_lib
-from uno_gym import degrade
 
 from .render import SensorRenderer
 from .scene import EGO_CONTYPE, SceneBuilder
 
 
-def fog_visibility(fog: float) -> float:
-    """Distance (m) at which in-simulation fog fully hides the scene, for fog level 0..100."""
-    return float(150.0 * 0.06 ** (fog / 100.0))
+def fog_visibility(fog: float, clear_range: float) -> float:
+    """Distance (m) at which in-simulation fog fully hides the scene, for fog level 0..100.
+
+    Fog 50 sees about a quarter of ``clear_range`` and fog 100 about 6%: dense, but not a whiteout.
+    """
+    return float(clear_range * 0.06 ** (fog / 100.0))
 
 
 class UnoMujocoEnv(gym.Env):
@@ -37,6 +39,7 @@ class UnoMujocoEnv(gym.Env):
     control_dt: float = 0.1
     physics_dt: float = 0.02
     scene_extent: float = 10.0
+    fog_range: float = 150.0
     sky: tuple = ((0.55, 0.7, 0.9), (0.85, 0.9, 0.95))
 
     def __init__(
@@ -69,6 +72,7 @@ class UnoMujocoEnv(gym.Env):
         self.observe_segmentation = bool(observe_segmentation)
         self.render_mode = render_mode
         self.render_size = int(render_size)
+        self._follows_fog = condition is None and schedule is None
         self._schedule = self._make_schedule(condition, severity, schedule)
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
         self.frame_skip = max(1, int(round(self.control_dt / self.physics_dt)))
@@ -99,7 +103,7 @@ class UnoMujocoEnv(gym.Env):
             return cond_lib.resolve_schedule(schedule, severity)
         if isinstance(condition, str) and cond_lib.is_schedule_name(condition):
             return cond_lib.resolve_schedule(condition, severity)
-        name = "fog_0" if condition is None else condition
+        name = f"fog_{self.fog:g}" if condition is None else condition
         return ((0, cond_lib.resolve(name, severity)),)
 
     def active_condition(self, step: int | None = None) -> cond_lib.Condition:
@@ -178,17 +182,22 @@ class UnoMujocoEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        if {"condition", "schedule", "severity"} & set(options):
-            self._schedule = self._make_schedule(
-                options.get("condition"), options.get("severity"), options.get("schedule")
-            )
+        unknown = set(options) - {"condition", "schedule", "severity", "fog"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: condition, schedule, severity, fog")
         if "fog" in options:
             if not 0 <= float(options["fog"]) <= 100:
                 raise ValueError(f"fog must be within 0..100, got {options['fog']!r}")
             self.fog = float(options["fog"])
-        unknown = set(options) - {"condition", "schedule", "severity", "fog"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: condition, schedule, severity, fog")
+        if {"condition", "schedule", "severity", "fog"} & set(options):
+            cond, sched, sev = options.get("condition"), options.get("schedule"), options.get("severity")
+            if cond is not None or sched is not None:
+                self._follows_fog = False
+                self._schedule = self._make_schedule(cond, sev, sched)
+            elif self._follows_fog:
+                self._schedule = self._make_schedule(None, sev, None)
+            elif sev is not None:
+                self._schedule = tuple((t, c.with_severity(sev)) for t, c in self._schedule)
         rng = self.np_random
         builder = SceneBuilder(self.class_names, self.width, self.height)
         extra = self._build_scene(builder, rng)
@@ -243,23 +252,22 @@ class UnoMujocoEnv(gym.Env):
 
     def _observe(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         c = self.active_condition()
-        fog = self._effective_fog(c)
-        r = self._bind_renderer()
-        cam = self._ego_cam
-        rgb, depth = r.rgb_depth(self.data, cam, fog_visibility(fog) if fog > 0 else None)
-        seg = r.segmentation(self.data, cam, self.geom_class, self.background_class)
-        depth = np.clip(depth, 0.0, self.max_depth)[..., None]
-        if c.corruption is not None:
-            if c.modality == "rgb":
-                rgb = degrade.apply(c.corruption, rgb, c.severity, self._noise_rng, modality="rgb")
-            else:
-                depth = degrade.apply(
-                    c.corruption, depth, c.severity, self._noise_rng, modality="depth", max_depth=self.max_depth
-                )
-        obs = {"rgb": rgb, "depth": depth.astype(np.float32), "state": self._state().astype(np.float32)}
+        rgb, depth, seg = self.render_sensors(self._effective_fog(c))
+        rgb, depth = cond_lib.corrupt(c, rgb, depth, self._noise_rng, self.max_depth)
+        obs = {"rgb": rgb, "depth": depth, "state": self._state().astype(np.float32)}
         if self.observe_segmentation:
             obs["segmentation"] = seg
         return obs, seg
+
+    def render_sensors(self, fog: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Clean (uncorrupted) RGB, depth (H, W, 1) and segmentation of the current state at in-sim ``fog``.
+
+        Lets datasets render one simulator state under several fog levels.
+        """
+        r = self._bind_renderer()
+        rgb, depth = r.rgb_depth(self.data, self._ego_cam, fog_visibility(fog, self.fog_range) if fog > 0 else None)
+        seg = r.segmentation(self.data, self._ego_cam, self.geom_class, self.background_class)
+        return rgb, np.clip(depth, 0.0, self.max_depth)[..., None].astype(np.float32), seg
 
     @property
     def _ego_cam(self) -> int:
@@ -278,7 +286,7 @@ class UnoMujocoEnv(gym.Env):
             self._chase = SensorRenderer(self.render_size, self.render_size)
             self._chase.set_model(self.model)
         fog = self._effective_fog(self.active_condition())
-        return self._chase.rgb(self.data, self._chase_cam, fog_visibility(fog) if fog > 0 else None)
+        return self._chase.rgb(self.data, self._chase_cam, fog_visibility(fog, self.fog_range) if fog > 0 else None)
 
     def close(self) -> None:
         for r in (self._renderer, self._chase):

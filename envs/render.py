@@ -44,10 +44,13 @@ class SensorRenderer:
                 f"than the requested frame {self.width}x{self.height}"
             )
         self._model = model
-        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
+        self._make_context()
+        self._scene = mujoco.MjvScene(model, maxgeom=self._max_geom)
+
+    def _make_context(self) -> None:
+        self._ctx = mujoco.MjrContext(self._model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
-        self._scene = mujoco.MjvScene(model, maxgeom=self._max_geom)
 
     def _update(self, data: mujoco.MjData, camera_id: int) -> None:
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
@@ -68,11 +71,18 @@ class SensorRenderer:
         return (d / (zbuf.astype(np.float64) + c)).astype(np.float32)
 
     def _set_fog(self, fog_end: float | None) -> None:
-        """Linear fog from the camera to ``fog_end`` metres (``None``: no fog)."""
+        """Linear fog from the camera to ``fog_end`` metres (``None``: no fog).
+
+        MuJoCo bakes fog distances into the render context when it is made, so a new distance
+        rebuilds the context (a few ms; fog changes only at resets and scheduled switches).
+        """
         self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = fog_end is not None
-        if fog_end is not None:
-            self._ctx.fogStart = 0.0
-            self._ctx.fogEnd = float(fog_end)
+        if fog_end is not None and abs(self._ctx.fogEnd - fog_end) > 1e-3:
+            vis = self._model.vis.map
+            vis.fogstart = 0.0
+            vis.fogend = float(fog_end) / self._model.stat.extent
+            self._ctx.free()
+            self._make_context()
 
     def rgb_depth(self, data: mujoco.MjData, camera_id: int, fog_end: float | None) -> tuple[np.ndarray, np.ndarray]:
         """One render pass read back as (RGB uint8 HxWx3, z-depth metres float32 HxW)."""

@@ -163,3 +163,16 @@ def resolve_schedule(
 def is_schedule_name(name: str) -> bool:
     """True if ``name`` names a mid-episode schedule rather than a single condition."""
     return name in SCHEDULES
+
+
+def corrupt(
+    cond: Condition, rgb: np.ndarray, depth: np.ndarray, rng: np.random.Generator, max_depth: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Apply a condition's image corruption (if any) to one RGB-D frame; fog is the simulator's job."""
+    if cond.corruption is None:
+        return rgb, depth
+    from uno_gym import degrade
+
+    if cond.modality == "rgb":
+        return degrade.apply(cond.corruption, rgb, cond.severity, rng, modality="rgb"), depth
+    return rgb, degrade.apply(cond.corruption, depth, cond.severity, rng, modality="depth", max_depth=max_depth)
