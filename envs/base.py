@@ -54,6 +54,7 @@ class UnoMujocoEnv(gym.Env):
         observe_segmentation: bool = False,
         render_mode: str | None = None,
         render_size: int = 256,
+        render_rgbd: bool = True,
     ) -> None:
         for name, v in (("width", width), ("height", height)):
             if not isinstance(v, (int, np.integer)) or not 16 <= v <= 1024:
@@ -72,6 +73,7 @@ class UnoMujocoEnv(gym.Env):
         self.observe_segmentation = bool(observe_segmentation)
         self.render_mode = render_mode
         self.render_size = int(render_size)
+        self.render_rgbd = bool(render_rgbd)
         self._follows_fog = condition is None and schedule is None
         self._schedule = self._make_schedule(condition, severity, schedule)
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
@@ -93,7 +95,7 @@ class UnoMujocoEnv(gym.Env):
         self.geom_class = np.zeros(0, np.int64)
         self._renderer: SensorRenderer | None = None
         self._chase: SensorRenderer | None = None
-        self._bound_model: int | None = None
+        self._bound_model: bool | None = None
         self._noise_rng = np.random.default_rng(0)
         self.steps = 0
 
@@ -206,6 +208,7 @@ class UnoMujocoEnv(gym.Env):
             render_size=self.render_size if self.render_mode else 0,
         )
         self.data = mujoco.MjData(self.model)
+        self._bound_model = None  # the renderers must bind the new model
         self._ego_geoms = np.flatnonzero(self.model.geom_contype == EGO_CONTYPE)
         self._cam_ids = (self.model.camera("ego_cam").id, self.model.camera("chase_cam").id)
         self._noise_rng = np.random.default_rng(rng.integers(2**63))
@@ -243,17 +246,23 @@ class UnoMujocoEnv(gym.Env):
         if self._renderer is None:
             self._renderer = SensorRenderer(self.width, self.height)
             self._bound_model = None
-        if self._bound_model != id(self.model):
+        if self._bound_model is None:
             self._renderer.set_model(self.model)
             if self._chase is not None:
                 self._chase.set_model(self.model)
-            self._bound_model = id(self.model)
+            self._bound_model = True
         return self._renderer
 
     def _observe(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         c = self.active_condition()
-        rgb, depth, seg = self.render_sensors(self._effective_fog(c))
-        rgb, depth = cond_lib.corrupt(c, rgb, depth, self._noise_rng, self.max_depth)
+        if self.render_rgbd:
+            rgb, depth, seg = self.render_sensors(self._effective_fog(c))
+            rgb, depth = cond_lib.corrupt(c, rgb, depth, self._noise_rng, self.max_depth)
+        else:  # segmentation-only mode for ground-truth (oracle) policies: one render pass
+            r = self._bind_renderer()
+            seg = r.segmentation(self.data, self._ego_cam, self.geom_class, self.background_class, update=True)
+            rgb = np.zeros((self.height, self.width, 3), np.uint8)
+            depth = np.zeros((self.height, self.width, 1), np.float32)
         obs = {"rgb": rgb, "depth": depth, "state": self._state().astype(np.float32)}
         if self.observe_segmentation:
             obs["segmentation"] = seg

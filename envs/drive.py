@@ -80,7 +80,7 @@ class DriveEnv(UnoMujocoEnv):
         self._scene_rng = rng
         self.route: Route = generate_route(rng, self.route_length)
         L = self.route.length
-        b.geom("terrain", type="plane", size=(500, 500, 0.1), pos=(0, 0, 0), rgba=self._rgba("terrain"))
+        b.geom("terrain", type="plane", size=(500, 500, 100.0), pos=(0, 0, 0), rgba=self._rgba("terrain"))
         walk_d = ROAD_HALF_WIDTH + SIDEWALK_WIDTH / 2
         for s0, s1 in tiles(self.route):
             self._box_along(b, "road", s0, s1, 0.0, ROAD_HALF_WIDTH, 0.01, 0.01)

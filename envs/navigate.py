@@ -58,7 +58,7 @@ class NavigateEnv(UnoMujocoEnv):
         h = self.arena_size / 2
         self._footprints: list[tuple[float, float, float, float, float]] = []
         floor_rgba = (*np.clip(NAV_COLORS[1] / 255 + rng.uniform(-0.1, 0.1, 3), 0, 1), 1)
-        b.geom("floor", type="plane", size=(h + 1, h + 1, 0.1), rgba=floor_rgba)
+        b.geom("floor", type="plane", size=(h + 1, h + 1, h + 1), rgba=floor_rgba)
         wall_rgba = (*np.clip(NAV_COLORS[2] / 255 + rng.uniform(-0.1, 0.05, 3), 0, 1), 1)
         for cx, cy, hx, hy in ((0, h, h, 0.1), (0, -h, h, 0.1), (h, 0, 0.1, h), (-h, 0, 0.1, h)):
             self._solid_box(b, "wall", (cx, cy), (hx, hy, 1.2), wall_rgba)

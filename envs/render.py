@@ -44,6 +44,7 @@ class SensorRenderer:
                 f"than the requested frame {self.width}x{self.height}"
             )
         self._model = model
+        self._lut_key = None  # ids of freed objects can be reused: never trust a cache across models
         self._make_context()
         self._scene = mujoco.MjvScene(model, maxgeom=self._max_geom)
 
@@ -102,13 +103,16 @@ class SensorRenderer:
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
         return np.flipud(self._rgb).copy()
 
-    def segmentation(self, data: mujoco.MjData, camera_id: int, geom_class: np.ndarray, background: int) -> np.ndarray:
+    def segmentation(self, data: mujoco.MjData, camera_id: int, geom_class: np.ndarray, background: int,
+                     update: bool = False) -> np.ndarray:
         """Per-pixel semantic class ids (int64 HxW) via MuJoCo's segment/id-colour pass.
 
         ``geom_class[g]`` is the class of geom ``g``; pixels hit by no geom get ``background``.
-        Reuses the scene built by the preceding ``rgb_depth`` call for the same camera.
+        Reuses the scene built by the preceding ``rgb_depth`` call unless ``update`` is set.
         """
         self._gl.make_current()
+        if update:
+            self._update(data, camera_id)
         scn = self._scene
         flags = scn.flags
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
@@ -122,12 +126,21 @@ class SensorRenderer:
             flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
         img = self._rgb.astype(np.int32)
         segid = img[..., 0] + (img[..., 1] << 8) + (img[..., 2] << 16)
-        lut = np.full(scn.ngeom + 1, background, np.int64)
-        for i in range(scn.ngeom):
-            g = scn.geoms[i]
-            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                lut[g.segid + 1] = geom_class[g.objid]
+        lut = self._segment_lut(geom_class, background)
         return np.flipud(lut[np.minimum(segid, scn.ngeom)])
+
+    def _segment_lut(self, geom_class: np.ndarray, background: int) -> np.ndarray:
+        """Segment id -> class lookup; the scene's geom order is fixed per model, so it is built once."""
+        scn = self._scene
+        key = (id(self._model), scn.ngeom, id(geom_class))
+        if getattr(self, "_lut_key", None) != key:
+            lut = np.full(scn.ngeom + 1, background, np.int64)
+            for i in range(scn.ngeom):
+                g = scn.geoms[i]
+                if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                    lut[g.segid + 1] = geom_class[g.objid]
+            self._lut, self._lut_key = lut, key
+        return self._lut
 
     def close(self) -> None:
         """Free GL resources."""

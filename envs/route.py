@@ -78,7 +78,7 @@ def generate_route(rng: np.random.Generator, length: float, start_straight: floa
     return Route(xy=xy_arr[keep], heading=np.asarray(hs)[keep], s=s[keep])
 
 
-def tiles(route: Route, max_len: float = 10.0, max_turn: float = np.radians(8)) -> list[tuple[float, float]]:
+def tiles(route: Route, max_len: float = 15.0, max_turn: float = np.radians(8)) -> list[tuple[float, float]]:
     """Split the route into (s_start, s_end) chunks short and straight enough to draw as boxes."""
     out, start = [], 0
     for i in range(1, len(route.s)):

@@ -1,0 +1,104 @@
+"""Building blocks shared by the segmentation models: conv-BN-ReLU stacks, SegNet encoder/decoder
+blocks (max-pool with indices / max-unpool), the SSMA gated fusion block, and small helpers."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def count_parameters(module: nn.Module, trainable_only: bool = False) -> int:
+    """Number of parameters of ``module`` (only those with ``requires_grad`` if ``trainable_only``)."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
+
+
+def check_divisible(x: torch.Tensor, factor: int, model: str) -> None:
+    """ValueError unless ``x`` is ``(B, C, H, W)`` with H and W divisible by ``factor``."""
+    if x.ndim != 4:
+        raise ValueError(f"{model} expects input (B, C, H, W), got shape {tuple(x.shape)}")
+    h, w = x.shape[-2:]
+    if h % factor or w % factor:
+        raise ValueError(
+            f"{model} needs height and width divisible by {factor} (2**depth), got {h}x{w}; "
+            f"resize or crop the input, e.g. to {h - h % factor or factor}x{w - w % factor or factor}"
+        )
+
+
+def check_channels(x: torch.Tensor, channels: int, model: str, name: str = "input") -> None:
+    """ValueError unless ``x`` has ``channels`` channels in dim 1."""
+    if x.ndim != 4 or x.shape[1] != channels:
+        raise ValueError(f"{model} expects {name} (B, {channels}, H, W), got shape {tuple(x.shape)}")
+
+
+class ConvBNReLU(nn.Sequential):
+    """3x3 convolution (no bias), batch norm, ReLU: the unit every block here is made of."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3) -> None:
+        super().__init__(
+            nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False),
+            nn.BatchNorm2d(out_channels),
+            nn.ReLU(inplace=True),
+        )
+
+
+def conv_stack(in_channels: int, out_channels: int, n: int = 2, mid_channels: int | None = None) -> nn.Sequential:
+    """``n`` ConvBNReLU units, ``in -> mid -> ... -> out`` (mid defaults to out)."""
+    mid = out_channels if mid_channels is None else mid_channels
+    chans = [in_channels] + [mid] * (n - 1) + [out_channels]
+    return nn.Sequential(*[ConvBNReLU(a, b) for a, b in zip(chans[:-1], chans[1:])])
+
+
+class EncoderBlock(nn.Module):
+    """SegNet encoder block: conv stack, then 2x2 max-pool that remembers its indices.
+
+    ``forward(x) -> (features before pooling, pooled, indices)``; the pre-pool features serve as skip
+    connections (SSMA) or fusion points (FuseNet).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, n_convs: int = 2) -> None:
+        super().__init__()
+        self.convs = conv_stack(in_channels, out_channels, n_convs)
+        self.pool = nn.MaxPool2d(2, 2, return_indices=True)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        f = self.convs(x)
+        pooled, idx = self.pool(f)
+        return f, pooled, idx
+
+
+class DecoderBlock(nn.Module):
+    """SegNet decoder block: 2x2 max-unpool with the encoder's indices, then a conv stack."""
+
+    def __init__(self, in_channels: int, out_channels: int, n_convs: int = 2) -> None:
+        super().__init__()
+        self.unpool = nn.MaxUnpool2d(2, 2)
+        self.convs = conv_stack(in_channels, out_channels, n_convs, mid_channels=in_channels)
+
+    def forward(self, x: torch.Tensor, indices: torch.Tensor, size: torch.Size) -> torch.Tensor:
+        return self.convs(self.unpool(x, indices, output_size=size))
+
+
+class SSMABlock(nn.Module):
+    """SSMA gated fusion (Valada et al. 2019): gate the concatenated modality features, then reduce.
+
+    concat (2C) -> conv3x3 to max(1, 2C // η) + ReLU -> conv3x3 to 2C + sigmoid -> multiply with the
+    concatenation -> conv3x3 to C + BN.
+    """
+
+    def __init__(self, channels: int, eta: int = 16) -> None:
+        super().__init__()
+        if eta < 1:
+            raise ValueError(f"SSMA eta must be >= 1, got {eta}")
+        both = 2 * channels
+        hidden = max(1, both // eta)
+        self.gate = nn.Sequential(
+            nn.Conv2d(both, hidden, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden, both, 3, padding=1),
+            nn.Sigmoid(),
+        )
+        self.reduce = nn.Sequential(nn.Conv2d(both, channels, 3, padding=1, bias=False), nn.BatchNorm2d(channels))
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([a, b], dim=1)
+        return self.reduce(x * self.gate(x))

@@ -1,0 +1,71 @@
+"""Model sizes in one place (``ModelConfig``) and a factory for every network kind (``build``)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from torch import nn
+
+from .fusenet import FuseNet
+from .segnet import SegNet
+from .ssma import SSMA
+from .tempnet import TempNet
+
+RGB_CHANNELS = 3
+DEPTH_CHANNELS = 1
+
+KINDS = ("rgb", "depth", "tempnet_rgb", "tempnet_depth", "fusenet", "ssma")
+"""Network kinds ``build`` knows: the two modality experts, their TempNets, the two learned fusions."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of every network, sized for a 2-core CPU at 64x64 inputs.
+
+    Parameter counts at these defaults, 6 classes: SegNet rgb 146 k, depth 146 k (292 k together),
+    TempNet rgb 9.1 k, depth 9.0 k, FuseNet 276 k, SSMA 290 k — the learned fusions have about the
+    budget of the two experts together.
+    """
+
+    width: int = 16
+    """SegNet experts: channels of the first encoder block (doubling per level)."""
+    depth: int = 3
+    """SegNet / FuseNet / SSMA: number of pooling levels; inputs must be divisible by 2**depth."""
+    dropout: float = 0.1
+    """Dropout2d probability in SegNet, FuseNet and SSMA (MC-dropout metrics sample with it)."""
+    tempnet_width: int = 8
+    """TempNet: channels of its first block (its second has twice as many)."""
+    tempnet_floor: float = 0.3
+    """TempNet: lower bound of the predicted temperature (ReLU + floor), keeps t > 0."""
+    fusenet_width: int = 18
+    """FuseNet: first-block channels, chosen so it has about the two experts' parameter count."""
+    ssma_width: int = 12
+    """SSMA: first-block channels, chosen so it has about the two experts' parameter count."""
+    ssma_eta: int = 16
+    """SSMA: gate bottleneck reduction η (hidden channels max(1, 2C // η)); 16 as in the original."""
+
+    def to_dict(self) -> dict:
+        """The config as a plain dict (for JSON next to saved weights)."""
+        return asdict(self)
+
+
+def build(kind: str, cfg: ModelConfig | None = None, num_classes: int = 0) -> nn.Module:
+    """Construct the network ``kind`` (one of ``KINDS``) with sizes from ``cfg``.
+
+    ``rgb`` / ``depth``: SegNet on 3 / 1 channels; ``tempnet_rgb`` / ``tempnet_depth``: TempNet on
+    3 / 1 channels (no classes); ``fusenet`` / ``ssma``: RGB-D models taking ``(rgb, depth)``.
+    """
+    cfg = cfg or ModelConfig()
+    if kind not in KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; known: {list(KINDS)}")
+    if kind.startswith("tempnet_"):
+        ch = RGB_CHANNELS if kind == "tempnet_rgb" else DEPTH_CHANNELS
+        return TempNet(ch, width=cfg.tempnet_width, floor=cfg.tempnet_floor)
+    if num_classes < 1:
+        raise ValueError(f"build({kind!r}) needs num_classes >= 1, got {num_classes}")
+    if kind in ("rgb", "depth"):
+        ch = RGB_CHANNELS if kind == "rgb" else DEPTH_CHANNELS
+        return SegNet(ch, num_classes, width=cfg.width, depth=cfg.depth, dropout=cfg.dropout)
+    if kind == "fusenet":
+        return FuseNet(num_classes, RGB_CHANNELS, DEPTH_CHANNELS, cfg.fusenet_width, cfg.depth, cfg.dropout)
+    return SSMA(num_classes, RGB_CHANNELS, DEPTH_CHANNELS, cfg.ssma_width, cfg.depth, cfg.ssma_eta, cfg.dropout)

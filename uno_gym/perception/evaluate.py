@@ -1,0 +1,202 @@
+"""Evaluate the trained perception on the test split under every condition of the paper grid.
+
+Writes the paper's three tables on this project's data (Markdown, CSV, JSON): the ablation of
+deviation-ratio metrics, the comparison of fusion methods, and the sensitivity (mean deviation ratio
+per metric, modality and condition), plus figures: mIoU bars per condition and method, a qualitative
+grid (degraded RGB, ground truth, SSMA, UNO++) and TempNet temperature maps under fog.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from uno_gym import conditions as cond_lib
+from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
+from uno_gym.uncertainty import CalibrationStats
+from uno_gym.uno import UNOFusion
+
+from .dataset import load_split
+from .loader import EXPERT_INPUTS, SPECS, compose
+from .metrics import confusion, mean_iou
+from .weights import load_models, shipped_dir
+
+ABLATION: dict[str, tuple[str, ...]] = {
+    "Ave.Temp": ("temperature",),
+    "Ave.En": ("entropy",),
+    "Ave.PreEn": ("predictive_entropy",),
+    "Ave.MI": ("mutual_information",),
+    "min(Temp,En)": ("temperature", "entropy"),
+    "min(Temp,PreEn,MI)": ("temperature", "predictive_entropy", "mutual_information"),
+}
+"""Table I rows: Noisy-Or (no leak) with δ from these metric subsets."""
+COMPARISON = ("rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t", "fusenet", "ssma", "uno", "uno++")
+"""Table II rows."""
+SENSITIVITY_METRICS = ("temperature", "entropy", "predictive_entropy", "mutual_information")
+"""Table III rows."""
+
+
+def condition_frames(test: dict[str, np.ndarray], cond: cond_lib.Condition, max_depth: float,
+                     seed: int, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The test frames of one condition: fog conditions select the frames rendered at that fog; a corruption
+    degrades the fog-0 frames (deterministically in ``seed`` and the condition name)."""
+    fog = cond.fog if cond.corruption is None else 0.0
+    sel = np.flatnonzero(test["fog"] == fog)
+    if not len(sel):
+        raise ValueError(f"the test split has no frames at fog {fog:g} (has {sorted(set(test['fog'].tolist()))})")
+    sel = sel[:max_frames]
+    rgb, depth, seg = test["rgb"][sel], test["depth"][sel], test["segmentation"][sel]
+    if cond.corruption is not None:
+        rng = np.random.default_rng([seed, *cond.name.encode()])
+        rgb, depth = rgb.copy(), depth.copy()
+        for i in range(len(sel)):
+            rgb[i], depth[i] = cond_lib.corrupt(cond, rgb[i], depth[i], rng, max_depth)
+    return rgb, depth, seg
+
+
+class _Evaluator:
+    """Runs every network once per batch and derives all methods from the cached outputs."""
+
+    def __init__(self, models, stats: CalibrationStats, temperatures: dict, num_classes: int, mc_samples: int = 8):
+        self.models, self.stats, self.num_classes = models, stats, num_classes
+        self.collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
+                                   tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]},
+                                   metrics=(), mc_samples=mc_samples).eval()
+        self.comparison = {n: compose(n, models, stats, temperatures) for n in COMPARISON}
+        self.ablation = {n: compose("uno", models, stats, temperatures, metrics=m) for n, m in ABLATION.items()}
+
+    @torch.no_grad()
+    def batch(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict, dict]:
+        """Predicted class maps for every method, δ per (metric, modality) and the UNO++ deltas."""
+        logits, values, probs = self.collector.collect(rgb, depth, metrics=SENSITIVITY_METRICS)
+        leak = self.models["ssma"](rgb, depth)
+        preds = {}
+        for name, module in self.comparison.items():
+            spec = SPECS[name]
+            if spec.single:
+                preds[name] = (leak if spec.single == "ssma" else
+                               self.models["fusenet"](rgb, depth) if spec.single == "fusenet" else
+                               logits[spec.single]).argmax(1)
+            else:
+                p, _ = module.fuse_logits(logits, values, leak if spec.leak else None, probs)
+                preds[name] = p.argmax(1)
+        for name, module in self.ablation.items():
+            p, _ = module.fuse_logits(logits, values, None, probs)
+            preds[f"ablation:{name}"] = p.argmax(1)
+        ratios = {(m, e): self.stats.ratio(e, m, values[e][m]) for m in SENSITIVITY_METRICS for e in EXPERT_INPUTS}
+        return preds, ratios, {}
+
+
+def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str | Path,
+                        condition_names: tuple[str, ...] | None = None, seed: int = 0, batch_size: int = 50,
+                        max_frames: int | None = None, progress: bool = True, figures: bool = True,
+                        threads: int = 1) -> dict:
+    """Evaluate every method under every condition; write tables and figures to ``out_dir``; return results."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)  # MC-dropout masks
+    conds = [cond_lib.resolve(n) for n in (condition_names or cond_lib.names())]
+    models, manifest = load_models(weights)
+    num_classes = len(manifest["class_names"])
+    stats = CalibrationStats.load(Path(weights) / "calibration.json", experts=list(EXPERT_INPUTS),
+                                  num_classes=num_classes)
+    test, meta = load_split(data_dir, "test")
+    if tuple(manifest["class_names"]) != tuple(meta.class_names):
+        raise ValueError(f"the weights ({manifest['env_id']}) and the test data ({meta.env_id}) have different classes")
+    ev = _Evaluator(models, stats, manifest["temperatures"], num_classes)
+    results: dict = {"miou": {}, "sensitivity": {}, "conditions": [c.name for c in conds], "env_id": meta.env_id}
+    for cond in tqdm(conds, desc="perception-eval", unit="condition", disable=not progress):
+        rgb_np, depth_np, seg_np = condition_frames(test, cond, meta.max_depth, seed, max_frames)
+        confs: dict[str, np.ndarray] = {}
+        ratio_sum: dict = {}
+        for i in range(0, len(seg_np), batch_size):
+            r = rgb_to_tensor(rgb_np[i : i + batch_size])
+            d = depth_to_tensor(depth_np[i : i + batch_size], meta.max_depth)
+            s = torch.from_numpy(seg_np[i : i + batch_size])
+            preds, ratios, _ = ev.batch(r, d)
+            for name, p in preds.items():
+                confs[name] = confs.get(name, 0) + confusion(p, s, num_classes)
+            for key, v in ratios.items():
+                ratio_sum[key] = ratio_sum.get(key, 0.0) + float(v.sum())
+        results["miou"][cond.name] = {name: mean_iou(c) for name, c in confs.items()}
+        results["sensitivity"][cond.name] = {f"{m}/{e}": ratio_sum[(m, e)] / len(seg_np) for (m, e) in ratio_sum}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tables(results, out)
+    if figures:
+        from .figures import bar_chart, qualitative_grid, temperature_maps
+
+        bar_chart(results, out / "miou_bars.png")
+        qualitative_grid(ev, test, meta, out / "qualitative.png", seed=seed)
+        temperature_maps(models, test, meta, out / "temperature_maps.png")
+    return results
+
+
+def _avg(values: list[float]) -> float:
+    return float(np.mean(values)) if values else float("nan")
+
+
+def table_rows(results: dict) -> dict[str, list[list]]:
+    """The three tables as rows (header first): ablation, comparison, sensitivity."""
+    conds = results["conditions"]
+    ood = [c for c in conds if not cond_lib.resolve(c).in_distribution]
+    header = ["method", *conds, "average", "ood_average"]
+    tables = {}
+    for table, names in (("ablation", [f"ablation:{n}" for n in ABLATION]), ("comparison", list(COMPARISON))):
+        rows = [header]
+        for n in names:
+            vals = [results["miou"][c][n] for c in conds]
+            rows.append([n.removeprefix("ablation:"), *vals, _avg(vals), _avg([results["miou"][c][n] for c in ood])])
+        tables[table] = rows
+    rows = [["metric", *conds]]
+    for m in SENSITIVITY_METRICS:
+        rows.append([m, *[f"{results['sensitivity'][c][f'{m}/rgb']:.2f}/{results['sensitivity'][c][f'{m}/depth']:.2f}"
+                          for c in conds]])
+    tables["sensitivity"] = rows
+    return tables
+
+
+def write_tables(results: dict, out: Path) -> None:
+    """results.json, <table>.csv and tables.md (all three, Markdown)."""
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    md = [f"# Perception on {results['env_id']} test split (mIoU %, RGB/depth deviation ratios)\n"]
+    titles = {"ablation": "Table I - ablation: Noisy-Or with deviation ratios from each metric",
+              "comparison": "Table II - comparison of fusion methods",
+              "sensitivity": "Table III - sensitivity: mean deviation ratio (RGB/depth)"}
+    for name, rows in table_rows(results).items():
+        with open(out / f"{name}.csv", "w", newline="") as f:
+            csv.writer(f).writerows(rows)
+        md.append(f"\n## {titles[name]}\n")
+        md.append("| " + " | ".join(str(h) for h in rows[0]) + " |")
+        md.append("|" + "---|" * len(rows[0]))
+        for r in rows[1:]:
+            md.append("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |")
+    (out / "tables.md").write_text("\n".join(md) + "\n")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("env_id", help="environment id (selects the shipped weights unless --weights is given)")
+    p.add_argument("--data", required=True, help="dataset directory with a test/ split")
+    p.add_argument("--weights", default=None, help="weights directory (default: the shipped ones)")
+    p.add_argument("--out", default="results/perception", help="output directory")
+    p.add_argument("--conditions", default=None, help="comma-separated condition names (default: the paper grid)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the corruptions")
+    p.add_argument("--max-frames", type=int, default=None, help="cap on frames per condition")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+
+
+def run(args: argparse.Namespace) -> int:
+    names = tuple(s.strip() for s in args.conditions.split(",")) if args.conditions else None
+    if names:
+        for n in names:
+            cond_lib.resolve(n)  # fail fast on unknown names
+    weights = args.weights or shipped_dir(args.env_id)
+    results = evaluate_perception(weights, args.data, args.out, names, args.seed, max_frames=args.max_frames,
+                                  threads=args.threads)
+    print((Path(args.out) / "tables.md").read_text())
+    return 0 if results else 1

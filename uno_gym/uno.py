@@ -1,0 +1,285 @@
+"""UNO: uncertainty-aware Noisy-Or fusion of per-modality segmentation experts (paper §III).
+
+Per expert: logits, per-image uncertainty metrics, deviation ratios against in-distribution statistics,
+``δ_min`` = their minimum, calibrated probabilities ``softmax(logits · δ_min)``; a multimodal leak
+expert is scaled by the minimum of the modality experts' ``δ_min``; then Noisy-Or (or another rule).
+
+The same module composes the non-learned baselines: without statistics (or with no metrics) δ = 1,
+giving plain NoisyOr / SoftMult; fixed per-expert ``temperatures`` give NoisyOr(T) / SoftMult(T) with
+classic scaling ``softmax(logits / T)``. Call ``.eval()`` first: experts should run deterministically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+
+import torch
+from torch import nn
+
+from .fusion import calibrated_probs, get_fusion_rule
+from .models.segnet import mc_dropout_samples
+from .uncertainty import (
+    MC_METRICS,
+    METRIC_DIRECTION,
+    CalibrationStats,
+    image_mean,
+    mean_entropy,
+    mean_entropy_with_probs,
+    mutual_information,
+    predictive_entropy,
+)
+
+MODALITIES = ("rgb", "depth")
+LEAK = "leak"
+"""Name of the multimodal leak expert in ``deltas``, ``temperatures`` and ``drop``."""
+
+
+def _check_metrics(metrics: Sequence[str]) -> tuple[str, ...]:
+    unknown = [m for m in metrics if m not in METRIC_DIRECTION]
+    if unknown:
+        raise ValueError(f"unknown uncertainty metric(s) {unknown}; known: {sorted(METRIC_DIRECTION)}")
+    return tuple(dict.fromkeys(metrics))
+
+
+def per_image_metrics(
+    expert: nn.Module,
+    tempnet: nn.Module | None,
+    x: torch.Tensor,
+    metrics: Sequence[str],
+    mc_samples: int = 8,
+    logits: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Per-image means ``(B,)`` of the requested uncertainty ``metrics`` of ``expert`` on input ``x``.
+
+    ``"temperature"`` needs ``tempnet`` (ValueError otherwise); ``"entropy"`` uses ``logits`` if given
+    (saves a pass); MC-dropout samples are drawn only if ``predictive_entropy`` or
+    ``mutual_information`` is requested (``mc_samples`` passes, batched).
+    """
+    metrics = _check_metrics(metrics)
+    out: dict[str, torch.Tensor] = {}
+    if "temperature" in metrics:
+        if tempnet is None:
+            raise ValueError("metric 'temperature' needs a TempNet for this expert; none was given")
+        out["temperature"] = image_mean(tempnet(x))
+    if "entropy" in metrics:
+        out["entropy"] = mean_entropy(expert(x) if logits is None else logits)
+    if MC_METRICS.intersection(metrics):
+        sampler = getattr(expert, "mc_samples", None)
+        samples = sampler(x, mc_samples) if callable(sampler) else mc_dropout_samples(expert, x, mc_samples)
+        if "predictive_entropy" in metrics:
+            out["predictive_entropy"] = image_mean(predictive_entropy(samples))
+        if "mutual_information" in metrics:
+            out["mutual_information"] = image_mean(mutual_information(samples))
+    return out
+
+
+class UNOFusion(nn.Module):
+    """Uncertainty-aware Noisy-Or fusion over named modality experts and an optional leak expert.
+
+    ``experts``: name -> segmentation model (input -> logits); ``inputs``: name -> ``"rgb"``/``"depth"``;
+    ``tempnets``: name -> TempNet (needed for metric ``"temperature"``); ``stats``: in-distribution
+    statistics for the deviation ratio (None: δ = 1); ``leak``: a model ``(rgb, depth) -> logits``;
+    ``metrics``: those whose ratios are min-combined; ``fusion``: ``"noisy_or"``, ``"soft_mult"`` or
+    ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
+    """
+
+    def __init__(
+        self,
+        experts: Mapping[str, nn.Module],
+        inputs: Mapping[str, str],
+        tempnets: Mapping[str, nn.Module] | None = None,
+        stats: CalibrationStats | None = None,
+        leak: nn.Module | None = None,
+        metrics: Sequence[str] = ("temperature", "entropy"),
+        fusion: str = "noisy_or",
+        mc_samples: int = 8,
+        temperatures: Mapping[str, float] | None = None,
+    ) -> None:
+        super().__init__()
+        if not experts and leak is None:
+            raise ValueError("UNOFusion needs at least one expert")
+        if LEAK in experts:
+            raise ValueError(f"expert name {LEAK!r} is reserved for the leak expert")
+        for name in experts:
+            if inputs.get(name) not in MODALITIES:
+                raise ValueError(f"expert {name!r} needs an input in {MODALITIES}, got {inputs.get(name)!r}")
+        self.experts = nn.ModuleDict(dict(experts))
+        self.inputs = {name: inputs[name] for name in experts}
+        self.tempnets = nn.ModuleDict(dict(tempnets or {}))
+        self.leak = leak
+        self.metrics = _check_metrics(metrics)
+        self.fusion = fusion
+        self._rule = get_fusion_rule(fusion)
+        self.mc_samples = int(mc_samples)
+        self.stats = stats
+        self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
+        bad_t = {k: v for k, v in self.temperatures.items() if not v > 0}
+        if bad_t:
+            raise ValueError(f"temperatures must be positive, got {bad_t}")
+        unknown_t = set(self.temperatures) - set(experts) - {LEAK}
+        if unknown_t:
+            raise ValueError(f"temperatures for unknown expert(s) {sorted(unknown_t)}")
+        if self.uses_deviation:
+            self._check_stats(stats)
+        if "temperature" in self.metrics and self.uses_deviation:
+            missing = [n for n in experts if n not in self.tempnets]
+            if missing:
+                raise ValueError(f"metric 'temperature' needs a TempNet for expert(s) {missing}")
+
+    @property
+    def uses_deviation(self) -> bool:
+        """Whether δ comes from uncertainty (stats and metrics given) rather than being 1."""
+        return self.stats is not None and bool(self.metrics)
+
+    def _check_stats(self, stats: CalibrationStats) -> None:
+        for name in self.experts:
+            for metric in self.metrics:
+                stats.get(name, metric)  # ValueError naming the missing expert / metric
+
+    def _input(self, name: str, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
+        x = rgb if self.inputs[name] == "rgb" else depth
+        if x is None:
+            raise ValueError(f"expert {name!r} needs the {self.inputs[name]!r} input, got None")
+        return x
+
+    def _present(self, drop: Iterable[str]) -> tuple[list[str], bool]:
+        drop = set(drop)
+        unknown = drop - set(self.experts) - {LEAK}
+        if unknown:
+            raise ValueError(f"cannot drop unknown expert(s) {sorted(unknown)}; have {list(self.experts)}")
+        names = [n for n in self.experts if n not in drop]
+        use_leak = self.leak is not None and LEAK not in drop
+        if not names and not use_leak:
+            raise ValueError("every expert was dropped; nothing to fuse")
+        return names, use_leak
+
+    def collect(
+        self,
+        rgb: torch.Tensor | None,
+        depth: torch.Tensor | None,
+        drop: Iterable[str] = (),
+        metrics: Sequence[str] | None = None,
+    ) -> tuple[dict[str, torch.Tensor], dict[str, dict[str, torch.Tensor]], dict[str, torch.Tensor]]:
+        """Run the present modality experts: logits, per-image metrics, and any softmax already computed.
+
+        ``metrics`` defaults to the fusion's own (none when δ is fixed at 1, to save the cost). The third
+        dict holds ``softmax(logits)`` per expert where the entropy metric produced it (reused by
+        ``fuse_logits`` where δ = 1).
+        """
+        names, _ = self._present(drop)
+        if metrics is None:
+            metrics = self.metrics if self.uses_deviation else ()
+        metrics = _check_metrics(metrics)
+        others = tuple(m for m in metrics if m != "entropy")
+        logits, values, probs = {}, {}, {}
+        for name in names:
+            x = self._input(name, rgb, depth)
+            z = self.experts[name](x)
+            logits[name], values[name] = z, {}
+            if "entropy" in metrics:
+                values[name]["entropy"], probs[name] = mean_entropy_with_probs(z)
+            if others:
+                tempnet = self.tempnets[name] if name in self.tempnets else None
+                values[name].update(per_image_metrics(self.experts[name], tempnet, x, others, self.mc_samples))
+        return logits, values, probs
+
+    def deltas(self, metric_values: Mapping[str, Mapping[str, torch.Tensor]], batch: int) -> dict:
+        """δ_min per expert ``(B,)`` from its per-image metrics (ones when δ is not in use)."""
+        if self.uses_deviation:
+            return self.stats.delta_min(metric_values, self.metrics)
+        return {name: torch.ones(batch) for name in metric_values}
+
+    def fuse_logits(
+        self,
+        logits: Mapping[str, torch.Tensor],
+        metric_values: Mapping[str, Mapping[str, torch.Tensor]],
+        leak_logits: torch.Tensor | None = None,
+        probs: Mapping[str, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Deviation ratios, calibrated probabilities and fusion, from already computed expert outputs.
+
+        ``probs``: optional ``softmax(logits)`` per expert, reused instead of recomputed where the
+        scale (δ / T) is exactly one for the whole batch.
+        """
+        all_logits = dict(logits)
+        if leak_logits is not None:
+            all_logits[LEAK] = leak_logits
+        if not all_logits:
+            raise ValueError("fusion needs at least one expert; got none")
+        ref_name, ref = next(iter(all_logits.items()))
+        for name, z in all_logits.items():
+            if z.shape != ref.shape:
+                raise ValueError(f"expert {name!r} logits {tuple(z.shape)} differ from {ref_name!r} {tuple(ref.shape)}")
+        if self.uses_deviation and self.stats.num_classes != ref.shape[1]:
+            raise ValueError(f"calibration stats are for {self.stats.num_classes} classes, experts give {ref.shape[1]}")
+        batch = ref.shape[0]
+        per_expert = {name: metric_values.get(name, {}) for name in logits}
+        deltas = {k: v.to(ref.device, ref.dtype) for k, v in self.deltas(per_expert, batch).items()}
+        if leak_logits is not None:
+            deltas[LEAK] = (
+                torch.stack(list(deltas.values())).amin(dim=0)
+                if deltas
+                else torch.ones(batch, device=ref.device, dtype=ref.dtype)
+            )
+        probs = probs or {}
+        calibrated = {}
+        for name, z in all_logits.items():
+            scale = deltas[name] / self.temperatures[name] if name in self.temperatures else deltas[name]
+            if bool((scale == 1).all()):
+                calibrated[name] = probs[name] if name in probs else torch.softmax(z, dim=1)
+            else:
+                calibrated[name] = calibrated_probs(z, scale)
+        leak_p = calibrated.pop(LEAK, None)
+        return self._rule(calibrated, leak=leak_p, validate=False), deltas
+
+    def forward(
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Fused class probabilities ``(B, C, H, W)`` and δ per present expert ``(B,)``.
+
+        ``drop`` names experts (or ``"leak"``) missing at run time; the rest are fused.
+        """
+        drop = tuple(drop)
+        _, use_leak = self._present(drop)
+        logits, values, probs = self.collect(rgb, depth, drop)
+        leak_logits = None
+        if use_leak:
+            if rgb is None or depth is None:
+                raise ValueError("the leak expert needs both rgb and depth inputs; drop 'leak' otherwise")
+            leak_logits = self.leak(rgb, depth)
+        return self.fuse_logits(logits, values, leak_logits, probs)
+
+
+def fit_calibration(
+    uno: UNOFusion,
+    batches: Iterable[tuple[torch.Tensor, torch.Tensor]],
+    metrics: Sequence[str] | None = None,
+    num_classes: int | None = None,
+) -> CalibrationStats:
+    """In-distribution statistics of every expert's per-image ``metrics`` over ``(rgb, depth)`` batches.
+
+    ``metrics`` defaults to ``uno.metrics``; ``"temperature"`` is measured only for experts with a
+    TempNet. The class count is read from the experts' logits unless given.
+    """
+    metrics = _check_metrics(uno.metrics if metrics is None else metrics)
+    seen_classes: list[int] = []
+
+    def values():
+        for rgb, depth in batches:
+            out = {}
+            for name, expert in uno.experts.items():
+                x = uno._input(name, rgb, depth)
+                tempnet = uno.tempnets[name] if name in uno.tempnets else None
+                ms = [m for m in metrics if m != "temperature" or tempnet is not None]
+                logits = expert(x)
+                seen_classes.append(logits.shape[1])
+                out[name] = per_image_metrics(expert, tempnet, x, ms, uno.mc_samples, logits=logits)
+            yield out
+
+    with torch.no_grad():
+        collected = list(values())
+    if num_classes is None:
+        if not seen_classes:
+            raise ValueError("fit_calibration got no batches")
+        num_classes = seen_classes[0]
+    return CalibrationStats.fit(collected, num_classes=num_classes)
