@@ -1,0 +1,289 @@
+"""Train a PPO driving/navigation policy on semantic maps (oracle + perception noise by default), resumable.
+
+Writes OUT/policy.zip, OUT/manifest.json, checkpoints in OUT/checkpoints and TensorBoard logs in OUT/tb.
+Training episodes draw their fog from the in-distribution levels (0 and 50); the same policy is later
+evaluated with every perception front-end (see ``uno_gym.agents.augment`` for why).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import platform
+import re
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from uno_gym.perception.frontend import ORACLE
+from uno_gym.wrappers import PerceptionObservation, check_front_end_name
+
+from .augment import PerceptionNoise
+from .config import PolicyConfig, config_for
+from .policy import load_policy
+
+__all__ = ["FogChoice", "add_arguments", "latest_checkpoint", "load_policy", "make_env_fn", "run", "train_policy"]
+
+CHECKPOINT_PREFIX = "ppo"
+
+
+class FogChoice(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Draw each episode's fog from ``fogs`` (reset option ``fog``), from a generator seeded by the reset seed.
+
+    An explicit ``options["fog"]`` wins.
+    """
+
+    def __init__(self, env: gym.Env, fogs: Sequence[float] = (0.0, 50.0)) -> None:
+        if len(fogs) == 0:
+            raise ValueError("fogs must not be empty")
+        gym.utils.RecordConstructorArgs.__init__(self, fogs=tuple(fogs))
+        gym.Wrapper.__init__(self, env)
+        self.fogs = tuple(float(f) for f in fogs)
+        self._rng = np.random.default_rng()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng([int(seed) % 2**63, 0xF06])
+        options = dict(options or {})
+        options.setdefault("fog", self.fogs[int(self._rng.integers(len(self.fogs)))])
+        return self.env.reset(seed=seed, options=options)
+
+
+def _accepts_kwarg(env_id: str, name: str) -> bool:
+    """Whether the environment class behind ``env_id`` (or one of its bases) takes keyword ``name``."""
+    entry = gym.spec(env_id).entry_point
+    if isinstance(entry, str):
+        module, _, attr = entry.partition(":")
+        entry = getattr(__import__(module, fromlist=[attr]), attr)
+    for cls in getattr(entry, "__mro__", ()):
+        init = cls.__dict__.get("__init__")
+        if init is not None and name in inspect.signature(init).parameters:
+            return True
+    return False
+
+
+def make_env_fn(cfg: PolicyConfig, front_end: str, rank: int) -> Callable[[], gym.Env]:
+    """Factory for environment ``rank``: make -> random fog -> perception -> (noise if oracle) -> Monitor."""
+
+    def _make() -> gym.Env:
+        from stable_baselines3.common.monitor import Monitor
+
+        import uno_gym  # noqa: F401  (registers the ids in subprocesses)
+
+        kwargs = dict(cfg.env_kwargs)
+        if front_end == ORACLE and "render_rgbd" not in kwargs and _accepts_kwarg(cfg.env_id, "render_rgbd"):
+            kwargs["render_rgbd"] = False  # the oracle reads segmentation only: skip rendering RGB-D
+        env = gym.make(cfg.env_id, **kwargs)
+        env = FogChoice(env, cfg.train_fogs)
+        env = PerceptionObservation(env, front_end, size=(cfg.semantic_size, cfg.semantic_size))
+        if front_end == ORACLE and cfg.augment_strength > 0:
+            env = PerceptionNoise(env, cfg.augment_strength)
+        return Monitor(env)
+
+    return _make
+
+
+def _make_vec_env(cfg: PolicyConfig, front_end: str):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [make_env_fn(cfg, front_end, i) for i in range(cfg.n_envs)]
+    kind = cfg.vec_env if cfg.vec_env != "auto" else ("subproc" if cfg.n_envs > 1 else "dummy")
+    if kind == "dummy":
+        return DummyVecEnv(fns)
+    if kind == "subproc":
+        return SubprocVecEnv(fns)
+    raise ValueError(f"vec_env must be auto, dummy or subproc, got {cfg.vec_env!r}")
+
+
+def latest_checkpoint(out_dir: str | Path) -> Path | None:
+    """The checkpoint in ``OUT/checkpoints`` with the most timesteps, or ``None``."""
+    found = []
+    for p in (Path(out_dir) / "checkpoints").glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        m = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", p.name)
+        if m:
+            found.append((int(m.group(1)), p))
+    return max(found)[1] if found else None
+
+
+def _progress_callback(total: int):
+    """A tqdm progress bar as an SB3 callback (SB3's own needs ``rich``, which may be missing)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
+
+    class TqdmCallback(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=total, initial=self.model.num_timesteps, unit="step", desc="train-policy",
+                            dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return TqdmCallback()
+
+
+def _validate(cfg: PolicyConfig) -> None:
+    if cfg.env_id not in gym.registry:
+        raise ValueError(f"unknown environment id {cfg.env_id!r}; registered uno-gym ids: "
+                         f"{', '.join(k for k in gym.registry if k.startswith('uno_gym/'))}")
+    for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_freq", "semantic_size"):
+        if int(getattr(cfg, name)) < 1:
+            raise ValueError(f"{name} must be positive, got {getattr(cfg, name)!r}")
+    if not cfg.train_fogs:
+        raise ValueError("train_fogs must not be empty")
+
+
+def _stats(model) -> dict[str, Any]:
+    eps = list(model.ep_info_buffer or [])
+    succ = list(model.ep_success_buffer or [])
+    return {
+        "episodes_in_window": len(eps),
+        "mean_episode_return": float(np.mean([e["r"] for e in eps])) if eps else None,
+        "mean_episode_length": float(np.mean([e["l"] for e in eps])) if eps else None,
+        "success_rate": float(np.mean(succ)) if succ else None,
+    }
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import uno_gym
+
+    return {"python": platform.python_version(), "uno_gym": uno_gym.__version__,
+            "stable_baselines3": stable_baselines3.__version__,
+            "torch": torch.__version__, "gymnasium": gymnasium.__version__, "numpy": np.__version__}
+
+
+def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE, progress: bool = True,
+                 resume: bool = True, command: Sequence[str] | None = None) -> Path:
+    """Train (or resume) a PPO policy with ``cfg``; return the path of ``OUT/policy.zip``.
+
+    With ``resume`` and a checkpoint in ``OUT/checkpoints``, the latest is loaded and training continues up to
+    ``cfg.timesteps`` total steps (the loaded model keeps its own PPO hyperparameters).
+    """
+    check_front_end_name(front_end)
+    _validate(cfg)
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.utils import set_random_seed
+
+    from .features import SemanticStateExtractor
+
+    out = Path(out_dir)
+    ckpt_dir, tb_dir = out / "checkpoints", out / "tb"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    set_random_seed(cfg.seed)
+    venv = _make_vec_env(cfg, front_end)
+    start = time.time()
+    try:
+        ckpt = latest_checkpoint(out) if resume else None
+        if ckpt is not None:
+            model = PPO.load(ckpt, env=venv, device=cfg.device, tensorboard_log=str(tb_dir))
+            model._last_obs = None  # fresh environments: force a reset before the first rollout
+            venv.seed(cfg.seed + model.num_timesteps)  # new episodes rather than a replay of the first ones
+        else:
+            model = PPO(
+                "MultiInputPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
+                learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
+                vf_coef=cfg.vf_coef, clip_range=cfg.clip_range, max_grad_norm=cfg.max_grad_norm,
+                tensorboard_log=str(tb_dir), seed=cfg.seed, device=cfg.device, verbose=0,
+                policy_kwargs={
+                    "features_extractor_class": SemanticStateExtractor,
+                    "features_extractor_kwargs": {"cnn_dim": cfg.cnn_dim, "state_dim": cfg.state_dim,
+                                                  "features_dim": cfg.features_dim},
+                    "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+                },
+            )
+        start_steps = int(model.num_timesteps)
+        remaining = int(cfg.timesteps) - start_steps
+        if remaining > 0:
+            callbacks = [CheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(ckpt_dir),
+                                            name_prefix=CHECKPOINT_PREFIX)]
+            if progress:
+                callbacks.append(_progress_callback(int(cfg.timesteps)))
+            model.learn(remaining, callback=CallbackList(callbacks), tb_log_name="ppo",
+                        reset_num_timesteps=ckpt is None)
+            model.save(ckpt_dir / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip")
+        policy_path = out / "policy.zip"
+        model.save(policy_path)
+        manifest = {
+            "command": shlex.join(command) if command is not None else None,
+            "python_executable": sys.executable,
+            "env_id": cfg.env_id,
+            "front_end": front_end,
+            "seed": cfg.seed,
+            "config": cfg.to_dict(),
+            "timesteps_requested": int(cfg.timesteps),
+            "timesteps_done": int(model.num_timesteps),
+            "resumed_from": str(ckpt) if ckpt is not None else None,
+            "timesteps_this_run": int(model.num_timesteps) - start_steps,
+            "wall_time_s": round(time.time() - start, 2),
+            "final_stats_last_100_episodes": _stats(model),
+            "versions": _versions(),
+        }
+        (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    finally:
+        venv.close()
+    return policy_path
+
+
+# ---------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``uno-gym train-policy``; unset options take the per-environment config defaults."""
+    parser.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
+    parser.add_argument("--front-end", default=ORACLE, help="perception front-end (oracle trains with perception noise)")
+    parser.add_argument("--timesteps", type=int, default=None, help="total environment steps (config default if unset)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/policy/ENV/FRONT_END/seedS)")
+    parser.add_argument("--n-envs", type=int, default=None, help="parallel environments")
+    parser.add_argument("--vec-env", choices=("auto", "dummy", "subproc"), default=None, help="vector env kind")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per environment")
+    parser.add_argument("--batch-size", type=int, default=None, help="PPO minibatch size")
+    parser.add_argument("--n-epochs", type=int, default=None, help="PPO epochs per rollout")
+    parser.add_argument("--learning-rate", type=float, default=None, help="Adam learning rate")
+    parser.add_argument("--augment-strength", type=float, default=None, help="perception-noise strength (oracle only)")
+    parser.add_argument("--checkpoint-freq", type=int, default=None, help="checkpoint every N total steps")
+    parser.add_argument("--semantic-size", type=int, default=None, help="side of the semantic map")
+    parser.add_argument("--width", type=int, default=None, help="camera width in pixels (environment default if unset)")
+    parser.add_argument("--height", type=int, default=None, help="camera height in pixels (environment default if unset)")
+    parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                        help="continue from the latest checkpoint in OUT/checkpoints")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
+
+
+_CLI_FIELDS = ("timesteps", "n_envs", "vec_env", "n_steps", "batch_size", "n_epochs", "learning_rate", "augment_strength",
+               "checkpoint_freq", "semantic_size")
+
+
+def config_from_args(args: argparse.Namespace) -> PolicyConfig:
+    """The ``PolicyConfig`` for parsed CLI arguments."""
+    overrides: dict[str, Any] = {k: getattr(args, k) for k in _CLI_FIELDS if getattr(args, k) is not None}
+    env_kwargs = {k: getattr(args, k) for k in ("width", "height") if getattr(args, k) is not None}
+    if env_kwargs:
+        overrides["env_kwargs"] = env_kwargs
+    return config_for(args.env_id, seed=args.seed, **overrides)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``uno-gym train-policy``."""
+    import uno_gym  # noqa: F401  (registers the environments)
+
+    check_front_end_name(args.front_end)
+    cfg = config_from_args(args)
+    out = args.out or Path("runs") / "policy" / cfg.env_id.replace("/", "_") / args.front_end / f"seed{cfg.seed}"
+    path = train_policy(cfg, out, front_end=args.front_end, progress=args.progress, resume=args.resume,
+                        command=[sys.executable, *sys.argv])
+    print(f"policy: {path}")
+    return 0

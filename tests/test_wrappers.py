@@ -1,0 +1,159 @@
+"""PerceptionObservation / VectorPerceptionObservation: spaces, oracle exactness, front-end plumbing, batching."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import uno_gym  # noqa: F401
+from uno_gym.perception.frontend import FRONT_END_NAMES
+from uno_gym.wrappers import VALID_FRONT_ENDS, PerceptionObservation, VectorPerceptionObservation, area_downsample
+
+ENV_ID = "uno_gym/Drive-v0"
+
+
+def make(**kwargs) -> gym.Env:
+    return gym.make(ENV_ID, width=32, height=32, **kwargs)
+
+
+class DummyFrontEnd:
+    """Input-dependent probabilities (so batching mistakes show) and fixed/derived deviation ratios."""
+
+    name = "dummy"
+
+    def __init__(self, num_classes: int) -> None:
+        self.num_classes = num_classes
+        self.calls: list[int] = []
+
+    def predict(self, rgb: np.ndarray, depth: np.ndarray):
+        self.calls.append(rgb.shape[0])
+        x = rgb.astype(np.float32).transpose(0, 3, 1, 2) / 255.0  # B,3,H,W
+        logits = np.concatenate([x[:, c % 3:c % 3 + 1] * (c + 1) for c in range(self.num_classes)], axis=1)
+        e = np.exp(logits - logits.max(1, keepdims=True))
+        b = rgb.shape[0]
+        return e / e.sum(1, keepdims=True), {"rgb": np.full(b, 0.5, np.float32),
+                                              "depth": depth.reshape(b, -1).mean(1).astype(np.float32)}
+
+
+def num_classes() -> int:
+    return len(make().unwrapped.class_names)
+
+
+def test_check_env_oracle():
+    env = PerceptionObservation(make(), "oracle", size=(16, 16))
+    check_env(env, skip_render_check=True)
+    sb3_check_env(env)
+    assert env.observation_space["semantic"].shape == (num_classes(), 16, 16)
+    assert env.observation_space["state"] == env.env.observation_space["state"]
+
+
+def test_oracle_full_resolution_is_ground_truth():
+    env = PerceptionObservation(make(), "oracle", size=None)
+    obs, info = env.reset(seed=0)
+    for _ in range(3):
+        sem = obs["semantic"]
+        assert sem.shape == (num_classes(), 32, 32) and sem.dtype == np.float32
+        np.testing.assert_array_equal(sem.argmax(0), info["segmentation"])
+        np.testing.assert_array_equal(sem.max(0), 1.0)
+        assert info["deviation"] == {}
+        assert env.observation_space.contains(obs)
+        obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+
+
+@pytest.mark.parametrize("size", [(8, 8), (12, 10)])
+def test_oracle_downsampled_is_area_average(size):
+    env = PerceptionObservation(make(), "oracle", size=size)
+    obs, info = env.reset(seed=1)
+    sem = obs["semantic"]
+    c = num_classes()
+    np.testing.assert_allclose(sem.sum(0), 1.0, atol=1e-5)
+    onehot = np.eye(c, dtype=np.float32)[info["segmentation"]].transpose(2, 0, 1)
+    expected = torch.nn.functional.adaptive_avg_pool2d(torch.from_numpy(onehot)[None], size)[0].numpy()
+    np.testing.assert_allclose(sem, expected, atol=1e-6)
+    if size == (8, 8):
+        np.testing.assert_allclose(sem, onehot.reshape(c, 8, 4, 8, 4).mean((2, 4)), atol=1e-6)
+    assert env.observation_space.contains(obs)
+
+
+def test_area_downsample_matches_torch_on_random_maps():
+    x = np.random.default_rng(0).random((2, 3, 37, 23)).astype(np.float32)
+    for size in [(5, 7), (37, 23), (1, 1), (10, 4)]:
+        expected = torch.nn.functional.adaptive_avg_pool2d(torch.from_numpy(x), size).numpy()
+        np.testing.assert_allclose(area_downsample(x, size), expected, atol=1e-6)
+
+
+def test_unknown_front_end_raises_before_any_work():
+    with pytest.raises(ValueError) as err:
+        PerceptionObservation(object(), "no-such-net")  # not even an environment: the name is checked first
+    for name in ("oracle", *FRONT_END_NAMES):
+        assert name in str(err.value)
+    assert set(VALID_FRONT_ENDS) == {"oracle", *FRONT_END_NAMES}
+    with pytest.raises(ValueError, match="valid"):
+        VectorPerceptionObservation(object(), "no-such-net")
+
+
+def test_dummy_front_end_flows_through():
+    fe = DummyFrontEnd(num_classes())
+    env = PerceptionObservation(make(), fe, size=(16, 16))
+    obs, info = env.reset(seed=0)
+    assert set(info["deviation"]) == {"rgb", "depth"} and info["deviation"]["rgb"] == 0.5
+    assert isinstance(info["deviation"]["depth"], float)
+    obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+    assert info["deviation"]["rgb"] == 0.5
+    np.testing.assert_allclose(obs["semantic"].sum(0), 1.0, atol=1e-5)
+    assert env.observation_space.contains(obs) and fe.calls == [1, 1]
+
+
+def test_front_end_class_count_mismatch():
+    with pytest.raises(ValueError, match="classes"):
+        PerceptionObservation(make(), DummyFrontEnd(3))
+
+
+def test_vector_matches_single_env():
+    fe = DummyFrontEnd(num_classes())
+    vec = VectorPerceptionObservation(SyncVectorEnv([make, make]), fe, size=(16, 16))
+    singles = [PerceptionObservation(make(), fe, size=(16, 16)) for _ in range(2)]
+    actions = np.array([[0.5, 0.1], [0.3, -0.2]], np.float32)
+    obs, infos = vec.reset(seed=3)
+    outs = [s.reset(seed=3 + i) for i, s in enumerate(singles)]
+    assert vec.observation_space.contains(obs)
+    for step in range(3):
+        for i, (o, info) in enumerate(outs):
+            np.testing.assert_array_equal(obs["semantic"][i], o["semantic"])
+            np.testing.assert_array_equal(obs["state"][i], o["state"])
+            assert infos["deviation"]["depth"][i] == pytest.approx(info["deviation"]["depth"])
+        assert infos["_deviation"].all() and infos["deviation"]["_rgb"].all()
+        if step < 2:
+            obs, _, _, _, infos = vec.step(actions)
+            outs = [(o, info) for o, _, _, _, info in (s.step(actions[i]) for i, s in enumerate(singles))]
+    assert 2 in fe.calls  # one batched predict for both sub-environments
+    vec.close()
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_vector_oracle_autoreset(mode):
+    def short():
+        return make(max_episode_steps=2)
+
+    vec = VectorPerceptionObservation(SyncVectorEnv([short, short], autoreset_mode=mode), "oracle", size=None)
+    obs, infos = vec.reset(seed=0)
+    saw_final = False
+    for _ in range(3):
+        np.testing.assert_array_equal(obs["semantic"].argmax(1), infos["segmentation"])
+        assert vec.observation_space.contains(obs)
+        obs, _, term, trunc, infos = vec.step(np.zeros((2, 2), np.float32))
+        if mode == AutoresetMode.SAME_STEP and "final_obs" in infos:
+            saw_final = True
+            for i in np.flatnonzero(infos["_final_obs"]):
+                final = infos["final_obs"][i]
+                assert set(final) == {"semantic", "state"}
+                np.testing.assert_array_equal(final["semantic"].argmax(0), infos["final_info"]["segmentation"][i])
+                assert vec.single_observation_space.contains(final)
+            assert "deviation" in infos["final_info"]
+    assert saw_final == (mode == AutoresetMode.SAME_STEP)
+    vec.close()

@@ -1,0 +1,282 @@
+"""Perception in the loop: wrappers that turn RGB-D observations into class-probability maps for a policy.
+
+``PerceptionObservation`` (one environment) and ``VectorPerceptionObservation`` (a Gymnasium vector env,
+one batched ``predict`` per step) replace ``rgb``/``depth`` by ``semantic`` — float32 (C, h, w) class
+probabilities, area-averaged down to ``size`` so they still sum to one — keep ``state``, and report the
+front-end's per-expert deviation ratios in ``info["deviation"]``. ``front_end="oracle"`` reads the ground
+truth (``info["segmentation"]``); with it RGB-D is not needed, so an environment that offers
+``render_rgbd=False`` can skip rendering it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
+from gymnasium.vector.utils import batch_space
+
+from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE, FrontEnd, OracleFrontEnd
+
+VALID_FRONT_ENDS: tuple[str, ...] = (ORACLE, *FRONT_END_NAMES)
+"""Names ``PerceptionObservation`` accepts for ``front_end``."""
+
+__all__ = [
+    "VALID_FRONT_ENDS", "PerceptionObservation", "VectorPerceptionObservation", "area_downsample", "check_front_end_name",
+    "env_family", "resolve_front_end",
+]
+
+
+# ---------------------------------------------------------------------- front-end resolution
+def check_front_end_name(name: str) -> str:
+    """Return ``name`` if it is a known front-end, else raise ``ValueError`` listing the valid ones (cheap, no loading)."""
+    if name not in VALID_FRONT_ENDS:
+        raise ValueError(f"unknown front-end {name!r}; valid: {', '.join(VALID_FRONT_ENDS)}")
+    return name
+
+
+def _family(spec_id: str | None, class_name: str, class_names: tuple[str, ...]) -> str:
+    for text in (spec_id.split("/")[-1] if spec_id else "", class_name):
+        for family in ("Drive", "Navigate"):
+            if text.startswith(family):
+                return family
+    from uno_gym.envs import DriveEnv, NavigateEnv
+
+    for cls in (DriveEnv, NavigateEnv):
+        if tuple(class_names) == tuple(cls.class_names):
+            return cls.__name__.removesuffix("Env")
+    raise ValueError(f"cannot tell which front-ends fit {class_name}: expected a Drive or Navigate environment")
+
+
+def env_family(env: gym.Env) -> str:
+    """``"Drive"`` or ``"Navigate"``: which environment's shipped front-ends fit ``env`` (from its spec id or class)."""
+    base = env.unwrapped
+    spec = getattr(base, "spec", None)
+    return _family(spec.id if spec is not None else None, type(base).__name__, tuple(base.class_names))
+
+
+def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Callable[[], str]) -> Any:
+    """A front-end object: the oracle, a shipped one loaded by name for ``family()``, or ``front_end`` itself."""
+    if isinstance(front_end, str):
+        check_front_end_name(front_end)
+        if front_end == ORACLE:
+            return OracleFrontEnd(num_classes)
+        from uno_gym.perception import load_front_end  # lazy: loading weights is heavy and optional
+
+        front_end = load_front_end(front_end, env=family())
+    if not (_uses_segmentation(front_end) or callable(getattr(front_end, "predict", None))):
+        raise TypeError(f"front_end must be a name or have predict(rgb, depth), got {type(front_end).__name__}")
+    n = getattr(front_end, "num_classes", num_classes)
+    if int(n) != num_classes:
+        raise ValueError(f"front-end predicts {n} classes but the environment has {num_classes}")
+    return front_end
+
+
+def _uses_segmentation(front_end: Any) -> bool:
+    return bool(getattr(front_end, "uses_segmentation", False)) and callable(
+        getattr(front_end, "predict_segmentation", None))
+
+
+# ---------------------------------------------------------------------- resizing
+def _window_bounds(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """Start/end indices of adaptive-average-pooling windows (the same windows as torch's)."""
+    i = np.arange(n_out)
+    return (i * n_in) // n_out, -((-(i + 1) * n_in) // n_out)
+
+
+def area_downsample(probs: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Area-average (B, C, H, W) maps to (B, C, h, w), like ``adaptive_avg_pool2d``: each output is the mean of a
+    window of inputs, so per-pixel distributions stay distributions."""
+    b, c, hh, ww = probs.shape
+    h, w = size
+    if (h, w) == (hh, ww):
+        return probs
+    if hh % h == 0 and ww % w == 0:
+        return probs.reshape(b, c, h, hh // h, w, ww // w).mean(axis=(3, 5), dtype=np.float64).astype(np.float32)
+    integral = np.zeros((b, c, hh + 1, ww + 1), np.float64)
+    integral[:, :, 1:, 1:] = probs.astype(np.float64).cumsum(2).cumsum(3)
+    y0, y1 = _window_bounds(hh, h)
+    x0, x1 = _window_bounds(ww, w)
+    total = (integral[:, :, y1][:, :, :, x1] - integral[:, :, y0][:, :, :, x1]
+             - integral[:, :, y1][:, :, :, x0] + integral[:, :, y0][:, :, :, x0])
+    area = (y1 - y0)[:, None] * (x1 - x0)[None, :]
+    return (total / area).astype(np.float32)
+
+
+def _resolve_size(size: tuple[int, int] | None, frame: tuple[int, int]) -> tuple[int, int]:
+    if size is None:
+        return frame
+    h, w = (int(size), int(size)) if np.isscalar(size) else (int(size[0]), int(size[1]))
+    if not (1 <= h <= frame[0] and 1 <= w <= frame[1]):
+        raise ValueError(f"size must lie within 1..{frame[0]} x 1..{frame[1]} (the frame), got {size!r}")
+    return h, w
+
+
+class _Perceiver:
+    """The shared core: frames (batched) -> (semantic (B,C,h,w), deltas name->(B,))."""
+
+    def __init__(self, front_end: Any, size: tuple[int, int]) -> None:
+        self.front_end = front_end
+        self.size = size
+        self.uses_segmentation = _uses_segmentation(front_end)
+
+    def __call__(self, obs: dict[str, np.ndarray], seg: np.ndarray | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        if self.uses_segmentation:
+            if seg is None:
+                raise KeyError("the oracle front-end needs info['segmentation'] from the environment")
+            probs, deltas = self.front_end.predict_segmentation(np.asarray(seg))
+        else:
+            probs, deltas = self.front_end.predict(obs["rgb"], obs["depth"])
+        probs = np.asarray(probs, np.float32)
+        if probs.ndim != 4:
+            raise ValueError(f"front-end must return (B,C,H,W) probabilities, got shape {probs.shape}")
+        semantic = np.clip(area_downsample(probs, self.size), 0.0, 1.0)
+        deltas = {str(k): np.asarray(v, np.float64).reshape(-1) for k, v in (deltas or {}).items()}
+        return semantic, deltas
+
+
+# ---------------------------------------------------------------------- single environment
+class PerceptionObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """Replace ``rgb``/``depth`` by ``semantic`` (C, h, w) class probabilities from a perception front-end.
+
+    ``front_end``: ``"oracle"`` (ground-truth one-hot), a shipped front-end name (loaded with
+    ``uno_gym.perception.load_front_end`` for this environment), or any object with ``predict(rgb, depth)``.
+    ``size``: (h, w) of the semantic map (area-averaged from the frame), ``None`` for the frame's own size.
+    ``info["deviation"]`` gets the deviation ratio per expert (empty for front-ends without).
+    """
+
+    def __init__(self, env: gym.Env, front_end: str | FrontEnd = "oracle", size: tuple[int, int] | None = (32, 32)) -> None:
+        if isinstance(front_end, str):
+            check_front_end_name(front_end)  # before any heavy work
+        gym.utils.RecordConstructorArgs.__init__(self, front_end=front_end, size=size)
+        gym.ObservationWrapper.__init__(self, env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "state" not in space.spaces or "rgb" not in space.spaces:
+            raise ValueError("PerceptionObservation needs a Dict observation space with rgb, depth and state")
+        frame = space["rgb"].shape[:2]
+        c = len(env.unwrapped.class_names)
+        self.front_end = resolve_front_end(front_end, c, lambda: env_family(env))
+        self.size = _resolve_size(size, frame)
+        self._perceive = _Perceiver(self.front_end, self.size)
+        self.observation_space = spaces.Dict({
+            "semantic": spaces.Box(0.0, 1.0, (c, *self.size), np.float32),
+            "state": space["state"],
+        })
+
+    def _transform(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, np.ndarray]:
+        batch = {k: obs[k][None] for k in ("rgb", "depth") if k in obs}
+        seg = info.get("segmentation")
+        semantic, deltas = self._perceive(batch, None if seg is None else np.asarray(seg)[None])
+        info["deviation"] = {k: float(v[0]) for k, v in deltas.items()}
+        return {"semantic": semantic[0], "state": obs["state"]}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._transform(obs, info), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._transform(obs, info), reward, terminated, truncated, info
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Transform one raw observation (the oracle needs it to carry ``segmentation``: ``observe_segmentation=True``)."""
+        return self._transform(observation, {"segmentation": observation["segmentation"]} if "segmentation" in observation
+                               else {})
+
+
+# ---------------------------------------------------------------------- vector environments
+class VectorPerceptionObservation(VectorWrapper):
+    """``PerceptionObservation`` for a Gymnasium vector env: one batched ``predict`` over all sub-environments.
+
+    Works in every autoreset mode: the frame and ``infos["segmentation"]`` of a step always come from the same
+    call, so NEXT_STEP/DISABLED need nothing special; in SAME_STEP mode the terminal observations in
+    ``infos["final_obs"]`` are transformed too (with ``infos["final_info"]["segmentation"]``), and their
+    deviation ratios go to ``infos["final_info"]["deviation"]``.
+    ``infos["deviation"]`` maps expert name -> float array (num_envs,) with the usual ``_name`` masks.
+    With ``AsyncVectorEnv``, pass ``context="forkserver"`` (or ``"spawn"``) once this process has rendered:
+    forked workers inherit the EGL context and hang.
+    """
+
+    def __init__(self, env: VectorEnv, front_end: str | FrontEnd = "oracle",
+                 size: tuple[int, int] | None = (32, 32)) -> None:
+        if isinstance(front_end, str):
+            check_front_end_name(front_end)
+        super().__init__(env)
+        single = env.single_observation_space
+        if not isinstance(single, spaces.Dict) or "state" not in single.spaces or "rgb" not in single.spaces:
+            raise ValueError("VectorPerceptionObservation needs a Dict observation space with rgb, depth and state")
+        class_names = tuple(env.get_attr("class_names")[0])
+        spec = env.get_attr("spec")[0]
+        family = lambda: _family(spec.id if spec is not None else None, "", class_names)  # noqa: E731
+        self.front_end = resolve_front_end(front_end, len(class_names), family)
+        self.size = _resolve_size(size, single["rgb"].shape[:2])
+        self._perceive = _Perceiver(self.front_end, self.size)
+        self.single_observation_space = spaces.Dict({
+            "semantic": spaces.Box(0.0, 1.0, (len(class_names), *self.size), np.float32),
+            "state": single["state"],
+        })
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        self.autoreset_mode = AutoresetMode(mode) if isinstance(mode, str) else mode
+
+    def _segmentation(self, infos: dict[str, Any], n: int) -> np.ndarray | None:
+        if not self._perceive.uses_segmentation:
+            return None
+        if "segmentation" not in infos or not np.all(infos.get("_segmentation", True)):
+            raise KeyError("the oracle front-end needs infos['segmentation'] from every sub-environment")
+        return np.asarray(infos["segmentation"])[:n]
+
+    def _transform(self, obs: dict[str, np.ndarray], infos: dict[str, Any]) -> dict[str, np.ndarray]:
+        semantic, deltas = self._perceive(obs, self._segmentation(infos, self.num_envs))
+        infos["deviation"] = _vector_info(deltas, self.num_envs)
+        infos["_deviation"] = np.ones(self.num_envs, np.bool_)
+        return {"semantic": semantic, "state": obs["state"]}
+
+    def _transform_final(self, infos: dict[str, Any]) -> None:
+        """SAME_STEP autoreset: transform the terminal observations kept in ``infos["final_obs"]``."""
+        mask = np.asarray(infos.get("_final_obs", np.zeros(self.num_envs, np.bool_)))
+        idx = np.flatnonzero(mask)
+        if idx.size == 0:
+            return
+        finals = [infos["final_obs"][i] for i in idx]
+        batch = {k: np.stack([f[k] for f in finals]) for k in ("rgb", "depth", "state") if k in finals[0]}
+        final_info = infos.setdefault("final_info", {})
+        seg = None
+        if self._perceive.uses_segmentation:
+            if "segmentation" not in final_info:
+                raise KeyError("the oracle front-end needs infos['final_info']['segmentation'] for terminal frames")
+            seg = np.asarray(final_info["segmentation"])[idx]
+        semantic, deltas = self._perceive(batch, seg)
+        for j, i in enumerate(idx):
+            infos["final_obs"][i] = {"semantic": semantic[j], "state": batch["state"][j]}
+        dev = final_info.get("deviation", {})
+        for name, values in deltas.items():
+            arr = dev.get(name, np.zeros(self.num_envs, np.float64))
+            arr[idx] = values
+            m = dev.get(f"_{name}", np.zeros(self.num_envs, np.bool_))
+            m[idx] = True
+            dev[name], dev[f"_{name}"] = arr, m
+        final_info["deviation"] = dev
+        final_info["_deviation"] = mask.copy()
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        return self._transform(obs, infos), infos
+
+    def step(self, actions):
+        obs, rewards, terminations, truncations, infos = self.env.step(actions)
+        out = self._transform(obs, infos)
+        if "final_obs" in infos:
+            self._transform_final(infos)
+        return out, rewards, terminations, truncations, infos
+
+
+def _vector_info(deltas: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for name, values in deltas.items():
+        out[name] = values.astype(np.float64)
+        out[f"_{name}"] = np.ones(n, np.bool_)
+    return out
