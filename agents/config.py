@@ -57,6 +57,12 @@ class PolicyConfig:
     """Perception-noise augmentation on oracle maps (0 off, ~1 heavy); only used with the oracle front-end."""
     train_fogs: tuple[float, ...] = (0.0, 50.0)
     """Fog levels drawn uniformly per training episode (the in-distribution conditions)."""
+    bc_steps: int = 0
+    """Autopilot demonstration steps for the behaviour-cloning warm start before PPO (0: PPO from scratch)."""
+    bc_epochs: int = 10
+    """Epochs of behaviour cloning over the demonstrations."""
+    bc_noise: float = 0.3
+    """Std of the noise added to executed autopilot actions while collecting demonstrations (labels stay clean)."""
     checkpoint_freq: int = 50_000
     """Save a checkpoint every this many total environment steps (and at the end)."""
     device: str = "auto"
@@ -73,8 +79,8 @@ class PolicyConfig:
 
 
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    "uno_gym/Drive-v0": {"timesteps": 500_000, "ent_coef": 0.0},
-    "uno_gym/Navigate-v0": {"timesteps": 300_000, "ent_coef": 0.005},
+    "uno_gym/Drive-v0": {"timesteps": 60_000, "bc_steps": 30_000, "learning_rate": 1e-4, "ent_coef": 0.0},
+    "uno_gym/Navigate-v0": {"timesteps": 40_000, "bc_steps": 20_000, "learning_rate": 1e-4, "ent_coef": 0.0},
 }
 """Per-environment overrides of the ``PolicyConfig`` defaults, keyed by env id."""
 

@@ -166,6 +166,18 @@ def _versions() -> dict[str, str]:
             "torch": torch.__version__, "gymnasium": gymnasium.__version__, "numpy": np.__version__}
 
 
+def _warm_start(model, cfg: PolicyConfig, progress: bool) -> dict[str, Any]:
+    """Behaviour-clone the autopilot into ``model`` on oracle maps (+ perception noise) before PPO."""
+    from .pretrain import behavior_clone, collect_demonstrations
+
+    env = make_env_fn(cfg, ORACLE, 0)()
+    try:
+        obs, actions = collect_demonstrations(env, cfg.bc_steps, cfg.bc_noise, cfg.seed + 7919, progress)
+    finally:
+        env.close()
+    return behavior_clone(model, obs, actions, epochs=cfg.bc_epochs, seed=cfg.seed, progress=progress)
+
+
 def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE, progress: bool = True,
                  resume: bool = True, command: Sequence[str] | None = None) -> Path:
     """Train (or resume) a PPO policy with ``cfg``; return the path of ``OUT/policy.zip``.
@@ -206,6 +218,10 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
                     "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
                 },
             )
+        bc_stats = None
+        if ckpt is None and cfg.bc_steps > 0:
+            bc_stats = _warm_start(model, cfg, progress)
+            model.save(ckpt_dir / "bc_policy.zip")
         start_steps = int(model.num_timesteps)
         remaining = int(cfg.timesteps) - start_steps
         if remaining > 0:
@@ -231,6 +247,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
             "timesteps_this_run": int(model.num_timesteps) - start_steps,
             "wall_time_s": round(time.time() - start, 2),
             "final_stats_last_100_episodes": _stats(model),
+            "behaviour_cloning": bc_stats,
             "versions": _versions(),
         }
         (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
@@ -256,6 +273,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--augment-strength", type=float, default=None, help="perception-noise strength (oracle only)")
     parser.add_argument("--checkpoint-freq", type=int, default=None, help="checkpoint every N total steps")
     parser.add_argument("--semantic-size", type=int, default=None, help="side of the semantic map")
+    parser.add_argument("--bc-steps", type=int, default=None, help="autopilot demonstration steps for the warm start")
+    parser.add_argument("--bc-epochs", type=int, default=None, help="behaviour-cloning epochs")
     parser.add_argument("--width", type=int, default=None, help="camera width in pixels (environment default if unset)")
     parser.add_argument("--height", type=int, default=None, help="camera height in pixels (environment default if unset)")
     parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
@@ -264,7 +283,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 _CLI_FIELDS = ("timesteps", "n_envs", "vec_env", "n_steps", "batch_size", "n_epochs", "learning_rate", "augment_strength",
-               "checkpoint_freq", "semantic_size")
+               "checkpoint_freq", "semantic_size", "bc_steps", "bc_epochs")
 
 
 def config_from_args(args: argparse.Namespace) -> PolicyConfig:

@@ -24,7 +24,8 @@ from uno_gym.wrappers import PerceptionObservation
 
 ENV_ID = "uno_gym/Drive-v0"
 TINY = {"n_envs": 1, "vec_env": "dummy", "n_steps": 32, "batch_size": 32, "n_epochs": 1, "checkpoint_freq": 32,
-        "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (32,), "cnn_dim": 32, "state_dim": 8}
+        "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (32,), "cnn_dim": 32, "state_dim": 8,
+        "bc_steps": 48, "bc_epochs": 2}
 
 
 def oracle_env(strength: float | None = None) -> gym.Env:
@@ -120,7 +121,9 @@ def test_training_writes_artifacts(trained):
     assert manifest["config"] == json.loads(json.dumps(cfg.to_dict()))
     assert {"stable_baselines3", "torch"} <= set(manifest["versions"])
     assert "mean_episode_return" in manifest["final_stats_last_100_episodes"]
-    assert sorted(p.name for p in (out / "checkpoints").glob("*.zip")) == ["ppo_32_steps.zip"]
+    assert sorted(p.name for p in (out / "checkpoints").glob("*.zip")) == ["bc_policy.zip", "ppo_32_steps.zip"]
+    bc = manifest["behaviour_cloning"]
+    assert bc["bc_samples"] == 48 and bc["bc_loss_last"] < bc["bc_loss_first"]
     assert list((out / "tb").rglob("events.out.tfevents*"))
 
 
@@ -180,10 +183,37 @@ def test_cli_rejects_unknown_front_end(capsys, tmp_path):
 def test_cli_smoke(tmp_path):
     cmd = [sys.executable, "-m", "uno_gym.cli", "train-policy", ENV_ID, "--timesteps", "32", "--seed", "1",
            "--out", str(tmp_path), "--n-envs", "1", "--vec-env", "dummy", "--n-steps", "32", "--batch-size", "32",
-           "--n-epochs", "1", "--width", "32", "--height", "32", "--semantic-size", "16", "--no-progress"]
+           "--n-epochs", "1", "--width", "32", "--height", "32", "--semantic-size", "16", "--no-progress",
+           "--bc-steps", "32", "--bc-epochs", "1"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["timesteps_done"] == 32 and "train-policy" in manifest["command"]
     assert manifest["config"]["env_kwargs"] == {"width": 32, "height": 32}
     assert (tmp_path / "policy.zip").is_file()
+
+
+def test_behavior_cloning_imitates_the_autopilot():
+    """After cloning, the policy's deterministic actions are closer to the autopilot's than before."""
+    from stable_baselines3 import PPO
+
+    from uno_gym.agents.features import SemanticStateExtractor
+    from uno_gym.agents.pretrain import behavior_clone, collect_demonstrations
+    from uno_gym.agents.train import make_env_fn
+
+    cfg = config_for(ENV_ID, seed=1, **TINY)
+    env = make_env_fn(cfg, "oracle", 0)()
+    obs, actions = collect_demonstrations(env, 96, noise=0.2, seed=1, progress=False)
+    model = PPO("MultiInputPolicy", env, n_steps=32, batch_size=32, seed=1, device="cpu",
+                policy_kwargs={"features_extractor_class": SemanticStateExtractor,
+                               "features_extractor_kwargs": {"cnn_dim": 32, "state_dim": 8}, "net_arch": [32]})
+
+    def error() -> float:
+        pred, _ = model.predict(obs, deterministic=True)
+        return float(np.mean((pred - actions) ** 2))
+
+    before = error()
+    stats = behavior_clone(model, obs, actions, epochs=30, batch_size=32, seed=1, progress=False)
+    assert error() < 0.5 * before
+    assert stats["bc_loss_last"] < stats["bc_loss_first"]
+    env.close()
