@@ -34,7 +34,7 @@ class NavigateEnv(UnoMujocoEnv):
     state_names = ("speed", "sin_goal_bearing", "cos_goal_bearing", "goal_distance")
     control_dt = 0.1
     scene_extent = 5.0
-    fog_range = 40.0
+    fog_range = 60.0
     sky = ((0.25, 0.25, 0.28), (0.35, 0.35, 0.38))
 
     def __init__(self, arena_size: float = 12.0, num_furniture: int = 5, num_clutter: int = 8,

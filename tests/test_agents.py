@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+
+import uno_gym  # noqa: F401
 from uno_gym.agents.augment import PerceptionNoise, augment_semantic
 from uno_gym.agents.config import ENV_DEFAULTS, PolicyConfig, config_for, merged
 from uno_gym.agents.features import SemanticStateExtractor
 from uno_gym.agents.train import FogChoice, latest_checkpoint, load_policy, train_policy
-
-import uno_gym  # noqa: F401
 from uno_gym.cli import build_parser, main
 from uno_gym.wrappers import PerceptionObservation
 

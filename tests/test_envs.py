@@ -8,10 +8,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
-from uno_gym.envs import ENV_IDS, autopilot
 
 import uno_gym
 from uno_gym import conditions
+from uno_gym.envs import ENV_IDS, autopilot
 
 SMALL = {"width": 32, "height": 32}
 
