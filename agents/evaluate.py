@@ -14,7 +14,7 @@ import argparse
 import csv
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
@@ -59,6 +59,10 @@ class EvalConfig:
     """Write the side-by-side GIF."""
     video_steps: int = 80
     """Length cap of the GIF episode."""
+    env_kwargs: dict = field(default_factory=dict)
+    """Extra ``gym.make`` arguments (e.g. a smaller frame for quick tests)."""
+    weights: str | None = None
+    """Perception weights directory (None: the shipped weights of the environment)."""
 
 
 def policy_path(env_id: str) -> Path:
@@ -87,11 +91,11 @@ def validate(cfg: EvalConfig) -> None:
         raise ValueError("episodes and n_envs must be positive")
 
 
-def _make(env_id: str):
+def _make(env_id: str, env_kwargs: dict):
     def make():
         import uno_gym  # noqa: F401
 
-        return gym.make(env_id)
+        return gym.make(env_id, **env_kwargs)
 
     return make
 
@@ -170,10 +174,11 @@ def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | No
         raise ValueError(f"no policy at {policy_file}; train one with `uno-gym train-policy` or pass --policy")
     policy = load_policy(policy_file)
     env_short = cfg.env_id.split("/")[-1].split("-")[0]
-    vec = gym.vector.AsyncVectorEnv([_make(cfg.env_id) for _ in range(cfg.n_envs)], context="forkserver")
+    front_ends = {f: load_front_end(f, env=env_short, weights=cfg.weights) for f in cfg.front_ends if f != ORACLE}
+    vec = gym.vector.AsyncVectorEnv([_make(cfg.env_id, cfg.env_kwargs) for _ in range(cfg.n_envs)],
+                                    context="forkserver")
     num_classes = len(vec.get_attr("class_names")[0])
-    front_ends = {f: OracleFrontEnd(num_classes) if f == ORACLE else load_front_end(f, env=env_short)
-                  for f in cfg.front_ends}
+    front_ends = {f: OracleFrontEnd(num_classes) if f == ORACLE else front_ends[f] for f in cfg.front_ends}
     results: dict = {"config": asdict(cfg), "policy": str(policy_file), "pairs": {}}
     t0 = time.time()
     bar = tqdm(total=len(cfg.conditions) * len(cfg.front_ends) * cfg.episodes, unit="episode",
@@ -291,7 +296,8 @@ def plot_success(results: dict, cfg: EvalConfig, path: Path) -> None:
 
 
 def record_video(cfg: EvalConfig, policy, front_ends: dict, path: Path, condition: str = VIDEO_CONDITION) -> None:
-    """One episode per front-end under ``condition``, chase views side by side, as a GIF."""
+    """One episode per front-end under ``condition``, chase views side by side, as a GIF; the inset in each
+    panel's corner is the front-end's fused segmentation (argmax of the semantic map the policy sees)."""
     import cv2
     import imageio.v2 as imageio
 
@@ -300,7 +306,7 @@ def record_video(cfg: EvalConfig, policy, front_ends: dict, path: Path, conditio
 
     panels = []
     for name, fe in front_ends.items():
-        env = PerceptionObservation(gym.make(cfg.env_id, render_mode="rgb_array", render_size=128), fe,
+        env = PerceptionObservation(gym.make(cfg.env_id, render_mode="rgb_array", render_size=128, **cfg.env_kwargs), fe,
                                     (cfg.semantic_size, cfg.semantic_size))
         obs, _ = env.reset(seed=cfg.seed, options={"condition": condition})
         frames = []
@@ -308,8 +314,8 @@ def record_video(cfg: EvalConfig, policy, front_ends: dict, path: Path, conditio
             action, _ = policy.predict(obs, deterministic=True)
             obs, _, term, trunc, info = env.step(action)
             frame = env.render().copy()
-            ego = cv2.resize(env.unwrapped.render_sensors(env.unwrapped.fog)[0], (48, 48), interpolation=cv2.INTER_NEAREST)
-            frame[:48, -48:] = ego
+            belief = env.unwrapped.class_colors[obs["semantic"].argmax(0)]  # what the policy is told it sees
+            frame[:48, -48:] = cv2.resize(belief, (48, 48), interpolation=cv2.INTER_NEAREST)
             cv2.putText(frame, name, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
             if term or trunc:
                 tag = "success" if info.get("is_success") else "collision" if info.get("collision") else "fail"
@@ -341,6 +347,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, help="policy zip (default: the shipped one)")
     p.add_argument("--out", default=None, help="results directory (default results/evaluate/<env>)")
     p.add_argument("--no-video", action="store_true", help="skip the side-by-side GIF")
+    p.add_argument("--weights", default=None, help="perception weights directory (default: the shipped ones)")
 
 
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
@@ -348,7 +355,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     cfg = EvalConfig(env_id=args.env_id, episodes=args.episodes,
                      conditions=_csv(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
                      front_ends=_csv(args.front_ends, STUDY_FRONT_ENDS), seed=args.seed, n_envs=args.n_envs,
-                     video=not args.no_video)
+                     video=not args.no_video, weights=args.weights)
     validate(cfg)
     return cfg
 

@@ -1,0 +1,90 @@
+"""The robustness study (``uno-gym evaluate``) end to end at tiny scale, and its fail-fast validation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ENV
+
+from uno_gym.agents.config import config_for
+from uno_gym.agents.evaluate import EvalConfig, run_study, validate
+from uno_gym.agents.stats import wilson_interval
+from uno_gym.agents.train import train_policy
+
+TINY_POLICY = {"n_envs": 1, "vec_env": "dummy", "n_steps": 64, "batch_size": 32, "n_epochs": 1, "checkpoint_freq": 64,
+               "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (16,), "cnn_dim": 16,
+               "state_dim": 8, "bc_steps": 64, "bc_epochs": 1}
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    out = tmp_path_factory.mktemp("policy")
+    return train_policy(config_for(ENV, timesteps=128, seed=0, **TINY_POLICY), out, progress=False)
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    lo, hi = wilson_interval(0, 30)
+    assert lo == 0.0 and 0.10 < hi < 0.12
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
+    root, _, _ = tiny_study
+    cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_0", "rgb_camera_failing"), front_ends=("oracle", "uno++"),
+                     n_envs=2, semantic_size=16, env_kwargs={"width": 32, "height": 32}, weights=str(root / "weights"),
+                     video_steps=5)
+    results = run_study(cfg, tmp_path, tiny_policy, progress=False)
+    assert set(results["pairs"]) == {f"{c}|{f}" for c in cfg.conditions for f in cfg.front_ends}
+    for pair in results["pairs"].values():
+        assert pair["episodes"] == 2 and 0 <= pair["success_rate"] <= 1
+        lo, hi = pair["success_ci95"]
+        assert lo <= pair["success_rate"] <= hi
+        assert [e["seed_slot"] for e in pair["per_episode"]] == [0, 1] or sorted(
+            e["seed_slot"] for e in pair["per_episode"]) == [0, 1]
+    assert set(results["pairs"]["fog_0|uno++"]["mean_deviation"]) >= {"rgb", "depth", "leak"}
+    assert results["pairs"]["fog_0|oracle"]["mean_deviation"] == {}
+    with open(tmp_path / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4
+    assert set(rows[0]) == {"condition", "front_end", "episodes", "success_rate", "success_ci95_low",
+                            "success_ci95_high", "collision_rate", "mean_return", "mean_length", "mean_deviation"}
+    md = (tmp_path / "results.md").read_text()
+    assert "rgb_camera_failing" in md and "uno++" in md and "Targets" in md
+    assert json.loads((tmp_path / "results.json").read_text())["pairs"]
+    assert (tmp_path / "success.png").stat().st_size > 1000
+    assert (tmp_path / "episode.gif").stat().st_size > 1000
+
+
+def test_same_seeds_give_identical_oracle_episodes(tiny_study, tiny_policy, tmp_path):
+    root, _, _ = tiny_study
+    cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_50",), front_ends=("oracle",), n_envs=2,
+                     semantic_size=16, env_kwargs={"width": 32, "height": 32}, weights=str(root / "weights"),
+                     video=False)
+    a = run_study(cfg, tmp_path / "a", tiny_policy, progress=False)["pairs"]["fog_50|oracle"]["per_episode"]
+    b = run_study(cfg, tmp_path / "b", tiny_policy, progress=False)["pairs"]["fog_50|oracle"]["per_episode"]
+    assert sorted(a, key=lambda e: e["seed_slot"]) == sorted(b, key=lambda e: e["seed_slot"])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"front_ends": ("oracle", "unoo")}, "unknown front-end"),
+    ({"conditions": ("fog_0", "sandstorm")}, "unknown condition"),
+    ({"env_id": "uno_gym/Fly-v0"}, "unknown environment"),
+])
+def test_validation_fails_fast(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        validate(EvalConfig(**kwargs))
+
+
+def test_cli_rejects_unknown_front_end_before_running():
+    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "evaluate", "uno_gym/Drive-v0", "--front-ends", "uno,bogus"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "unknown front-end" in res.stderr and "bogus" in res.stderr and "evaluate:" in res.stderr
