@@ -259,9 +259,9 @@ def write_reports(results: dict, cfg: EvalConfig, out: Path) -> None:
     md += ["\n## Collision rate / mean return / mean deviation ratio (min over experts)\n",
            "| condition | front-end | collision | return | deviation |", "|---|---|---|---|---|"]
     for p in results["pairs"].values():
-        dev = min(p["mean_deviation"].values()) if p["mean_deviation"] else float("nan")
+        dev = f"{min(p['mean_deviation'].values()):.2f}" if p["mean_deviation"] else "-"
         md.append(f"| {p['condition']} | {p['front_end']} | {p['collision_rate']:.2f} | {p['mean_return']:.2f} | "
-                  f"{dev:.2f} |")
+                  f"{dev} |")
     md += ["\n## Targets\n"] + [f"- {k}: {v:.3f}" for k, v in results.get("targets", {}).items()]
     (out / "results.md").write_text("\n".join(md) + "\n")
     plot_success(results, cfg, out / "success.png")

@@ -137,7 +137,7 @@ def test_ssma_block_small_widths():
 def test_default_parameter_counts_are_comparable():
     cfg = ModelConfig()
     experts = count_parameters(build("rgb", cfg, 6)) + count_parameters(build("depth", cfg, 6))
-    assert 100_000 <= count_parameters(build("rgb", cfg, 6)) <= 400_000
+    assert 20_000 <= count_parameters(build("rgb", cfg, 6)) <= 400_000
     for kind in ("fusenet", "ssma"):
         assert abs(count_parameters(build(kind, cfg, 6)) - experts) / experts < 0.15, kind
     assert count_parameters(build("tempnet_rgb", cfg)) < count_parameters(build("rgb", cfg, 6)) / 5

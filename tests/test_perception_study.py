@@ -133,8 +133,8 @@ def test_unknown_and_damaged_inputs_raise_clear_errors(tiny_study, tmp_path):
 @pytest.mark.parametrize("env", ["Drive", "Navigate"])
 def test_shipped_weights_load_and_predict(env):
     path = shipped_dir(env)
-    if not (path / "manifest.json").exists():
-        pytest.skip(f"no shipped weights for {env} in this checkout")
+    if env != "Drive" and not (path / "manifest.json").exists():
+        pytest.skip(f"no shipped weights for {env} in this checkout")  # Drive's must always ship
     manifest = json.loads((path / "manifest.json").read_text())
     assert manifest["command"] and "seed" in manifest and manifest["data"]["train_frames"] > 0
     n = len(manifest["class_names"])

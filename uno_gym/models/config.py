@@ -22,24 +22,24 @@ KINDS = ("rgb", "depth", "tempnet_rgb", "tempnet_depth", "fusenet", "ssma")
 class ModelConfig:
     """Sizes of every network, sized for a 2-core CPU at 64x64 inputs.
 
-    Parameter counts at these defaults, 6 classes: SegNet rgb 146 k, depth 146 k (292 k together),
-    TempNet rgb 9.1 k, depth 9.0 k, FuseNet 276 k, SSMA 290 k — the learned fusions have about the
-    budget of the two experts together.
+    These are the shipped perception's sizes. Parameter counts, 10 classes: SegNet rgb 37.0 k, depth
+    36.9 k (73.8 k together), TempNet 5.2 k each, FuseNet 69.7 k, SSMA 73.0 k: the learned fusions have
+    about the budget of the two experts together.
     """
 
-    width: int = 16
+    width: int = 8
     """SegNet experts: channels of the first encoder block (doubling per level)."""
     depth: int = 3
     """SegNet / FuseNet / SSMA: number of pooling levels; inputs must be divisible by 2**depth."""
     dropout: float = 0.1
     """Dropout2d probability in SegNet, FuseNet and SSMA (MC-dropout metrics sample with it)."""
-    tempnet_width: int = 8
+    tempnet_width: int = 6
     """TempNet: channels of its first block (its second has twice as many)."""
     tempnet_floor: float = 0.3
     """TempNet: lower bound of the predicted temperature (ReLU + floor), keeps t > 0."""
-    fusenet_width: int = 18
+    fusenet_width: int = 9
     """FuseNet: first-block channels, chosen so it has about the two experts' parameter count."""
-    ssma_width: int = 12
+    ssma_width: int = 6
     """SSMA: first-block channels, chosen so it has about the two experts' parameter count."""
     ssma_eta: int = 16
     """SSMA: gate bottleneck reduction η (hidden channels max(1, 2C // η)); 16 as in the original."""

@@ -38,9 +38,9 @@ class TrainConfig:
 
     seed: int = 0
     """Seed for weight init, batch order and augmentation."""
-    epochs: int = 12
+    epochs: int = 8
     """Epochs for each segmentation model (experts, FuseNet, SSMA)."""
-    tempnet_epochs: int = 4
+    tempnet_epochs: int = 3
     """Epochs for each TempNet (expert frozen)."""
     batch_size: int = 32
     """Frames per optimisation step."""
