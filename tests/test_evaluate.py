@@ -88,3 +88,23 @@ def test_cli_rejects_unknown_front_end_before_running():
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert "unknown front-end" in res.stderr and "bogus" in res.stderr and "evaluate:" in res.stderr
+
+
+def test_shipped_policy_loads_and_acts():
+    import gymnasium as gym
+    import numpy as np
+
+    from uno_gym.agents.evaluate import policy_path
+    from uno_gym.agents.policy import load_policy
+    from uno_gym.wrappers import PerceptionObservation
+
+    path = policy_path("uno_gym/Drive-v0")
+    assert path.is_file() and (path.parent / "manifest.json").is_file()
+    policy = load_policy(path)
+    env = PerceptionObservation(gym.make("uno_gym/Drive-v0"), "oracle", (32, 32))
+    obs, _ = env.reset(seed=0)
+    a1, _ = policy.predict(obs, deterministic=True)
+    a2, _ = load_policy(path).predict(obs, deterministic=True)
+    assert a1.shape == (2,) and np.all(np.abs(a1) <= 1.0 + 1e-6)
+    np.testing.assert_array_equal(a1, a2)
+    env.close()
