@@ -30,8 +30,8 @@ STUDY_FRONT_ENDS: tuple[str, ...] = ("oracle", "uno++", "uno", "ssma", "fusenet"
 """Front-ends of the study, in report order."""
 STUDY_SCHEDULES: tuple[str, ...] = ("fog_rolling_in", "rgb_camera_failing")
 """Mid-episode schedules evaluated after the paper grid."""
-DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_50", "fog_100", "snow", "blackout", "impulse_noise",
-                                       "depth_shot_noise", "fog_rolling_in", "rgb_camera_failing")
+DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_100", "snow", "impulse_noise", "depth_shot_noise",
+                                       "fog_rolling_in", "rgb_camera_failing")
 """The quick default subset (about 10 minutes on 2 cores); ``--conditions all`` runs the whole grid."""
 VIDEO_CONDITION = "snow"
 WEIGHTS = Path(__file__).resolve().parent / "weights"
