@@ -29,7 +29,16 @@ def fog_visibility(fog: float, clear_range: float) -> float:
 
 class UnoMujocoEnv(gym.Env):
     """RGB-D + ground-truth segmentation from an egocentric camera in a MuJoCo scene, with weather
-    (in-sim fog) and sensor degradations (``uno_gym.degrade``) that can change mid-episode."""
+    (in-sim fog) and sensor degradations (``uno_gym.degrade``) that can change mid-episode.
+
+    Arguments: ``width``/``height`` of the camera (default 64); ``fog`` 0..100 (in-simulation);
+    ``condition`` a condition or schedule name (``uno_gym.conditions``); ``severity`` 1..5 (default 3);
+    ``schedule`` (step, condition) pairs or a schedule name; ``max_depth`` metres (depth is clipped);
+    ``observe_segmentation`` also puts the ground truth in the observation; ``render_mode="rgb_array"``
+    with ``render_size`` gives a chase-camera view; ``render_rgbd=False`` renders segmentation only
+    (rgb/depth are zeros: for policies trained on ground-truth maps). ``reset(options=...)`` accepts
+    ``condition``, ``schedule``, ``severity`` and ``fog`` to change them for the next episode.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     class_names: tuple[str, ...] = ()
