@@ -269,30 +269,17 @@ def write_reports(results: dict, cfg: EvalConfig, out: Path) -> None:
 
 def plot_success(results: dict, cfg: EvalConfig, path: Path) -> None:
     """Grouped bars of success per condition per front-end, with Wilson intervals."""
-    import matplotlib
+    from uno_gym.plots import grouped_bars
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def column(fe: str, key, default=np.nan) -> list[float]:
+        return [key(results["pairs"][f"{c}|{fe}"]) if f"{c}|{fe}" in results["pairs"] else default
+                for c in cfg.conditions]
 
-    conds, fes = list(cfg.conditions), list(cfg.front_ends)
-    x = np.arange(len(conds))
-    w = 0.8 / len(fes)
-    fig, ax = plt.subplots(figsize=(max(8, 1.1 * len(conds)), 4))
-    for j, fe in enumerate(fes):
-        ps = [results["pairs"].get(f"{c}|{fe}") for c in conds]
-        rate = np.array([p["success_rate"] if p else np.nan for p in ps])
-        lo = np.array([p["success_ci95"][0] if p else np.nan for p in ps])
-        hi = np.array([p["success_ci95"][1] if p else np.nan for p in ps])
-        ax.bar(x - 0.4 + w * (j + 0.5), rate, w, label=fe, yerr=[rate - lo, hi - rate], capsize=1.5,
-               error_kw={"elinewidth": 0.6})
-    ax.set_xticks(x, conds, rotation=30, ha="right", fontsize=8)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate")
-    ax.set_title(f"{cfg.env_id}: task success per condition and perception front-end")
-    ax.legend(ncol=len(fes), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    series = {fe: column(fe, lambda p: p["success_rate"]) for fe in cfg.front_ends}
+    intervals = {fe: (column(fe, lambda p: p["success_ci95"][0]), column(fe, lambda p: p["success_ci95"][1]))
+                 for fe in cfg.front_ends}
+    grouped_bars(list(cfg.conditions), series, path, "success rate",
+                 f"{cfg.env_id}: task success per condition and perception front-end", intervals, ylim=(0, 1.05))
 
 
 def record_video(cfg: EvalConfig, policy, front_ends: dict, path: Path, condition: str = VIDEO_CONDITION) -> None:

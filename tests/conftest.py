@@ -8,6 +8,17 @@ ENV = "uno_gym/Navigate-v0"
 TINY_MODEL = {"width": 4, "tempnet_width": 2, "fusenet_width": 4, "ssma_width": 4}
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """Tiny tensors: intra-op threads only add contention on a shared 2-core machine."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def tiny_study(tmp_path_factory):
     """Collect -> train -> calibrate -> evaluate at 32x32 with tiny widths; returns (root, manifest, results)."""

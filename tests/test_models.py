@@ -20,16 +20,6 @@ from uno_gym.models import (
 )
 from uno_gym.preprocess import to_tensors
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threads only add contention on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 TINY = ModelConfig(width=4, depth=2, tempnet_width=2, fusenet_width=4, ssma_width=4)
 
 

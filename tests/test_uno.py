@@ -10,16 +10,6 @@ from uno_gym.models import ModelConfig, build
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion, fit_calibration, per_image_metrics
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threads only add contention on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 C = 5
 TINY = ModelConfig(width=4, depth=2, tempnet_width=2, fusenet_width=4, ssma_width=4)
 INPUTS = {"rgb": "rgb", "depth": "depth"}

@@ -12,6 +12,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from uno_gym import conditions as cond_lib  # noqa: E402
+from uno_gym.plots import grouped_bars  # noqa: E402
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor  # noqa: E402
 
 BAR_METHODS = ("rgb", "depth", "noisyor", "fusenet", "ssma", "uno", "uno++")
@@ -21,18 +22,8 @@ QUALITATIVE_CONDITIONS = ("fog_100", "snow", "impulse_noise", "brightness", "dep
 def bar_chart(results: dict, path: Path) -> None:
     """Grouped bars: mIoU per condition for the main methods."""
     conds = results["conditions"]
-    x = np.arange(len(conds))
-    w = 0.8 / len(BAR_METHODS)
-    fig, ax = plt.subplots(figsize=(max(8, len(conds) * 0.9), 4))
-    for i, m in enumerate(BAR_METHODS):
-        ax.bar(x + i * w - 0.4 + w / 2, [results["miou"][c][m] for c in conds], w, label=m)
-    ax.set_xticks(x, conds, rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel("mean IoU (%)")
-    ax.set_title(f"{results['env_id']}: segmentation under the paper grid")
-    ax.legend(ncol=len(BAR_METHODS), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.32))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    grouped_bars(conds, {m: [results["miou"][c][m] for c in conds] for m in BAR_METHODS}, path, "mean IoU (%)",
+                 f"{results['env_id']}: segmentation under the paper grid")
 
 
 def qualitative_grid(ev, test: dict, meta, path: Path, seed: int = 0, index: int = 7) -> None:
