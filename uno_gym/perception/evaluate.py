@@ -72,8 +72,8 @@ class _Evaluator:
         self.ablation = {n: compose("uno", models, stats, temperatures, metrics=m) for n, m in ABLATION.items()}
 
     @torch.no_grad()
-    def batch(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict, dict]:
-        """Predicted class maps for every method, δ per (metric, modality) and the UNO++ deltas."""
+    def batch(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict]:
+        """Predicted class maps for every method and δ per (metric, modality)."""
         logits, values, probs = self.collector.collect(rgb, depth, metrics=SENSITIVITY_METRICS)
         leak = self.models["ssma"](rgb, depth)
         preds = {}
@@ -90,7 +90,7 @@ class _Evaluator:
             p, _ = module.fuse_logits(logits, values, None, probs)
             preds[f"ablation:{name}"] = p.argmax(1)
         ratios = {(m, e): self.stats.ratio(e, m, values[e][m]) for m in SENSITIVITY_METRICS for e in EXPERT_INPUTS}
-        return preds, ratios, {}
+        return preds, ratios
 
 
 def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str | Path,
@@ -118,7 +118,7 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
             r = rgb_to_tensor(rgb_np[i : i + batch_size])
             d = depth_to_tensor(depth_np[i : i + batch_size], meta.max_depth)
             s = torch.from_numpy(seg_np[i : i + batch_size])
-            preds, ratios, _ = ev.batch(r, d)
+            preds, ratios = ev.batch(r, d)
             for name, p in preds.items():
                 confs[name] = confs.get(name, 0) + confusion(p, s, num_classes)
             for key, v in ratios.items():
