@@ -48,6 +48,24 @@ def conv_stack(in_channels: int, out_channels: int, n: int = 2, mid_channels: in
     return nn.Sequential(*[ConvBNReLU(a, b) for a, b in zip(chans[:-1], chans[1:])])
 
 
+def stream_pair(rgb_channels: int, depth_channels: int, chans: list[int]) -> tuple[nn.ModuleList, nn.ModuleList]:
+    """Two parallel encoders (RGB, depth) of conv stacks with the given per-level channels."""
+    def stream(in_ch: int) -> nn.ModuleList:
+        return nn.ModuleList(conv_stack(a, b) for a, b in zip([in_ch] + chans[:-1], chans))
+
+    return stream(rgb_channels), stream(depth_channels)
+
+
+def unpool_decode(decoders: nn.ModuleList, x: torch.Tensor, stack: list, dropout: nn.Module) -> torch.Tensor:
+    """SegNet decoding: pop (pooling indices, size) per level, unpool + convs, dropout between levels."""
+    for i, dec in enumerate(decoders):
+        idx, size = stack.pop()
+        x = dec(x, idx, size)
+        if i < len(decoders) - 1:
+            x = dropout(x)
+    return x
+
+
 class EncoderBlock(nn.Module):
     """SegNet encoder block: conv stack, then 2x2 max-pool that remembers its indices.
 

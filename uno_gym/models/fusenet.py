@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .blocks import DecoderBlock, check_channels, check_divisible, conv_stack
+from .blocks import DecoderBlock, check_channels, check_divisible, stream_pair, unpool_decode
 
 
 class FuseNet(nn.Module):
@@ -29,8 +29,7 @@ class FuseNet(nn.Module):
         super().__init__()
         self.rgb_channels, self.depth_channels, self.depth = rgb_channels, depth_channels, depth
         chans = [width * 2**i for i in range(depth)]
-        self.rgb_enc = nn.ModuleList(conv_stack(a, b) for a, b in zip([rgb_channels] + chans[:-1], chans))
-        self.depth_enc = nn.ModuleList(conv_stack(a, b) for a, b in zip([depth_channels] + chans[:-1], chans))
+        self.rgb_enc, self.depth_enc = stream_pair(rgb_channels, depth_channels, chans)
         self.pool = nn.MaxPool2d(2, 2, return_indices=True)
         self.decoders = nn.ModuleList(DecoderBlock(chans[i], chans[max(i - 1, 0)]) for i in reversed(range(depth)))
         self.dropout = nn.Dropout2d(dropout)
@@ -53,9 +52,4 @@ class FuseNet(nn.Module):
             x = self.dropout(x)
             if i < self.depth - 1:
                 d, _ = self.pool(fd)
-        for i, dec in enumerate(self.decoders):
-            idx, size = stack.pop()
-            x = dec(x, idx, size)
-            if i < self.depth - 1:
-                x = self.dropout(x)
-        return self.classifier(x)
+        return self.classifier(unpool_decode(self.decoders, x, stack, self.dropout))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .blocks import DecoderBlock, EncoderBlock, check_channels, check_divisible
+from .blocks import DecoderBlock, EncoderBlock, check_channels, check_divisible, unpool_decode
 
 _DROPOUT_TYPES = (nn.Dropout, nn.Dropout1d, nn.Dropout2d, nn.Dropout3d, nn.AlphaDropout)
 
@@ -62,12 +62,7 @@ class SegNet(nn.Module):
             f, x, idx = enc(x)
             stack.append((idx, f.shape))
             x = self.dropout(x)
-        for i, dec in enumerate(self.decoders):
-            idx, size = stack.pop()
-            x = dec(x, idx, size)
-            if i < self.depth - 1:
-                x = self.dropout(x)
-        return self.classifier(x)
+        return self.classifier(unpool_decode(self.decoders, x, stack, self.dropout))
 
     def mc_samples(self, x: torch.Tensor, T: int) -> torch.Tensor:
         """MC-dropout logits ``(T, B, C, H, W)``: dropout on, batch norm in eval mode, no gradients."""

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .blocks import SSMABlock, check_channels, check_divisible, conv_stack
+from .blocks import SSMABlock, check_channels, check_divisible, conv_stack, stream_pair
 
 
 class SSMA(nn.Module):
@@ -32,8 +32,7 @@ class SSMA(nn.Module):
         super().__init__()
         self.rgb_channels, self.depth_channels, self.depth = rgb_channels, depth_channels, depth
         chans = [width * 2**i for i in range(depth)]
-        self.rgb_enc = nn.ModuleList(conv_stack(a, b) for a, b in zip([rgb_channels] + chans[:-1], chans))
-        self.depth_enc = nn.ModuleList(conv_stack(a, b) for a, b in zip([depth_channels] + chans[:-1], chans))
+        self.rgb_enc, self.depth_enc = stream_pair(rgb_channels, depth_channels, chans)
         self.skip_fusion = nn.ModuleList(SSMABlock(c, eta) for c in chans)
         self.bottleneck_fusion = SSMABlock(chans[-1], eta)
         # decoder level i: upsampled input (chans[i+1], or chans[-1] from the bottleneck) + skip chans[i]
