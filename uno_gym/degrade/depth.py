@@ -7,10 +7,10 @@ float32 array of the same shape clipped to [0, max_depth]. Zero depth means "no 
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from uno_gym.degrade.checks import check_depth, check_rng, check_severity
+from uno_gym.degrade.kernels import random_ellipses
 from uno_gym.degrade.tables import DEPTH_TABLES
 
 
@@ -70,14 +70,8 @@ def holes(image: np.ndarray, severity: int, rng: np.random.Generator, max_depth:
     """Missing-data patches: random ellipses (radius a fraction of ``min(H, W)``) set to 0."""
     p, _, md = _prepare("holes", image, severity, rng, max_depth)
     out = _clipped(image, md)
-    h, w = out.shape[:2]
-    radius = p.radius * min(h, w)
-    mask = np.zeros((h, w), np.uint8)
-    for _ in range(p.holes):
-        centre = (int(rng.integers(w)), int(rng.integers(h)))
-        axes = (max(1, round(radius * rng.uniform(0.5, 1.5))), max(1, round(radius * rng.uniform(0.5, 1.5))))
-        cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
-    out[mask.astype(bool)] = 0.0
+    mask = random_ellipses(out.shape[:2], p.holes, p.radius * min(out.shape[:2]), 0.5, rng)
+    out[mask > 0] = 0.0
     return out
 
 

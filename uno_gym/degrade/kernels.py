@@ -61,3 +61,16 @@ def _disk_kernel(radius: float, alias_sigma: float) -> np.ndarray:
     kernel /= kernel.sum()
     kernel.setflags(write=False)
     return kernel
+
+
+def random_ellipses(shape: tuple[int, int], count: int, radius: float, spread: float,
+                    rng: np.random.Generator) -> np.ndarray:
+    """A float32 (H, W) mask of ``count`` filled ellipses at random places and angles, each semi-axis
+    ``radius`` times a factor uniform in [1 - spread, 1 + spread] (holes in depth, dirt on a lens)."""
+    h, w = shape
+    mask = np.zeros((h, w), np.float32)
+    for _ in range(count):
+        centre = (int(rng.integers(w)), int(rng.integers(h)))
+        axes = tuple(max(1, round(radius * rng.uniform(1 - spread, 1 + spread))) for _ in range(2))
+        cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1.0, -1)
+    return mask

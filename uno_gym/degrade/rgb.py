@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from uno_gym.degrade.checks import check_rgb, check_rng, check_severity
-from uno_gym.degrade.kernels import disk_kernel, motion_kernel, scale
+from uno_gym.degrade.kernels import disk_kernel, motion_kernel, random_ellipses, scale
 from uno_gym.degrade.tables import RGB_TABLES
 from uno_gym.degrade.textures import frost_bank, plasma_fractal, snow_layer
 
@@ -176,13 +176,8 @@ def occlusion(image: np.ndarray, severity: int, rng: np.random.Generator) -> np.
 def lens_dirt(image: np.ndarray, severity: int, rng: np.random.Generator) -> np.ndarray:
     """Dirt on the lens: a few blurry, semi-transparent dark blobs at random places."""
     p = _params("lens_dirt", image, severity, rng)
-    h, w = image.shape[:2]
-    radius = p.radius * min(h, w)
-    mask = np.zeros((h, w), np.float32)
-    for _ in range(p.blobs):
-        centre = (int(rng.integers(w)), int(rng.integers(h)))
-        axes = (max(1, round(radius * rng.uniform(0.6, 1.4))), max(1, round(radius * rng.uniform(0.6, 1.4))))
-        cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1.0, -1)
+    radius = p.radius * min(image.shape[:2])
+    mask = random_ellipses(image.shape[:2], p.blobs, radius, 0.4, rng)
     mask = cv2.GaussianBlur(mask, (0, 0), max(0.5, 0.4 * radius))
     alpha = (np.float32(p.opacity) * mask)[..., None]
     return _to_uint8(_to_float(image) * (1.0 - alpha) + DIRT_COLOUR * alpha)
