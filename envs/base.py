@@ -6,6 +6,7 @@ motion model, the reward terms, termination, the state vector and a privileged a
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -17,6 +18,71 @@ from uno_gym import conditions as cond_lib
 
 from .render import SensorRenderer
 from .scene import EGO_CONTYPE, SceneBuilder
+
+FRAME_SIDE = (16, 1024)
+"""Valid camera frame width/height in pixels, inclusive."""
+RENDER_SIDE = (16, 2048)
+"""Valid chase-camera (``render_size``) width/height in pixels, inclusive."""
+MAX_DEPTH_LIMIT = 1e6
+"""Largest ``max_depth`` (metres) accepted: finite and well inside float32."""
+RESET_OPTIONS = ("condition", "schedule", "severity", "fog")
+"""Keys ``reset(options=...)`` accepts."""
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _check_int_in(name: str, v: object, lo: int, hi: int) -> int:
+    if not _is_int(v) or not lo <= v <= hi:
+        raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {v!r}")
+    return int(v)
+
+
+def _check_bool(name: str, v: object) -> bool:
+    if not isinstance(v, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {v!r}")
+    return bool(v)
+
+
+def _check_max_depth(v: object) -> float:
+    if (isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating))
+            or not np.isfinite(v) or not 0 < v <= MAX_DEPTH_LIMIT):
+        raise ValueError(f"max_depth must be a finite number of metres in (0, {MAX_DEPTH_LIMIT:g}], got {v!r}")
+    return float(v)
+
+
+def _check_render_size(v: object) -> tuple[int, int]:
+    lo, hi = RENDER_SIDE
+    if _is_int(v):
+        return _check_int_in("render_size", v, lo, hi), int(v)
+    if isinstance(v, (tuple, list, np.ndarray)) and len(v) == 2 and all(_is_int(x) and lo <= x <= hi for x in v):
+        return int(v[0]), int(v[1])
+    raise ValueError(f"render_size must be an integer or a (width, height) pair of integers in {lo}..{hi}, got {v!r}")
+
+
+def _check_seed(seed: object) -> int | None:
+    if seed is None:
+        return None
+    if not _is_int(seed) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    return int(seed)
+
+
+def _check_action(action: object) -> np.ndarray:
+    """The action as float64 (2,), clipped to [-1, 1]; ValueError for another shape, non-numbers, NaN or inf."""
+    try:
+        raw = np.asarray(action)
+    except (TypeError, ValueError):
+        raw = np.asarray(None)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"action must be 2 finite real numbers in [-1, 1] (shape (2,)), got {action!r}")
+    a = raw.astype(np.float64)
+    if a.shape != (2,):
+        raise ValueError(f"action must have shape (2,) (values in [-1, 1]), got shape {a.shape}: {action!r}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite (no NaN or inf; values in [-1, 1]), got {action!r}")
+    return np.clip(a, -1.0, 1.0)
 
 
 def fog_visibility(fog: float, clear_range: float) -> float:
@@ -31,13 +97,19 @@ class UnoMujocoEnv(gym.Env):
     """RGB-D + ground-truth segmentation from an egocentric camera in a MuJoCo scene, with weather
     (in-sim fog) and sensor degradations (``uno_gym.degrade``) that can change mid-episode.
 
-    Arguments: ``width``/``height`` of the camera (default 64); ``fog`` 0..100 (in-simulation);
-    ``condition`` a condition or schedule name (``uno_gym.conditions``); ``severity`` 1..5 (default 3);
-    ``schedule`` (step, condition) pairs or a schedule name; ``max_depth`` metres (depth is clipped);
-    ``observe_segmentation`` also puts the ground truth in the observation; ``render_mode="rgb_array"``
-    with ``render_size`` gives a chase-camera view; ``render_rgbd=False`` renders segmentation only
-    (rgb/depth are zeros: for policies trained on ground-truth maps). ``reset(options=...)`` accepts
-    ``condition``, ``schedule``, ``severity`` and ``fog`` to change them for the next episode.
+    Arguments: ``width``/``height`` of the camera (integers 16..1024, default 64); ``fog`` 0..100
+    (in-simulation, any real number); ``condition`` a condition or schedule name (``uno_gym.conditions``);
+    ``severity`` 1..5 (default 3); ``schedule`` (step, condition) pairs or a schedule name; ``max_depth``
+    metres (finite, positive; depth is clipped); ``observe_segmentation`` also puts the ground truth in the
+    observation; ``render_mode="rgb_array"`` with ``render_size`` (an integer or a (width, height) pair,
+    16..2048) gives a chase-camera view; ``render_rgbd=False`` renders segmentation only (rgb/depth are
+    zeros: for policies trained on ground-truth maps). ``reset(options=...)`` accepts ``condition``,
+    ``schedule``, ``severity`` and ``fog`` to change them from the next episode on.
+
+    Fog rule: a pure fog condition (``fog_N``) sets its own fog level; ``fog`` is the level under every
+    other condition (corruptions) and, with neither condition nor schedule, is itself the condition.
+    A ``fog`` that no step of the episode would use (all its conditions are ``fog_N``) raises ValueError.
+    Actions are (2,) finite numbers; values outside [-1, 1] are clipped, NaN/inf raise ValueError.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -45,6 +117,8 @@ class UnoMujocoEnv(gym.Env):
     class_colors: np.ndarray = np.zeros((0, 3), np.uint8)
     background_class: int = 0
     state_names: tuple[str, ...] = ()
+    state_low: tuple[float, ...] = ()
+    state_high: tuple[float, ...] = ()
     control_dt: float = 0.1
     physics_dt: float = 0.02
     scene_extent: float = 10.0
@@ -55,44 +129,47 @@ class UnoMujocoEnv(gym.Env):
         self,
         width: int = 64,
         height: int = 64,
-        fog: float = 0.0,
+        fog: float | None = None,
         condition: str | cond_lib.Condition | None = None,
         severity: int | None = None,
         schedule: Any = None,
         max_depth: float = 50.0,
         observe_segmentation: bool = False,
         render_mode: str | None = None,
-        render_size: int = 256,
+        render_size: int | tuple[int, int] = 256,
         render_rgbd: bool = True,
     ) -> None:
-        for name, v in (("width", width), ("height", height)):
-            if not isinstance(v, (int, np.integer)) or not 16 <= v <= 1024:
-                raise ValueError(f"{name} must be an integer in 16..1024, got {v!r}")
-        if not 0 <= float(fog) <= 100:
-            raise ValueError(f"fog must be within 0..100, got {fog!r}")
-        if not float(max_depth) > 0:
-            raise ValueError(f"max_depth must be positive, got {max_depth!r}")
+        self.width = _check_int_in("width", width, *FRAME_SIDE)
+        self.height = _check_int_in("height", height, *FRAME_SIDE)
+        fog_given = fog is not None
+        self.fog = 0.0 if fog is None else cond_lib.check_fog(fog)
+        if severity is not None:
+            cond_lib.check_severity(severity)
+        self.max_depth = _check_max_depth(max_depth)
+        self.observe_segmentation = _check_bool("observe_segmentation", observe_segmentation)
+        self.render_rgbd = _check_bool("render_rgbd", render_rgbd)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.render_width, self.render_height = _check_render_size(render_size)
+        self.render_size = (self.render_width, self.render_height)
         if condition is not None and schedule is not None:
             raise ValueError("give either condition or schedule, not both")
-        self.width, self.height = int(width), int(height)
-        self.fog = float(fog)
-        self.max_depth = float(max_depth)
-        self.observe_segmentation = bool(observe_segmentation)
-        self.render_mode = render_mode
-        self.render_size = int(render_size)
-        self.render_rgbd = bool(render_rgbd)
         self._follows_fog = condition is None and schedule is None
         self._schedule = self._make_schedule(condition, severity, schedule)
+        self._check_fog_used(fog_given)
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_dt))}
         self.frame_skip = max(1, int(round(self.control_dt / self.physics_dt)))
 
         h, w = self.height, self.width
+        if len(self.state_low) != len(self.state_names) or len(self.state_high) != len(self.state_names):
+            raise TypeError(f"{type(self).__name__}: state_low/state_high must have one entry per state name")
+        self._state_low = np.asarray(self.state_low, np.float32)
+        self._state_high = np.asarray(self.state_high, np.float32)
         obs = {
             "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
             "depth": spaces.Box(0.0, self.max_depth, (h, w, 1), np.float32),
-            "state": spaces.Box(-np.inf, np.inf, (len(self.state_names),), np.float32),
+            "state": spaces.Box(self._state_low, self._state_high, (len(self.state_names),), np.float32),
         }
         if self.observe_segmentation:
             obs["segmentation"] = spaces.Box(0, len(self.class_names) - 1, (h, w), np.int64)
@@ -109,13 +186,30 @@ class UnoMujocoEnv(gym.Env):
         self.steps = 0
 
     # ------------------------------------------------------------------ conditions
-    def _make_schedule(self, condition, severity, schedule) -> tuple[tuple[int, cond_lib.Condition], ...]:
+    def _make_schedule(self, condition, severity, schedule, fog: float | None = None,
+                       ) -> tuple[tuple[int, cond_lib.Condition], ...]:
         if schedule is not None:
             return cond_lib.resolve_schedule(schedule, severity)
         if isinstance(condition, str) and cond_lib.is_schedule_name(condition):
             return cond_lib.resolve_schedule(condition, severity)
-        name = f"fog_{self.fog:g}" if condition is None else condition
-        return ((0, cond_lib.resolve(name, severity)),)
+        if condition is None:  # follow the fog level: the pure fog condition at that level
+            c = cond_lib.fog_condition(self.fog if fog is None else fog)
+            return ((0, c if severity is None else c.with_severity(severity)),)
+        return ((0, cond_lib.resolve(condition, severity)),)
+
+    def _check_fog_used(self, fog_given: bool, follows_fog: bool | None = None,
+                        schedule: tuple[tuple[int, cond_lib.Condition], ...] | None = None) -> None:
+        """The one fog rule: a pure fog condition (``fog_N``) sets its own fog, so an explicit ``fog`` that no
+        step of the episode would use (every condition in force is a ``fog_N``) is refused, not ignored."""
+        follows_fog = self._follows_fog if follows_fog is None else follows_fog
+        schedule = self._schedule if schedule is None else schedule
+        if fog_given and not follows_fog and all(c.corruption is None for _, c in schedule):
+            names = [c.name for _, c in schedule]
+            raise ValueError(
+                f"fog would be ignored: the condition(s) {names} set their own fog level. Give the fog level as "
+                "the condition (e.g. condition='fog_30'), or combine fog with a corruption condition "
+                "(e.g. condition='snow', fog=30)"
+            )
 
     def active_condition(self, step: int | None = None) -> cond_lib.Condition:
         """The condition in force at ``step`` (default: the current step)."""
@@ -191,30 +285,17 @@ class UnoMujocoEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode (new procedural scene). ``options`` may change ``condition`` or ``schedule`` (not
+        both), ``severity`` and ``fog`` from this episode on; a ``None`` value leaves that setting unchanged."""
+        seed = _check_seed(seed)
+        self._apply_reset_options(options)
         super().reset(seed=seed)
-        options = options or {}
-        unknown = set(options) - {"condition", "schedule", "severity", "fog"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: condition, schedule, severity, fog")
-        if "fog" in options:
-            if not 0 <= float(options["fog"]) <= 100:
-                raise ValueError(f"fog must be within 0..100, got {options['fog']!r}")
-            self.fog = float(options["fog"])
-        if {"condition", "schedule", "severity", "fog"} & set(options):
-            cond, sched, sev = options.get("condition"), options.get("schedule"), options.get("severity")
-            if cond is not None or sched is not None:
-                self._follows_fog = False
-                self._schedule = self._make_schedule(cond, sev, sched)
-            elif self._follows_fog:
-                self._schedule = self._make_schedule(None, sev, None)
-            elif sev is not None:
-                self._schedule = tuple((t, c.with_severity(sev)) for t, c in self._schedule)
         rng = self.np_random
         builder = SceneBuilder(self.class_names, self.width, self.height)
         extra = self._build_scene(builder, rng)
         self.model, self.geom_class = builder.compile(
             extra, self.sky, self.physics_dt, self.scene_extent,
-            render_size=self.render_size if self.render_mode else 0,
+            render_size=self.render_size if self.render_mode else (0, 0),
         )
         self.data = mujoco.MjData(self.model)
         self._bound_model = None  # the renderers must bind the new model
@@ -227,13 +308,42 @@ class UnoMujocoEnv(gym.Env):
         obs, seg = self._observe()
         return obs, self._info(seg)
 
+    def _apply_reset_options(self, options: Mapping[str, Any] | None) -> None:
+        """Validate every reset option first, then change the settings (a refused reset changes nothing)."""
+        if options is None:
+            return
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options must be a dict (keys {list(RESET_OPTIONS)}) or None, got {type(options).__name__}")
+        unknown = [k for k in options if k not in RESET_OPTIONS]
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; valid: {', '.join(RESET_OPTIONS)}")
+        opts = {k: v for k, v in options.items() if v is not None}
+        if not opts:
+            return
+        cond, sched, sev = opts.get("condition"), opts.get("schedule"), opts.get("severity")
+        if cond is not None and sched is not None:
+            raise ValueError("reset options: give either condition or schedule, not both")
+        if sev is not None:
+            cond_lib.check_severity(sev)
+        fog = cond_lib.check_fog(opts["fog"]) if "fog" in opts else self.fog
+        follows_fog = self._follows_fog
+        if cond is not None or sched is not None:
+            follows_fog = False
+            schedule = self._make_schedule(cond, sev, sched, fog)
+        elif follows_fog:
+            schedule = self._make_schedule(None, sev, None, fog)
+        elif sev is not None:
+            schedule = tuple((t, c.with_severity(sev)) for t, c in self._schedule)
+        else:
+            schedule = self._schedule
+        self._check_fog_used("fog" in opts, follows_fog, schedule)
+        self.fog, self._follows_fog, self._schedule = fog, follows_fog, schedule
+
     def step(self, action):
+        """Advance one control step; ``action`` (2,) finite, values outside [-1, 1] are clipped."""
         if self.data is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != (2,) or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be 2 finite numbers, got {action!r}")
-        action = np.clip(action, -1.0, 1.0)
+        action = _check_action(action)
         self._control(action)
         for _ in range(self.frame_skip):
             mujoco.mj_step(self.model, self.data)
@@ -272,7 +382,8 @@ class UnoMujocoEnv(gym.Env):
             seg = r.segmentation(self.data, self._ego_cam, self.geom_class, self.background_class, update=True)
             rgb = np.zeros((self.height, self.width, 3), np.uint8)
             depth = np.zeros((self.height, self.width, 1), np.float32)
-        obs = {"rgb": rgb, "depth": depth, "state": self._state().astype(np.float32)}
+        state = np.clip(self._state().astype(np.float32), self._state_low, self._state_high)
+        obs = {"rgb": rgb, "depth": depth, "state": state}
         if self.observe_segmentation:
             obs["segmentation"] = seg
         return obs, seg
@@ -296,12 +407,12 @@ class UnoMujocoEnv(gym.Env):
         return self._cam_ids[1]
 
     def render(self):
-        """Chase-camera RGB view (``render_size`` square) with the ego in frame, fog included."""
+        """Chase-camera RGB view (``render_size``: (height, width, 3) uint8) with the ego in frame, fog included."""
         if self.render_mode != "rgb_array" or self.data is None:
             return None
         self._bind_renderer()
         if self._chase is None:
-            self._chase = SensorRenderer(self.render_size, self.render_size)
+            self._chase = SensorRenderer(self.render_width, self.render_height)
             self._chase.set_model(self.model)
         fog = self._effective_fog(self.active_condition())
         return self._chase.rgb(self.data, self._chase_cam, fog_visibility(fog, self.fog_range) if fog > 0 else None)

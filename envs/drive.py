@@ -23,6 +23,8 @@ WHEELBASE = 2.7
 MAX_STEER = 0.45
 MAX_SPEED = 12.0
 CAR_HALF = (2.0, 0.9, 0.55)
+MAX_ACTORS = 50
+"""Largest num_obstacles / num_oncoming / num_pedestrians accepted (keeps scenes within the renderer's geoms)."""
 
 DRIVE_CLASSES: tuple[str, ...] = (
     "sky", "road", "lane_marking", "sidewalk", "terrain", "building", "vegetation", "vehicle", "pedestrian",
@@ -46,19 +48,28 @@ class DriveEnv(UnoMujocoEnv):
     background_class = 0
     state_names = ("speed", "sin_heading_error", "cos_heading_error", "lane_offset", "curvature_ahead",
                    "progress")
+    # speed/MAX_SPEED; sin, cos; lane offset in road half-widths (off the road ends the episode);
+    # heading change (rad, wrapped); arc-length progress (the episode ends at the route's end)
+    state_low = (0.0, -1.0, -1.0, -3.0, -np.pi, -0.25)
+    state_high = (1.0, 1.0, 1.0, 3.0, np.pi, 1.25)
     control_dt = 0.1
     scene_extent = 10.0
 
     def __init__(self, route_length: float = 120.0, num_obstacles: int = 3, num_oncoming: int = 2,
                  num_pedestrians: int = 4, **kwargs: Any) -> None:
-        if not 40 <= route_length <= 1000:
-            raise ValueError(f"route_length must be within 40..1000 m, got {route_length!r}")
+        if (isinstance(route_length, (bool, np.bool_))
+                or not isinstance(route_length, (int, float, np.integer, np.floating))
+                or not 40 <= route_length <= 1000):
+            raise ValueError(f"route_length must be a number within 40..1000 m, got {route_length!r}")
+        counts = {}
         for name, v in (("num_obstacles", num_obstacles), ("num_oncoming", num_oncoming),
                         ("num_pedestrians", num_pedestrians)):
-            if not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+            if (isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer))
+                    or not 0 <= v <= MAX_ACTORS):
+                raise ValueError(f"{name} must be an integer in 0..{MAX_ACTORS}, got {v!r}")
+            counts[name] = int(v)
         self.route_length = float(route_length)
-        self.num_obstacles, self.num_oncoming, self.num_pedestrians = num_obstacles, num_oncoming, num_pedestrians
+        self.num_obstacles, self.num_oncoming, self.num_pedestrians = counts.values()
         super().__init__(**kwargs)
 
     # ------------------------------------------------------------------ scene
@@ -172,7 +183,7 @@ class DriveEnv(UnoMujocoEnv):
         self.speed = float(rng.uniform(3.0, 6.0))
         self._s, self._d, self._idx = self.route.project(start)
         self._last_s = self._s
-        self._avoid_offset = LANE_OFFSET
+        self._avoid_offset = LANE_OFFSET  # the autopilot's planned lateral offset, advanced in each step
         self._move_actors()
 
     def _move_actors(self) -> None:
@@ -197,6 +208,7 @@ class DriveEnv(UnoMujocoEnv):
             self.data.mocap_quat[mid] = (np.cos((h + np.pi) / 2), 0, 0, np.sin((h + np.pi) / 2))
 
     def _control(self, action: np.ndarray) -> None:
+        self._avoid_offset = self._next_avoid_offset()[0]  # the plan follows the state, whoever drives
         steer, throttle = float(action[0]), float(action[1])
         accel = 4.0 * throttle if throttle >= 0 else 8.0 * throttle
         self.speed = float(np.clip(self.speed + accel * self.control_dt - 0.05 * self.speed * self.control_dt,
@@ -232,14 +244,21 @@ class DriveEnv(UnoMujocoEnv):
             self.route.heading_change(self._s, 15.0), self._s / self.route.length,
         ], np.float32)
 
-    def autopilot(self) -> np.ndarray:
-        """Pure pursuit on the ego lane, swerving to the left lane around obstacles (privileged)."""
-        s = self._s
-        blocked = any(-8.0 <= so - s <= 24.0 for so, _ in self.obstacles)
+    def _next_avoid_offset(self) -> tuple[float, bool]:
+        """The avoidance plan's lateral offset for this step (moves at most 0.6 m towards the target lane,
+        the left lane while an obstacle is near) and whether the lane is blocked; changes no state."""
+        blocked = any(-8.0 <= so - self._s <= 24.0 for so, _ in self.obstacles)
         target = -LANE_OFFSET if blocked else LANE_OFFSET
-        self._avoid_offset += float(np.clip(target - self._avoid_offset, -0.6, 0.6))
+        return self._avoid_offset + float(np.clip(target - self._avoid_offset, -0.6, 0.6)), blocked
+
+    def autopilot(self) -> np.ndarray:
+        """Pure pursuit on the ego lane, swerving to the left lane around obstacles (privileged; no side effects)."""
+        if self.data is None:
+            raise RuntimeError("call reset() before autopilot()")
+        s = self._s
+        offset, blocked = self._next_avoid_offset()
         look = 6.0 + 0.5 * self.speed
-        goal = self.route.offset_point(s + look, self._avoid_offset)
+        goal = self.route.offset_point(s + look, offset)
         x, y, yaw = self.ego_pose()
         alpha = np.arctan2(goal[1] - y, goal[0] - x) - yaw
         alpha = float(np.angle(np.exp(1j * alpha)))

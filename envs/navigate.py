@@ -23,6 +23,10 @@ GRID = 0.2  # planner cell size (m)
 ROBOT_RADIUS = 0.3
 MAX_FORWARD, MAX_TURN = 1.0, 1.5
 GOAL_RADIUS = 0.6
+MAX_ITEMS = 500
+"""Largest num_furniture / num_clutter accepted (keeps scenes within the renderer's geoms)."""
+MIN_START_GOAL = 5.0
+"""Shortest path (m) from start to goal that a layout must allow."""
 
 
 class NavigateEnv(UnoMujocoEnv):
@@ -32,6 +36,9 @@ class NavigateEnv(UnoMujocoEnv):
     class_colors = NAV_COLORS
     background_class = 0
     state_names = ("speed", "sin_goal_bearing", "cos_goal_bearing", "goal_distance")
+    # speed/MAX_FORWARD (reverse is 0.3 of forward); sin, cos; goal distance in arena sides (at most the diagonal)
+    state_low = (-0.3, -1.0, -1.0, 0.0)
+    state_high = (1.0, 1.0, 1.0, 1.5)
     control_dt = 0.1
     scene_extent = 5.0
     fog_range = 60.0
@@ -39,12 +46,13 @@ class NavigateEnv(UnoMujocoEnv):
 
     def __init__(self, arena_size: float = 12.0, num_furniture: int = 5, num_clutter: int = 8,
                  **kwargs: Any) -> None:
-        if not 6 <= arena_size <= 40:
-            raise ValueError(f"arena_size must be within 6..40 m, got {arena_size!r}")
+        if (isinstance(arena_size, (bool, np.bool_))
+                or not isinstance(arena_size, (int, float, np.integer, np.floating)) or not 6 <= arena_size <= 40):
+            raise ValueError(f"arena_size must be a number within 6..40 m, got {arena_size!r}")
         for name, v in (("num_furniture", num_furniture), ("num_clutter", num_clutter)):
-            if not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
-        self.arena_size, self.num_furniture, self.num_clutter = float(arena_size), num_furniture, num_clutter
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not 0 <= v <= MAX_ITEMS:
+                raise ValueError(f"{name} must be an integer in 0..{MAX_ITEMS}, got {v!r}")
+        self.arena_size, self.num_furniture, self.num_clutter = float(arena_size), int(num_furniture), int(num_clutter)
         kwargs.setdefault("max_depth", 20.0)
         super().__init__(**kwargs)
 
@@ -53,6 +61,16 @@ class NavigateEnv(UnoMujocoEnv):
         b.geom(cls, solid=True, type="box", pos=(center[0], center[1], half[2]), size=half,
                euler=(0, 0, yaw), rgba=rgba)
         self._footprints.append((center[0], center[1], half[0], half[1], yaw))
+
+    @staticmethod
+    def _furniture_footprint(item: tuple) -> tuple[float, float, float, float, float]:
+        c, half, _, yaw = item
+        return (c[0], c[1], half[0], half[1], yaw)
+
+    @staticmethod
+    def _clutter_footprint(item: tuple) -> tuple[float, float, float, float, float]:
+        c, r, _, _ = item
+        return (c[0], c[1], r, r, 0.0)
 
     def _build_scene(self, b: SceneBuilder, rng: np.random.Generator) -> str:
         h = self.arena_size / 2
@@ -68,18 +86,35 @@ class NavigateEnv(UnoMujocoEnv):
             for y0, y1 in (lo, hi):
                 if y1 - y0 > 0.1:
                     self._solid_box(b, "wall", (wx, (y0 + y1) / 2), (0.08, (y1 - y0) / 2, 1.2), wall_rgba)
+        furniture, clutter = [], []
         for _ in range(self.num_furniture):
             half = (rng.uniform(0.3, 0.9), rng.uniform(0.3, 0.9), rng.uniform(0.3, 0.6))
             c = rng.uniform(-h + 1, h - 1, 2)
             rgba = (*np.clip(NAV_COLORS[3] / 255 + rng.uniform(-0.2, 0.2, 3), 0, 1), 1)
-            self._solid_box(b, "furniture", c, half, rgba, yaw=float(rng.uniform(0, np.pi)))
+            furniture.append((c, half, rgba, float(rng.uniform(0, np.pi))))
         for _ in range(self.num_clutter):
             c = rng.uniform(-h + 0.5, h - 0.5, 2)
             r, z = rng.uniform(0.1, 0.25), rng.uniform(0.1, 0.35)
             rgba = (*np.clip(NAV_COLORS[4] / 255 + rng.uniform(-0.25, 0.1, 3), 0, 1), 1)
+            clutter.append((c, r, z, rgba))
+        # A layout too crowded for a start/goal pair keeps fewer items: half of them, then a quarter, ...,
+        # down to the empty room (walls only), which always has one.
+        walls = list(self._footprints)
+        n_f, n_c = len(furniture), len(clutter)
+        while True:
+            self._footprints = walls + [self._furniture_footprint(f) for f in furniture[:n_f]] + [
+                self._clutter_footprint(c) for c in clutter[:n_c]]
+            if self._plan_layout(rng, tries=200 if (n_f, n_c) == (len(furniture), len(clutter)) else 50):
+                break
+            if n_f == n_c == 0:
+                raise RuntimeError("no start/goal pair even in the empty room")  # unreachable for arena >= 6 m
+            n_f, n_c = n_f // 2, n_c // 2
+        self.layout_items = (n_f, n_c)  # (furniture, clutter) kept: fewer than asked only when crowded
+        for c, half, rgba, yaw in furniture[:n_f]:
+            b.geom("furniture", solid=True, type="box", pos=(c[0], c[1], half[2]), size=half,
+                   euler=(0, 0, yaw), rgba=rgba)
+        for c, r, z, rgba in clutter[:n_c]:
             b.geom("clutter", solid=True, type="cylinder", pos=(c[0], c[1], z), size=(r, z), rgba=rgba)
-            self._footprints.append((c[0], c[1], r, r, 0.0))
-        self._plan_layout(rng)
         gx, gy = self.goal
         b.geom("goal", type="cylinder", pos=(gx, gy, 0.75), size=(0.25, 0.75), rgba=(0.0, 0.86, 0.35, 1))
         b.geom("goal", type="sphere", pos=(gx, gy, 1.7), size=(0.3,), rgba=(0.0, 0.86, 0.35, 1))
@@ -90,8 +125,11 @@ class NavigateEnv(UnoMujocoEnv):
                 '<camera name="chase_cam" pos="-3.5 0 2.8" xyaxes="0 -1 0 0.7 0 1" fovy="60"/>')
         return self.planar_ego_xml(robot, (0.0, 0.0, 0.17), cams)
 
-    def _plan_layout(self, rng: np.random.Generator) -> None:
-        """Rasterise footprints, pick a reachable start/goal pair and the BFS distance field to the goal."""
+    def _plan_layout(self, rng: np.random.Generator, tries: int = 200) -> bool:
+        """Rasterise footprints, pick a reachable start/goal pair and the BFS distance field to the goal.
+
+        Returns False (and sets nothing) if ``tries`` goal cells give no start at least MIN_START_GOAL away.
+        """
         h = self.arena_size / 2
         n = int(np.ceil(self.arena_size / GRID))
         centers = (np.arange(n) + 0.5) * GRID - h
@@ -104,18 +142,22 @@ class NavigateEnv(UnoMujocoEnv):
             ly = np.abs(-dx * np.sin(yaw) + dy * np.cos(yaw))
             occ |= (lx <= hx + pad) & (ly <= hy + pad)
         free = np.argwhere(~occ)
-        for _ in range(200):
+        if len(free) == 0:
+            return False
+        for _ in range(tries):
             gi = free[rng.integers(len(free))]
             dist = _bfs(occ, tuple(gi))
-            cand = free[(dist[free[:, 0], free[:, 1]] * GRID >= 5.0) & np.isfinite(dist[free[:, 0], free[:, 1]])]
+            d_free = dist[free[:, 0], free[:, 1]]
+            cand = free[(d_free * GRID >= MIN_START_GOAL) & np.isfinite(d_free)]
             if len(cand):
                 si = cand[rng.integers(len(cand))]
                 break
-        else:  # degenerate clutter: fall back to an empty room
-            raise RuntimeError("could not place start and goal")
+        else:  # crowded layout: the caller retries with fewer items
+            return False
         self._occ, self._dist, self._centers = occ, dist, centers
         self.goal = np.array([centers[gi[0]], centers[gi[1]]])
         self.start = np.array([centers[si[0]], centers[si[1]]])
+        return True
 
     # ------------------------------------------------------------------ task
     def _reset_task(self, rng: np.random.Generator) -> None:

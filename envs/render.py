@@ -127,7 +127,8 @@ class SensorRenderer:
         img = self._rgb.astype(np.int32)
         segid = img[..., 0] + (img[..., 1] << 8) + (img[..., 2] << 16)
         lut = self._segment_lut(geom_class, background)
-        return np.flipud(lut[np.minimum(segid, scn.ngeom)])
+        # ids past the table (blended or stray colours) are no geom: background, never a neighbour's class
+        return np.flipud(lut[np.where(segid < len(lut), segid, 0)])
 
     def _segment_lut(self, geom_class: np.ndarray, background: int) -> np.ndarray:
         """Segment id -> class lookup; the scene's geom order is fixed per model, so it is built once."""
@@ -137,7 +138,8 @@ class SensorRenderer:
             lut = np.full(scn.ngeom + 1, background, np.int64)
             for i in range(scn.ngeom):
                 g = scn.geoms[i]
-                if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                if (g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM and 0 <= g.objid < len(geom_class)
+                        and geom_class[g.objid] >= 0):  # -1: a geom of no semantic class stays background
                     lut[g.segid + 1] = geom_class[g.objid]
             self._lut, self._lut_key = lut, key
         return self._lut

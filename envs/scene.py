@@ -62,9 +62,13 @@ class SceneBuilder:
         return "".join(self._geom_xml(cls, solid, contype=contype, **g) for g in geoms)
 
     def compile(self, extra_bodies: str, sky: tuple, timestep: float, extent: float,
-                render_size: int = 0) -> tuple[mujoco.MjModel, np.ndarray]:
-        """Compile the scene; returns the model and ``geom_class`` (class id per geom id, -1 unknown)."""
-        off_w, off_h = max(self.width, render_size), max(self.height, render_size)
+                render_size: int | tuple[int, int] = 0) -> tuple[mujoco.MjModel, np.ndarray]:
+        """Compile the scene; returns the model and ``geom_class`` (class id per geom id, -1 unknown).
+
+        ``render_size`` (an int or (width, height)) is the largest other frame rendered from the model.
+        """
+        rw, rh = (render_size, render_size) if np.isscalar(render_size) else render_size
+        off_w, off_h = max(self.width, int(rw)), max(self.height, int(rh))
         xml = f"""<mujoco model="uno_gym_scene">
   <compiler angle="radian"/>
   <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>

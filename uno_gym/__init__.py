@@ -1,6 +1,10 @@
 """uno-gym: MuJoCo RGB-D environments with sensor degradation, and UNO uncertainty-aware fusion.
 
 Importing the package registers ``uno_gym/Drive-v0`` and ``uno_gym/Navigate-v0`` with Gymnasium.
+It also sets two rendering defaults before any GL library loads, never overriding a value the user set:
+``MUJOCO_GL=egl`` (headless rendering) and ``LP_NUM_THREADS=0`` (Mesa llvmpipe renders in the calling
+thread: a single env is no slower, and processes forked after a render, such as
+``gym.make_vec(..., vectorization_mode="async")`` workers, do not hang on llvmpipe's dead render threads).
 """
 
 from __future__ import annotations
@@ -8,6 +12,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 __version__ = "0.1.0"
 

@@ -8,6 +8,7 @@ one image corruption applied to one modality at one severity. The paper's grid i
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -16,6 +17,25 @@ import numpy as np
 
 DEFAULT_SEVERITY = 3
 MODALITIES = ("rgb", "depth")
+FOG_RANGE = (0.0, 100.0)
+"""Valid in-simulation fog levels, inclusive."""
+
+
+def check_severity(severity: object) -> int:
+    """Return ``severity`` as an int; ValueError unless it is an integer (Python or NumPy) from 1 to 5."""
+    if isinstance(severity, (bool, np.bool_)) or not isinstance(severity, (int, np.integer)) or not 1 <= severity <= 5:
+        raise ValueError(f"severity must be an integer from 1 to 5 (1, 2, 3, 4 or 5), got {severity!r}")
+    return int(severity)
+
+
+def check_fog(fog: object) -> float:
+    """Return ``fog`` as a float; ValueError unless it is a real number (Python or NumPy) within 0..100."""
+    lo, hi = FOG_RANGE
+    if isinstance(fog, (bool, np.bool_)) or not isinstance(fog, (int, float, np.integer, np.floating)):
+        raise ValueError(f"fog must be a number within {lo:g}..{hi:g}, got {fog!r} ({type(fog).__name__})")
+    if not (math.isfinite(float(fog)) and lo <= float(fog) <= hi):
+        raise ValueError(f"fog must be a number within {lo:g}..{hi:g}, got {fog!r}")
+    return float(fog)
 
 
 @dataclass(frozen=True)
@@ -35,10 +55,25 @@ class Condition:
     in_distribution: bool = False
     """True for the conditions perception and policies are trained on (fog 0 and fog 50)."""
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"condition name must be a non-empty str, got {self.name!r}")
+        object.__setattr__(self, "fog", check_fog(self.fog))
+        object.__setattr__(self, "severity", check_severity(self.severity))
+        if self.modality not in (None, *MODALITIES):
+            raise ValueError(f"modality must be one of {list(MODALITIES)} or None, got {self.modality!r}")
+        if (self.modality is None) != (self.corruption is None):
+            raise ValueError("modality and corruption must be given together (both None: no corruption)")
+        if self.corruption is not None:
+            from uno_gym import degrade
+
+            valid = degrade.names(self.modality)
+            if self.corruption not in valid:
+                raise ValueError(f"unknown {self.modality} corruption {self.corruption!r}; valid: {list(valid)}")
+
     def with_severity(self, severity: int) -> Condition:
         """The same condition at another severity (validated)."""
-        _check_severity(severity)
-        return replace(self, severity=int(severity))
+        return replace(self, severity=check_severity(severity))
 
 
 def _fog(level: int, in_dist: bool) -> Condition:
@@ -72,12 +107,19 @@ PAPER_GRID: tuple[Condition, ...] = (
 TRAIN_CONDITIONS: tuple[Condition, ...] = tuple(c for c in PAPER_GRID if c.in_distribution)
 OOD_CONDITIONS: tuple[Condition, ...] = tuple(c for c in PAPER_GRID if not c.in_distribution)
 _BY_NAME = {c.name: c for c in PAPER_GRID}
-_FOG_RE = re.compile(r"^fog_(\d+(?:\.\d+)?)$")
+_FOG_RE = re.compile(r"^fog_(\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)$")
 
 
-def _check_severity(severity: int) -> None:
-    if not isinstance(severity, (int,)) or isinstance(severity, bool) or not 1 <= severity <= 5:
-        raise ValueError(f"severity must be an integer from 1 to 5, got {severity!r}")
+def fog_condition(fog: float) -> Condition:
+    """The pure in-simulation fog condition at level ``fog`` (any real number in 0..100, NumPy scalars too).
+
+    Named ``fog_<level>`` (``f"{level:g}"``); levels 0 and 50 are the in-distribution grid entries.
+    """
+    level = check_fog(fog)
+    name = f"fog_{level:g}"
+    if name in _BY_NAME and _BY_NAME[name].fog == level:
+        return _BY_NAME[name]
+    return Condition(name=name, fog=level, in_distribution=level in (0.0, 50.0))
 
 
 def names() -> tuple[str, ...]:
@@ -96,7 +138,7 @@ def resolve(name: str | Condition, severity: int | None = None) -> Condition:
     if isinstance(name, Condition):
         cond = name
     elif not isinstance(name, str):
-        raise ValueError(f"condition must be a name (str), got {type(name).__name__}")
+        raise ValueError(f"condition must be a name (str) or a Condition, got {type(name).__name__}")
     elif name in _BY_NAME:
         cond = _BY_NAME[name]
     elif name in ("clean", "none"):
@@ -141,8 +183,13 @@ def resolve_schedule(
         pairs = SCHEDULES[schedule]
     elif isinstance(schedule, Mapping):
         pairs = tuple(schedule.items())
-    else:
+    elif isinstance(schedule, (Sequence, np.ndarray)) or hasattr(schedule, "__iter__"):
         pairs = tuple(schedule)
+    else:
+        raise ValueError(
+            f"schedule must be a name {list(SCHEDULES)}, a mapping step -> condition or (step, condition) pairs, "
+            f"got {type(schedule).__name__}"
+        )
     if not pairs:
         raise ValueError("schedule must name at least one (step, condition) pair")
     out = []
@@ -151,10 +198,13 @@ def resolve_schedule(
             step, cond = item
         except (TypeError, ValueError):
             raise ValueError(f"schedule entries must be (step, condition) pairs, got {item!r}") from None
-        if not isinstance(step, (int, np.integer)) or step < 0:
+        if isinstance(step, (bool, np.bool_)) or not isinstance(step, (int, np.integer)) or step < 0:
             raise ValueError(f"schedule steps must be non-negative integers, got {step!r}")
         out.append((int(step), resolve(cond, severity)))
     out.sort(key=lambda p: p[0])
+    starts = [t for t, _ in out]
+    if len(set(starts)) != len(starts):
+        raise ValueError(f"schedule steps must be distinct, got {starts}")
     if out[0][0] != 0:
         out.insert(0, (0, _BY_NAME["fog_0"]))
     return tuple(out)

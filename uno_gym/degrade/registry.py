@@ -50,7 +50,7 @@ MODALITIES: tuple[str, ...] = tuple(_BY_MODALITY)
 
 
 def _table(modality: str) -> Mapping[str, Callable[..., np.ndarray]]:
-    if modality not in _BY_MODALITY:
+    if not isinstance(modality, str) or modality not in _BY_MODALITY:
         raise ValueError(f"unknown modality {modality!r}; valid modalities: {list(MODALITIES)}")
     return _BY_MODALITY[modality]
 
@@ -74,15 +74,15 @@ def apply(
     same out (clipped, finite). Randomness comes only from ``rng``. Raises ValueError on bad input.
     """
     table = _table(modality)
-    if name not in table:
+    if not isinstance(name, str) or name not in table:
         raise ValueError(
             f"unknown {modality} corruption {name!r}; valid {modality} corruptions: {list(table)}"
         )
     # validate everything up front so errors are the same whichever corruption was named
-    check_severity(severity)
+    severity = check_severity(severity)
     check_rng(rng)
     if modality == "depth":
-        check_depth(image, max_depth)
+        _, max_depth = check_depth(image, max_depth)
         return table[name](image, severity, rng, max_depth=max_depth)
     check_rgb(image)
     return table[name](image, severity, rng)
