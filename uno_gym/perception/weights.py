@@ -2,13 +2,20 @@
 
 Layout of a weights directory: ``<kind>.pt`` for kind in rgb, depth, fusenet, ssma, tempnet_rgb,
 tempnet_depth; ``calibration.json`` (deviation-ratio statistics); ``manifest.json`` (command, seed,
-data, model config, class table, scalar temperatures, validation figures). Shipped weights live in
-``uno_gym/weights/<env>/``.
+data, model config, class table, scalar temperatures, validation figures, and ``sha256``: the SHA-256 of
+every other file). Shipped weights live in ``uno_gym/weights/<env>/``.
+
+Integrity: ``save_weights`` records the SHA-256 of each file it writes in the manifest, and ``load_models``
+checks them before any file is read (a mismatch raises ``ValueError`` naming the file); the shipped
+directories must carry them. The same helpers (``sha256_file``, ``verify_sha256``) guard the shipped
+policies, which are Stable-Baselines3 zips and therefore unpickle code when loaded.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+from collections.abc import Iterable
 from dataclasses import fields
 from pathlib import Path
 
@@ -18,25 +25,83 @@ from uno_gym.models.config import KINDS, ModelConfig, build
 
 SHIPPED = Path(__file__).resolve().parent.parent / "weights"
 ENV_NAMES = {"Drive": "uno_gym/Drive-v0", "Navigate": "uno_gym/Navigate-v0"}
+MANIFEST_KEYS = ("class_names", "max_depth", "model_config", "temperatures")
+"""Keys every weights manifest must have."""
 
 
 def shipped_dir(env: str) -> Path:
     """Directory of the weights shipped for ``env`` ("Drive", "Navigate" or a full env id)."""
-    short = {v: k for k, v in ENV_NAMES.items()}.get(env, env)
+    short = {v: k for k, v in ENV_NAMES.items()}.get(env, env) if isinstance(env, str) else None
     if short not in ENV_NAMES:
         raise ValueError(f"unknown environment {env!r}; valid: {list(ENV_NAMES)} or {list(ENV_NAMES.values())}")
     return SHIPPED / short.lower()
 
 
+def is_shipped(path: str | Path) -> bool:
+    """Whether ``path`` lies inside the package's shipped weights (where sha256 records are mandatory)."""
+    try:
+        Path(path).resolve().relative_to(SHIPPED)
+    except ValueError:
+        return False
+    return True
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def file_hashes(directory: str | Path, names: Iterable[str]) -> dict[str, str]:
+    """``{name: sha256}`` for the files ``names`` of ``directory`` (sorted by name)."""
+    directory = Path(directory)
+    return {name: sha256_file(directory / name) for name in sorted(names)}
+
+
+def verify_sha256(directory: str | Path, manifest: dict, names: Iterable[str] | None = None,
+                  required: bool = False, manifest_name: str = "manifest.json") -> None:
+    """Check files of ``directory`` against the manifest's ``"sha256"`` map before they are used.
+
+    ``names``: the files to check (default: every file the map lists); each must be listed when ``required``
+    or when the map exists. Without a map nothing is checked unless ``required``. Raises ``ValueError``
+    naming the file on a missing record, a missing file or a mismatch.
+    """
+    directory = Path(directory)
+    where = directory / manifest_name
+    hashes = manifest.get("sha256")
+    if hashes is None:
+        if required:
+            raise ValueError(f"{where} has no 'sha256' records; refusing to load unverified files from {directory}")
+        return
+    if not isinstance(hashes, dict):
+        raise ValueError(f"{where}: 'sha256' must map file names to hex digests, got {type(hashes).__name__}")
+    for name in (sorted(hashes) if names is None else names):
+        if Path(name).name != name:
+            raise ValueError(f"{where}: sha256 record {name!r} is not a plain file name")
+        if name not in hashes:
+            raise ValueError(f"{where} has no sha256 record for {name}; recorded: {', '.join(sorted(hashes))}")
+        f = directory / name
+        if not f.is_file():
+            raise ValueError(f"file {f} listed in {where} is missing")
+        actual = sha256_file(f)
+        if actual != str(hashes[name]).lower():
+            raise ValueError(f"sha256 mismatch for {f}: {where} records {hashes[name]}, the file has {actual} "
+                             "(damaged or replaced; re-download or retrain it)")
+
+
 def save_weights(out: str | Path, models: dict, stats, temperatures: dict, manifest: dict, cfg: ModelConfig) -> None:
-    """Write every model's weights, the calibration statistics and the manifest to ``out``."""
+    """Write every model's weights, the calibration statistics and the manifest (with their sha256) to ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for kind, model in models.items():
         torch.save({k: v.detach().clone() for k, v in model.state_dict().items()}, out / f"{kind}.pt")
     stats.save(out / "calibration.json")
-    manifest = {**manifest, "model_config": cfg.to_dict(), "temperatures": temperatures,
-                "files": sorted(f"{k}.pt" for k in models)}
+    files = sorted(f"{k}.pt" for k in models)
+    manifest = {**manifest, "model_config": cfg.to_dict(), "temperatures": temperatures, "files": files,
+                "sha256": file_hashes(out, [*files, "calibration.json"])}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
 
 
@@ -46,17 +111,33 @@ def read_manifest(path: str | Path) -> dict:
     if not f.exists():
         raise ValueError(f"no perception weights at {Path(path)} (missing manifest.json)")
     try:
-        return json.loads(f.read_text())
-    except json.JSONDecodeError as err:
+        manifest = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"corrupted manifest {f}: {err}") from err
+    if not isinstance(manifest, dict):
+        raise ValueError(f"corrupted manifest {f}: expected a JSON object, got {type(manifest).__name__}")
+    missing = [k for k in MANIFEST_KEYS if k not in manifest]
+    if missing:
+        raise ValueError(f"manifest {f} lacks {', '.join(missing)}; a weights manifest has {', '.join(MANIFEST_KEYS)}")
+    return manifest
 
 
 def load_models(path: str | Path, kinds: tuple[str, ...] = KINDS) -> tuple[dict[str, torch.nn.Module], dict]:
-    """Build and load the networks ``kinds`` from a weights directory (eval mode); returns (models, manifest)."""
+    """Build and load the networks ``kinds`` from a weights directory (eval mode); returns (models, manifest).
+
+    Every file with a sha256 record in the manifest (all of them for the shipped weights, which must have
+    records) is verified first; a mismatch raises ``ValueError`` naming the file.
+    """
     path = Path(path)
     manifest = read_manifest(path)
+    unknown = [k for k in kinds if k not in KINDS]
+    if unknown:
+        raise ValueError(f"unknown model kind(s) {unknown}; valid: {', '.join(KINDS)}")
+    verify_sha256(path, manifest, [*(f"{k}.pt" for k in kinds), "calibration.json"], required=is_shipped(path))
     known = {f.name for f in fields(ModelConfig)}
-    cfg = ModelConfig(**{k: v for k, v in manifest["model_config"].items() if k in known})
+    saved = {k: v for k, v in manifest["model_config"].items() if k in known}
+    saved.setdefault("ssma_min_gate", 1)  # weights saved before the gate floor existed had none
+    cfg = ModelConfig(**saved)
     num_classes = len(manifest["class_names"])
     models = {}
     for kind in kinds:
