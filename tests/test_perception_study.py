@@ -11,12 +11,18 @@ import torch
 from conftest import ENV, TINY_MODEL
 
 from uno_gym import conditions
+from uno_gym.models.config import ModelConfig
 from uno_gym.perception import FRONT_END_NAMES, load_front_end
 from uno_gym.perception.collect import collect
 from uno_gym.perception.dataset import completed_chunks, load_split
-from uno_gym.perception.evaluate import ABLATION, COMPARISON, SENSITIVITY_METRICS
+from uno_gym.perception.evaluate import ABLATION, COMPARISON, SENSITIVITY_METRICS, condition_frames
+from uno_gym.perception.metrics import confusion, mean_iou
 from uno_gym.perception.train import TrainConfig, train_perception
 from uno_gym.perception.weights import shipped_dir
+
+
+def _load_tiny(root):
+    return root / "weights", load_split(root / "data", "test")
 
 
 def test_collection_resumes_without_duplicates(tmp_path):
@@ -58,9 +64,19 @@ def test_tiny_study_produces_every_table(tiny_study):
     assert results["conditions"] == list(grid)
     for c in grid:
         assert set(results["miou"][c]) == set(COMPARISON) | {f"ablation:{n}" for n in ABLATION}
-        assert all(0.0 <= v <= 100.0 for v in results["miou"][c].values())
-        assert len(results["sensitivity"][c]) == 2 * len(SENSITIVITY_METRICS)
-        assert all(0.0 < v <= 1.0 for v in results["sensitivity"][c].values())
+        assert set(results["sensitivity"][c]) == {f"{m}/{e}" for m in SENSITIVITY_METRICS for e in ("rgb", "depth")}
+    # The figures must be the ones recomputed from the written weights and data, not any numbers in range.
+    weights, test = _load_tiny(root)
+    for name in ("fog_0", "blackout", "depth_shot_noise"):
+        rgb, depth, seg = condition_frames(test[0], conditions.resolve(name), test[1].max_depth, seed=0)
+        for front in ("rgb", "depth", "uno++"):
+            probs, deltas = load_front_end(front, weights=weights).predict(rgb, depth)
+            conf = confusion(torch.from_numpy(probs.argmax(1)), torch.from_numpy(seg), probs.shape[1])
+            assert results["miou"][name][front] == pytest.approx(mean_iou(conf), abs=1e-6), (name, front)
+        _, deltas = load_front_end("uno", weights=weights).predict(rgb, depth)
+        for e in ("rgb", "depth"):  # UNO's delta_min is the min of its two metrics' mean ratios image by image
+            assert deltas[e].mean() <= min(results["sensitivity"][name][f"temperature/{e}"],
+                                           results["sensitivity"][name][f"entropy/{e}"]) + 1e-6
     out = root / "eval"
     for name, rows in (("ablation", len(ABLATION)), ("comparison", len(COMPARISON)),
                        ("sensitivity", len(SENSITIVITY_METRICS))):
@@ -89,45 +105,212 @@ def test_tiny_weights_give_every_front_end(tiny_study):
         assert single.shape == (1, 6, 32, 32)
 
 
-def test_training_resumes_from_checkpoints(tiny_study, tmp_path):
-    """A rerun over finished checkpoints trains nothing more and reproduces the same weights."""
+def test_training_resumes_from_checkpoints(tiny_study, tmp_path, monkeypatch):
+    """A rerun over finished checkpoints trains no epoch again; a lost checkpoint retrains that model only."""
     import shutil
 
-    root, _, _ = tiny_study
-    from uno_gym.models.config import ModelConfig
+    import uno_gym.perception.train as train_mod
 
+    root, _, _ = tiny_study
+    epochs_run: list[str] = []
+    real_tqdm = train_mod.tqdm
+
+    def spy(*args, **kwargs):  # train_model opens one bar per epoch it actually runs: "<kind> epoch i/n"
+        epochs_run.append(kwargs.get("desc", ""))
+        return real_tqdm(*args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "tqdm", spy)
     shutil.copytree(root / "weights", tmp_path / "w")
     cfg = TrainConfig(epochs=1, tempnet_epochs=1, batch_size=8, mc_samples=2, model=ModelConfig(**TINY_MODEL))
     train_perception(root / "data", tmp_path / "w", cfg, progress=False, command="test")
+    assert epochs_run == []
     for kind in ("rgb", "ssma", "tempnet_depth"):
         a = torch.load(root / "weights" / f"{kind}.pt", weights_only=True)
         b = torch.load(tmp_path / "w" / f"{kind}.pt", weights_only=True)
         assert all(torch.equal(a[k], b[k]) for k in a)
+    (tmp_path / "w" / "checkpoints" / "ssma.pt").unlink()
+    train_perception(root / "data", tmp_path / "w", cfg, progress=False, command="test")
+    assert epochs_run == ["ssma epoch 1/1"]
+
+
+def _damaged_copy(root, tmp_path, name):
+    import shutil
+
+    bad = tmp_path / name
+    shutil.copytree(root / "weights", bad)
+    return bad
+
+
+def _drop_sha256(path):
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest.pop("sha256")
+    (path / "manifest.json").write_text(json.dumps(manifest))
 
 
 def test_unknown_and_damaged_inputs_raise_clear_errors(tiny_study, tmp_path):
-    import shutil
-
     root, _, _ = tiny_study
     with pytest.raises(ValueError, match="unknown front-end 'unoo'.*uno\\+\\+"):
         load_front_end("unoo", weights=root / "weights")
-    with pytest.raises(ValueError, match="unknown environment"):
+    with pytest.raises(ValueError, match="unknown front-end 'oracle'.*valid: .*'ssma'"):
+        load_front_end("oracle", weights=root / "weights")
+    with pytest.raises(ValueError, match="unknown environment 'Fly'; valid: .*Drive.*Navigate"):
         load_front_end("uno", env="Fly")
-    bad = tmp_path / "bad"
-    shutil.copytree(root / "weights", bad)
+    with pytest.raises(ValueError, match="unknown device 'gpu0'; valid: 'cpu', 'cuda'"):
+        load_front_end("uno", weights=root / "weights", device="gpu0")
+    # a damaged file is caught by its sha256 record, naming the file ...
+    bad = _damaged_copy(root, tmp_path, "sha")
     (bad / "ssma.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="corrupted weights file"):
+    with pytest.raises(ValueError, match=r"sha256 mismatch for .*ssma\.pt"):
+        load_front_end("rgb", weights=bad)
+    # ... and, for directories without records, by the loader itself; each damage in its own copy so the match
+    # names the one file that can cause it
+    bad = _damaged_copy(root, tmp_path, "corrupt")
+    _drop_sha256(bad)
+    (bad / "ssma.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match=r"corrupted weights file .*ssma\.pt"):
         load_front_end("ssma", weights=bad)
+    bad = _damaged_copy(root, tmp_path, "wrong_model")
+    _drop_sha256(bad)
     torch.save(torch.load(root / "weights" / "rgb.pt", weights_only=True), bad / "depth.pt")  # wrong model
-    with pytest.raises(ValueError, match="does not match"):
+    with pytest.raises(ValueError, match=r"weights file .*depth\.pt does not match the depth model"):
         load_front_end("depth", weights=bad)
+    bad = _damaged_copy(root, tmp_path, "classes")
     manifest = json.loads((bad / "manifest.json").read_text())
-    manifest["class_names"] = manifest["class_names"][:-1]
+    manifest["class_names"] = manifest["class_names"][:-1]  # the manifest no longer fits the weights files
     (bad / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"weights file .*rgb\.pt does not match the rgb model of .*manifest\.json"):
+        load_front_end("rgb", weights=bad)
+    bad = _damaged_copy(root, tmp_path, "calibration")
+    (bad / "calibration.json").unlink()
+    with pytest.raises(ValueError, match=r"calibration\.json listed in .*manifest\.json is missing"):
+        load_front_end("uno", weights=bad)
+    bad = _damaged_copy(root, tmp_path, "keys")
+    (bad / "manifest.json").write_text(json.dumps({"class_names": ["a"]}))
+    with pytest.raises(ValueError, match=r"manifest .*manifest\.json lacks max_depth, model_config, temperatures"):
         load_front_end("rgb", weights=bad)
     with pytest.raises(ValueError, match="no perception weights"):
         load_front_end("rgb", weights=tmp_path / "missing")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="no perception weights .*not a directory"):
+        load_front_end("rgb", weights=tmp_path / "file")
+
+
+def test_save_weights_records_sha256_of_every_file(tiny_study):
+    from uno_gym.perception.weights import sha256_file
+
+    root, manifest, _ = tiny_study
+    written = json.loads((root / "weights" / "manifest.json").read_text())
+    files = {f"{k}.pt" for k in ("rgb", "depth", "fusenet", "ssma", "tempnet_rgb", "tempnet_depth")} | {"calibration.json"}
+    assert set(written["sha256"]) == files
+    for name, digest in written["sha256"].items():
+        assert digest == sha256_file(root / "weights" / name)
+
+
+@pytest.mark.parametrize("env", ["Drive", "Navigate"])
+def test_shipped_weights_are_verified(env, tmp_path, monkeypatch):
+    """The shipped manifests carry sha256 records that match, and a shipped file that does not is refused."""
+    import shutil
+
+    import uno_gym.perception.weights as weights_mod
+    from uno_gym.perception.weights import sha256_file
+
+    path = shipped_dir(env)
+    if env != "Drive" and not (path / "manifest.json").exists():
+        pytest.skip(f"no shipped weights for {env} in this checkout")
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert set(manifest["sha256"]) == {*manifest["files"], "calibration.json"}
+    for name, digest in manifest["sha256"].items():
+        assert sha256_file(path / name) == digest, name
+    fake = tmp_path / "weights"
+    shutil.copytree(path.parent, fake)
+    monkeypatch.setattr(weights_mod, "SHIPPED", fake)  # a copy that counts as shipped
+    (fake / path.name / "tempnet_rgb.pt").write_bytes(b"tampered")
+    with pytest.raises(ValueError, match=r"sha256 mismatch for .*tempnet_rgb\.pt"):
+        load_front_end("uno", env=env)
+    unrecorded = json.loads((fake / path.name / "manifest.json").read_text())
+    unrecorded.pop("sha256")
+    (fake / path.name / "manifest.json").write_text(json.dumps(unrecorded))
+    with pytest.raises(ValueError, match="has no 'sha256' records"):
+        load_front_end("rgb", env=env)
+
+
+class _DeviceTensor:
+    """Stands in for a CUDA result tensor: ``.numpy()`` refuses, as torch does off the CPU, until ``.cpu()``."""
+
+    moved = 0
+
+    def __init__(self, t: torch.Tensor) -> None:
+        self.t = t
+
+    def detach(self):
+        return self
+
+    def cpu(self) -> torch.Tensor:
+        _DeviceTensor.moved += 1
+        return self.t
+
+    def numpy(self):
+        raise TypeError("can't convert cuda:0 device type tensor to numpy. Use Tensor.cpu() first")
+
+
+def test_front_end_device(tiny_study, monkeypatch):
+    from uno_gym.perception.loader import LearnedFrontEnd
+
+    root, _, _ = tiny_study
+    rgb = np.random.default_rng(1).integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
+    depth = np.full((2, 32, 32, 1), 4.0, np.float32)
+    cpu = load_front_end("uno", weights=root / "weights", device="cpu")
+    assert cpu.device == torch.device("cpu") and next(cpu.module.parameters()).device.type == "cpu"
+    probs, deltas = cpu.predict(rgb, depth)
+    # results that live on another device come back through .cpu(): wrap the module's outputs as if on CUDA
+    inner = cpu.module
+    wrapped = LearnedFrontEnd("uno", inner, cpu.num_classes, cpu.max_depth, cpu.class_names, device="cpu")
+    monkeypatch.setattr(wrapped, "module", lambda r, d: (lambda p, dl: (_DeviceTensor(p), {
+        k: _DeviceTensor(v) for k, v in dl.items()}))(*inner(r, d)))
+    _DeviceTensor.moved = 0
+    p2, d2 = wrapped.predict(rgb, depth)
+    assert _DeviceTensor.moved == 1 + len(deltas)
+    np.testing.assert_array_equal(p2, probs)
+    assert p2.dtype == np.float32 and set(d2) == set(deltas)
+    # on the meta device the networks and their inputs move there (shapes only, no data)
+    meta = load_front_end("rgb", weights=root / "weights", device="meta")
+    assert next(meta.module.parameters()).device.type == "meta"
+    from uno_gym.preprocess import to_tensors
+
+    out, _ = meta.predict_tensors(*to_tensors(rgb, depth, meta.max_depth))
+    assert out.device.type == "meta" and tuple(out.shape) == (2, 6, 32, 32)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="needs CUDA"):
+            load_front_end("rgb", weights=root / "weights", device="cuda")
+
+
+def test_uno_delta_falls_under_blackout(tiny_study, tmp_path):
+    """Behaviour, not plumbing: a briefly trained RGB expert + TempNet give delta < 1 under blackout, 1 at fog 0."""
+    from uno_gym.perception.train import _tensors, train_model
+    from uno_gym.preprocess import to_tensors
+    from uno_gym.uno import UNOFusion, fit_calibration
+
+    root, _, _ = tiny_study
+    data = root / "data"
+    train_np, meta = load_split(data, "train")
+    val_np, _ = load_split(data, "val")
+    test_np, _ = load_split(data, "test")
+    train, val = _tensors(train_np, meta.max_depth), _tensors(val_np, meta.max_depth)
+    cfg = TrainConfig(epochs=10, tempnet_epochs=10, batch_size=8, lr=1e-2, tempnet_lr=1e-2,
+                      model=ModelConfig(**TINY_MODEL))
+    (tmp_path / "checkpoints").mkdir()
+    n = len(meta.class_names)
+    expert, _ = train_model("rgb", cfg, train, val, n, tmp_path, progress=False)
+    tempnet, _ = train_model("tempnet_rgb", cfg, train, val, n, tmp_path, expert=expert, progress=False)
+    uno = UNOFusion({"rgb": expert}, {"rgb": "rgb"}, tempnets={"rgb": tempnet}).eval()  # min(Ave.Temp, Ave.En)
+    uno.stats = fit_calibration(uno, [val[:2]], num_classes=n)
+    delta = {}
+    for name in ("fog_0", "blackout"):
+        rgb, depth, _ = condition_frames(test_np, conditions.resolve(name), meta.max_depth, seed=0)
+        with torch.no_grad():
+            _, d = uno(*to_tensors(rgb, depth, meta.max_depth))
+        delta[name] = float(d["rgb"].mean())
+    assert delta["blackout"] < delta["fog_0"] - 0.2, delta
 
 
 @pytest.mark.parametrize("env", ["Drive", "Navigate"])

@@ -6,10 +6,16 @@ probabilities, area-averaged down to ``size`` so they still sum to one — keep 
 front-end's per-expert deviation ratios in ``info["deviation"]``. ``front_end="oracle"`` reads the ground
 truth (``info["segmentation"]``); with it RGB-D is not needed, so an environment that offers
 ``render_rgbd=False`` can skip rendering it.
+
+A learned front-end only fits frames like those it was trained on: its class count, ``max_depth`` (the
+metres it maps to 1) and frame size must equal the environment's, or the wrapper raises ``ValueError``
+(no silent renormalisation or resizing: either would feed the networks inputs they never saw).
+``device`` picks the torch device a named front-end runs on (default ``"cpu"``).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -19,21 +25,21 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
-from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE, FrontEnd, OracleFrontEnd
+from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE, FrontEnd, OracleFrontEnd, check_device
 
 VALID_FRONT_ENDS: tuple[str, ...] = (ORACLE, *FRONT_END_NAMES)
 """Names ``PerceptionObservation`` accepts for ``front_end``."""
 
 __all__ = [
-    "VALID_FRONT_ENDS", "PerceptionObservation", "VectorPerceptionObservation", "area_downsample", "check_front_end_name",
-    "env_family", "resolve_front_end",
+    "VALID_FRONT_ENDS", "PerceptionObservation", "VectorPerceptionObservation", "area_downsample", "check_front_end_fits",
+    "check_front_end_name", "env_family", "resolve_front_end",
 ]
 
 
 # ---------------------------------------------------------------------- front-end resolution
 def check_front_end_name(name: str) -> str:
     """Return ``name`` if it is a known front-end, else raise ``ValueError`` listing the valid ones (cheap, no loading)."""
-    if name not in VALID_FRONT_ENDS:
+    if not isinstance(name, str) or name not in VALID_FRONT_ENDS:
         raise ValueError(f"unknown front-end {name!r}; valid: {', '.join(VALID_FRONT_ENDS)}")
     return name
 
@@ -58,21 +64,56 @@ def env_family(env: gym.Env) -> str:
     return _family(spec.id if spec is not None else None, type(base).__name__, tuple(base.class_names))
 
 
-def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Callable[[], str]) -> Any:
-    """A front-end object: the oracle, a shipped one loaded by name for ``family()``, or ``front_end`` itself."""
+def check_front_end_fits(front_end: Any, max_depth: float | None, frame: tuple[int, int] | None) -> None:
+    """ValueError unless ``front_end``'s training ``max_depth`` and ``frame_size`` (where it has them) equal the env's."""
+    name = getattr(front_end, "name", type(front_end).__name__)
+    trained_depth = getattr(front_end, "max_depth", None)
+    if trained_depth is not None and max_depth is not None and not math.isclose(
+            float(trained_depth), float(max_depth), rel_tol=1e-6):
+        raise ValueError(
+            f"front-end {name!r} was trained with max_depth {float(trained_depth):g} m (its depth input is metres / "
+            f"max_depth) but the environment has max_depth {float(max_depth):g} m; make the environment with "
+            f"max_depth={float(trained_depth):g} or train perception for it")
+    trained_frame = getattr(front_end, "frame_size", None)
+    if trained_frame is not None and frame is not None and tuple(int(v) for v in trained_frame) != tuple(frame):
+        (th, tw), (h, w) = trained_frame, frame
+        raise ValueError(
+            f"front-end {name!r} was trained on {tw}x{th} frames but the environment renders {w}x{h}; make the "
+            f"environment with width={tw}, height={th} or train perception at {w}x{h}")
+
+
+def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Callable[[], str],
+                      device: Any = "cpu", max_depth: float | None = None,
+                      frame: tuple[int, int] | None = None) -> Any:
+    """A front-end object: the oracle, a shipped one loaded by name for ``family()`` on ``device``, or ``front_end``.
+
+    The class count, and where known ``max_depth``/``frame`` (h, w), must match the front-end's (ValueError).
+    """
     if isinstance(front_end, str):
         check_front_end_name(front_end)
         if front_end == ORACLE:
             return OracleFrontEnd(num_classes)
         from uno_gym.perception import load_front_end  # lazy: loading weights is heavy and optional
 
-        front_end = load_front_end(front_end, env=family())
+        front_end = load_front_end(front_end, env=family(), device=device)
     if not (_uses_segmentation(front_end) or callable(getattr(front_end, "predict", None))):
         raise TypeError(f"front_end must be a name or have predict(rgb, depth), got {type(front_end).__name__}")
     n = getattr(front_end, "num_classes", num_classes)
     if int(n) != num_classes:
         raise ValueError(f"front-end predicts {n} classes but the environment has {num_classes}")
+    if not _uses_segmentation(front_end):
+        check_front_end_fits(front_end, max_depth, frame)
     return front_end
+
+
+def _space_max_depth(space: spaces.Space) -> float | None:
+    """The depth box's (uniform, finite) upper bound: the environment's max_depth when it has no attribute."""
+    depth = space.spaces.get("depth") if isinstance(space, spaces.Dict) else None
+    if isinstance(depth, spaces.Box):
+        high = np.unique(np.asarray(depth.high, np.float64))
+        if high.size == 1 and np.isfinite(high[0]):
+            return float(high[0])
+    return None
 
 
 def _uses_segmentation(front_end: Any) -> bool:
@@ -109,7 +150,12 @@ def area_downsample(probs: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 def _resolve_size(size: tuple[int, int] | None, frame: tuple[int, int]) -> tuple[int, int]:
     if size is None:
         return frame
-    h, w = (int(size), int(size)) if np.isscalar(size) else (int(size[0]), int(size[1]))
+    parts = [size, size] if np.isscalar(size) else list(size) if isinstance(size, (tuple, list, np.ndarray)) else None
+    if (parts is None or len(parts) != 2
+            or not all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in parts)):
+        raise ValueError(f"size must be None, an int or an (h, w) pair of ints within 1..{frame[0]} x 1..{frame[1]} "
+                         f"(the frame), got {size!r}")
+    h, w = int(parts[0]), int(parts[1])
     if not (1 <= h <= frame[0] and 1 <= w <= frame[1]):
         raise ValueError(f"size must lie within 1..{frame[0]} x 1..{frame[1]} (the frame), got {size!r}")
     return h, w
@@ -145,20 +191,29 @@ class PerceptionObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
     ``front_end``: ``"oracle"`` (ground-truth one-hot), a shipped front-end name (loaded with
     ``uno_gym.perception.load_front_end`` for this environment), or any object with ``predict(rgb, depth)``.
     ``size``: (h, w) of the semantic map (area-averaged from the frame), ``None`` for the frame's own size.
-    ``info["deviation"]`` gets the deviation ratio per expert (empty for front-ends without).
+    ``device``: torch device a named front-end runs on ("cpu", "cuda", ...). ``info["deviation"]`` gets the
+    deviation ratio per expert (empty for front-ends without). A learned front-end whose training
+    ``max_depth`` or frame size differs from the environment's is refused with ``ValueError``.
     """
 
-    def __init__(self, env: gym.Env, front_end: str | FrontEnd = "oracle", size: tuple[int, int] | None = (32, 32)) -> None:
+    def __init__(self, env: gym.Env, front_end: str | FrontEnd = "oracle", size: tuple[int, int] | None = (32, 32),
+                 device: Any = "cpu") -> None:
         if isinstance(front_end, str):
             check_front_end_name(front_end)  # before any heavy work
-        gym.utils.RecordConstructorArgs.__init__(self, front_end=front_end, size=size)
+        check_device(device)
+        if not isinstance(env, gym.Env):
+            raise ValueError(f"PerceptionObservation wraps a gymnasium.Env, got {type(env).__name__}")
+        gym.utils.RecordConstructorArgs.__init__(self, front_end=front_end, size=size, device=device)
         gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
         if not isinstance(space, spaces.Dict) or "state" not in space.spaces or "rgb" not in space.spaces:
             raise ValueError("PerceptionObservation needs a Dict observation space with rgb, depth and state")
         frame = space["rgb"].shape[:2]
         c = len(env.unwrapped.class_names)
-        self.front_end = resolve_front_end(front_end, c, lambda: env_family(env))
+        max_depth = getattr(env.unwrapped, "max_depth", None)
+        self.front_end = resolve_front_end(front_end, c, lambda: env_family(env), device=device,
+                                           max_depth=max_depth if max_depth is not None else _space_max_depth(space),
+                                           frame=tuple(frame))
         self.size = _resolve_size(size, frame)
         self._perceive = _Perceiver(self.front_end, self.size)
         self.observation_space = spaces.Dict({
@@ -201,17 +256,26 @@ class VectorPerceptionObservation(VectorWrapper):
     """
 
     def __init__(self, env: VectorEnv, front_end: str | FrontEnd = "oracle",
-                 size: tuple[int, int] | None = (32, 32)) -> None:
+                 size: tuple[int, int] | None = (32, 32), device: Any = "cpu") -> None:
         if isinstance(front_end, str):
             check_front_end_name(front_end)
+        check_device(device)
+        if not isinstance(env, VectorEnv):
+            raise ValueError(f"VectorPerceptionObservation wraps a gymnasium.vector.VectorEnv, got {type(env).__name__}")
         super().__init__(env)
         single = env.single_observation_space
         if not isinstance(single, spaces.Dict) or "state" not in single.spaces or "rgb" not in single.spaces:
             raise ValueError("VectorPerceptionObservation needs a Dict observation space with rgb, depth and state")
         class_names = tuple(env.get_attr("class_names")[0])
         spec = env.get_attr("spec")[0]
+        try:
+            max_depth = env.get_attr("max_depth")[0]
+        except AttributeError:
+            max_depth = None
         family = lambda: _family(spec.id if spec is not None else None, "", class_names)  # noqa: E731
-        self.front_end = resolve_front_end(front_end, len(class_names), family)
+        self.front_end = resolve_front_end(front_end, len(class_names), family, device=device,
+                                           max_depth=max_depth if max_depth is not None else _space_max_depth(single),
+                                           frame=tuple(single["rgb"].shape[:2]))
         self.size = _resolve_size(size, single["rgb"].shape[:2])
         self._perceive = _Perceiver(self.front_end, self.size)
         self.single_observation_space = spaces.Dict({

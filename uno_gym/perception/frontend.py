@@ -4,11 +4,12 @@ Every front-end has ``predict(rgb, depth) -> (probs, deltas)``: ``rgb`` uint8 (B
 ``depth`` float32 metres (B,H,W,1) or (H,W,1); ``probs`` float32 (B,C,H,W) summing to one over C;
 ``deltas`` maps expert name -> float32 (B,) deviation ratios (empty for non-UNO front-ends).
 The oracle instead reads the ground-truth segmentation (``predict_segmentation``).
+Learned front-ends run on a torch ``device`` (default ``"cpu"``) and always return NumPy arrays.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -17,6 +18,32 @@ FRONT_END_NAMES: tuple[str, ...] = (
 )
 """Learned front-ends shipped per environment (``load_front_end``); ``"oracle"`` is the ground truth."""
 ORACLE = "oracle"
+DEVICE_CHOICES = "'cpu', 'cuda', 'cuda:N', 'mps', 'meta', 'auto' (cuda if available, else cpu) or a torch.device"
+"""The devices ``check_device`` accepts, as listed in its error messages."""
+
+if TYPE_CHECKING:
+    import torch
+
+
+def check_device(device: Any) -> torch.device:
+    """``device`` as a ``torch.device`` (``"auto"``: cuda if available, else cpu); ValueError naming the choices."""
+    import torch  # lazy: the oracle path needs no torch
+
+    if isinstance(device, str) and device.strip().lower() == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not isinstance(device, (str, torch.device)):
+        raise ValueError(f"device must be a string or torch.device, got {type(device).__name__}; valid: {DEVICE_CHOICES}")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError) as err:
+        raise ValueError(f"unknown device {device!r}; valid: {DEVICE_CHOICES}") from err
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} needs CUDA, which this torch build/machine lacks; valid here: 'cpu', 'meta'")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here (cuda:0..)")
+    if dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise ValueError(f"device {device!r} needs Apple MPS, which is not available here; valid here: 'cpu', 'meta'")
+    return dev
 
 
 @runtime_checkable

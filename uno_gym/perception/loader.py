@@ -2,11 +2,14 @@
 
 All learned front-ends come from one weights directory: the two SegNet experts, their TempNets, FuseNet,
 SSMA, the deviation-ratio statistics and the classic temperatures. The non-learned fusions and UNO are
-compositions of the same experts through ``UNOFusion``, never copies.
+compositions of the same experts through ``UNOFusion``, never copies. Every front-end remembers what its
+networks were trained on (``max_depth``, ``frame_size``, ``class_names``) so the wrappers can refuse an
+environment that differs, and runs on a torch ``device`` (outputs come back to the CPU as NumPy).
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +20,7 @@ from uno_gym.preprocess import to_tensors
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
-from .frontend import FRONT_END_NAMES
+from .frontend import FRONT_END_NAMES, check_device
 from .weights import load_models, shipped_dir
 
 EXPERT_INPUTS = {"rgb": "rgb", "depth": "depth"}
@@ -69,26 +72,39 @@ class _Single(torch.nn.Module):
         return torch.softmax(logits, 1), {}
 
 
+def _to_numpy(t: torch.Tensor) -> np.ndarray:
+    """A result tensor on any device -> float32 NumPy (through the CPU: ``.numpy()`` refuses CUDA tensors)."""
+    return t.detach().cpu().numpy().astype(np.float32)
+
+
 class LearnedFrontEnd:
-    """A front-end over trained networks: ``predict(rgb uint8, depth metres) -> (probs, deltas)`` in NumPy."""
+    """A front-end over trained networks: ``predict(rgb uint8, depth metres) -> (probs, deltas)`` in NumPy.
+
+    ``max_depth`` (metres mapped to 1) and ``frame_size`` ((h, w) of the training frames, ``None`` if unknown)
+    describe the training data; the module runs on ``device`` (moved there here).
+    """
 
     def __init__(self, name: str, module: torch.nn.Module, num_classes: int, max_depth: float,
-                 class_names: tuple[str, ...]) -> None:
-        self.name, self.module, self.num_classes = name, module.eval(), num_classes
+                 class_names: tuple[str, ...], frame_size: tuple[int, int] | None = None,
+                 device: str | torch.device = "cpu") -> None:
+        self.device = check_device(device)
+        self.name, self.module, self.num_classes = name, module.eval().to(self.device), num_classes
         self.max_depth, self.class_names = max_depth, class_names
+        self.frame_size = None if frame_size is None else (int(frame_size[0]), int(frame_size[1]))
 
     @torch.no_grad()
     def predict_tensors(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """Model-space inputs (see ``uno_gym.preprocess``) -> (probs tensor, deltas of tensors)."""
-        return self.module(rgb, depth)
+        """Model-space inputs (see ``uno_gym.preprocess``) -> (probs tensor, deltas of tensors), on ``device``."""
+        return self.module(rgb.to(self.device), depth.to(self.device))
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """uint8 RGB and metric depth, (H,W,c) or (B,H,W,c) -> float32 (B,C,H,W) probabilities and (B,) deltas."""
         r, d = to_tensors(rgb, depth, self.max_depth)
         probs, deltas = self.predict_tensors(r, d)
-        return probs.numpy().astype(np.float32), {k: v.numpy().astype(np.float32) for k, v in deltas.items()}
+        return _to_numpy(probs), {k: _to_numpy(v) for k, v in deltas.items()}
 
     def __repr__(self) -> str:
-        return f"LearnedFrontEnd({self.name!r}, classes={self.num_classes})"
+        return f"LearnedFrontEnd({self.name!r}, classes={self.num_classes}, device={str(self.device)!r})"
 
 
 def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationStats | None, temperatures: dict,
@@ -109,17 +125,42 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
     ).eval()
 
 
-def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = None) -> LearnedFrontEnd:
-    """A shipped (or ``weights``-directory) perception front-end by name.
+def _frame_size(manifest: dict) -> tuple[int, int] | None:
+    data = manifest.get("data")
+    if isinstance(data, dict) and "height" in data and "width" in data:
+        return int(data["height"]), int(data["width"])
+    return None
+
+
+def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = None,
+                   device: str | torch.device = "cpu") -> LearnedFrontEnd:
+    """A shipped (or ``weights``-directory) perception front-end by name, on torch ``device``.
 
     Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++.
-    ``env``: "Drive" or "Navigate" (or the full env id). Unknown names raise ValueError.
+    ``env``: "Drive" or "Navigate" (or the full env id). ``weights``: a directory written by
+    ``uno-gym train-perception`` (its files are checked against the manifest's sha256 records).
+    ``device``: "cpu" (default), "cuda", "cuda:N", "mps", "auto"; outputs are NumPy either way.
+    Unknown names, environments, devices and missing or damaged files raise ValueError.
     """
-    if name not in SPECS:
+    if not isinstance(name, str) or name not in SPECS:
         raise ValueError(f"unknown front-end {name!r}; valid: {list(SPECS)} (and 'oracle' in the wrapper)")
-    path = Path(weights) if weights is not None else shipped_dir(env)
+    dev = check_device(device)  # before any loading
+    if weights is None:
+        path = shipped_dir(env)
+    else:
+        path = Path(weights)
+        if not path.is_dir():
+            raise ValueError(f"no perception weights at {path}: not a directory (pass a directory written by "
+                             "`uno-gym train-perception`, or weights=None for the shipped ones)")
     models, manifest = load_models(path)
     num_classes = len(manifest["class_names"])
-    stats = CalibrationStats.load(path / "calibration.json", experts=list(EXPERT_INPUTS), num_classes=num_classes)
+    calibration = path / "calibration.json"
+    if not calibration.is_file():
+        raise ValueError(f"calibration file {calibration} is missing")
+    try:
+        stats = CalibrationStats.load(calibration, experts=list(EXPERT_INPUTS), num_classes=num_classes)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"corrupted calibration file {calibration}: {err!r}") from err
     module = compose(name, models, stats, manifest["temperatures"])
-    return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]))
+    return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]),
+                           frame_size=_frame_size(manifest), device=dev)
