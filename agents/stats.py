@@ -114,18 +114,27 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = Non
     mean_a, mean_b = float((w * a).sum() / w.sum()), float((w * b).sum() / w.sum())
     k, n = a.shape
     rng = np.random.default_rng(seed)
-    ck = rng.multinomial(k, np.full(k, 1.0 / k), size=n_boot).astype(np.float64) if k > 1 else np.ones((n_boot, 1))
-    cn = rng.multinomial(n, np.full(n, 1.0 / n), size=n_boot).astype(np.float64)
-    tot = np.einsum("bk,kj,bj->b", ck, w, cn)
+    ck = _resample_counts(rng, k, n_boot) if k > 1 else np.ones((n_boot, 1))
+    cn = _resample_counts(rng, n, n_boot)
+    def weighted(x: np.ndarray) -> np.ndarray:  # sum over cells of (condition count * seed count * x), per draw
+        return ((ck @ x) * cn).sum(axis=1)
+
+    tot = weighted(w)
     keep = tot > 0  # a draw of only missing cells has no estimate
-    ba = np.einsum("bk,kj,bj->b", ck, w * a, cn)[keep] / tot[keep]
-    bb = np.einsum("bk,kj,bj->b", ck, w * b, cn)[keep] / tot[keep]
+    ba = weighted(w * a)[keep] / tot[keep]
+    bb = weighted(w * b)[keep] / tot[keep]
     diffs, ratios = ba - bb, _ratios(ba, bb)
     return {
         "diff": mean_a - mean_b, "diff_ci95": _interval(diffs),
         "ratio": ratio(mean_a, mean_b), "ratio_ci95": _interval(ratios),
         "mean_a": mean_a, "mean_b": mean_b, "n_boot": int(keep.sum()),
     }
+
+
+def _resample_counts(rng: np.random.Generator, n: int, n_boot: int) -> np.ndarray:
+    """(n_boot, n) float counts: how often each of ``n`` units is drawn in each resample with replacement."""
+    idx = rng.integers(0, n, size=(n_boot, n)) + (np.arange(n_boot) * n)[:, None]
+    return np.bincount(idx.ravel(), minlength=n_boot * n).reshape(n_boot, n).astype(np.float64)
 
 
 def _interval(values: np.ndarray) -> list[float]:

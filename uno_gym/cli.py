@@ -13,7 +13,9 @@ COMMANDS: dict[str, str] = {
     "train-perception": "uno_gym.perception.train",
     "perception-eval": "uno_gym.perception.evaluate",
     "train-policy": "uno_gym.agents.train",
+    "train-policy-dagger": "uno_gym.agents.dagger",
     "evaluate": "uno_gym.agents.evaluate",
+    "report": "uno_gym.agents.report",
 }
 
 

@@ -60,8 +60,7 @@ def heatmap(rows: Sequence[str], cols: Sequence[str], values: np.ndarray, path: 
     if labels is None:
         labels = [["" if np.isnan(x) else f"{x:.2f}" for x in row] for row in v]
     fig, ax = plt.subplots(figsize=(1.5 + 0.95 * len(cols), 1.2 + 0.42 * len(rows)))
-    cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("#eeeeee")
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="#eeeeee")
     im = ax.imshow(np.ma.masked_invalid(v), cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
     for i in range(len(rows)):
         for j in range(len(cols)):
@@ -108,6 +107,9 @@ def forest(panels: Mapping[str, Sequence[tuple[str, float, float, float]]], path
             ax.axis("off")
             continue
         ax.axvline(0.0, color="black", linewidth=0.8)
+        pooled = [y_of[lab] for lab in bold_rows if lab in y_of]
+        if pooled and max(pooled) < len(row_labels) - 1:
+            ax.axhline(max(pooled) + 0.5, color="black", linewidth=0.6, linestyle=":")
         for lab, est, lo, hi in panels[names[k]]:
             y = y_of[lab]
             sig = lo > 0 or hi < 0

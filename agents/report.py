@@ -1,0 +1,405 @@
+"""Regenerate a study's tables and figures from its results.json, and the README section made from them.
+
+``uno-gym report RESULTS_DIR`` reads ``RESULTS_DIR/results.json`` (written by ``uno-gym evaluate``) and
+writes, next to it: ``results.json`` with ``comparisons`` (paired UNO++-vs-X statistics, see
+``uno_gym.agents.stats``), ``pooled`` and ``best_learned`` added; ``results.csv`` (one row per
+(condition, front-end)); ``comparisons.csv``; ``results.md``; ``success_heatmap.png`` (condition x
+front-end, values in the cells) and ``forest.png`` (paired differences with 95% intervals). With
+``--readme README.md`` it also rewrites the README block between ``<!-- study:<Env-vN>:start -->`` and
+``<!-- study:<Env-vN>:end -->``, so the README's study tables are never typed by hand.
+
+Every step is guarded: a failing table or plot logs a warning and the others are still written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import os
+import re
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import stats
+
+log = logging.getLogger(__name__)
+
+__all__ = ["add_arguments", "build_report", "pair_rows", "readme_markers", "render_markdown", "run",
+           "update_readme", "write_report"]
+
+REUSED_MARK = "†"
+PAIRING_NOTES = {
+    "seed": "episodes are paired across front-ends by their episode seed",
+    "slot": ("episodes are paired across front-ends by (sub-environment slot, episode index): these results carry "
+             "no per-episode seeds; pairing is valid because every front-end runs the same seeded slots"),
+    "index": ("episodes are paired across front-ends by episode index: these results carry no per-episode seeds, "
+              "so pairing assumes every front-end ran the same episodes in the same order"),
+}
+
+
+# ---------------------------------------------------------------------- the numbers
+def _mean(values: list[float]) -> float:
+    return float(np.mean(values)) if values else math.nan
+
+
+def pair_rows(results: dict) -> list[dict[str, Any]]:
+    """One row per (condition, front-end): episodes, successes, success rate + Wilson 95%, collision, return, reuse."""
+    rows = []
+    for (cond, fe), pair in stats.study_grid(results)[2].items():
+        eps = stats.pair_episodes(pair)
+        if eps:
+            n = len(eps)
+            k = sum(bool(e["success"]) for e in eps)
+            rate, coll = k / n, _mean([float(bool(e.get("collision", False))) for e in eps])
+            ret = _mean([float(e["return"]) for e in eps if "return" in e])
+        else:  # a summary without per-episode records
+            n = int(pair["episodes"]) if isinstance(pair.get("episodes"), (int, float)) else 0
+            rate = float(pair.get("success_rate", math.nan))
+            k = round(rate * n) if n and math.isfinite(rate) else 0
+            coll, ret = float(pair.get("collision_rate", math.nan)), float(pair.get("mean_return", math.nan))
+        lo, hi = stats.wilson_interval(k, n)
+        rows.append({"condition": cond, "front_end": fe, "kind": stats.condition_kind(cond), "episodes": n,
+                     "successes": k, "success_rate": rate if n else math.nan, "success_ci95": [lo, hi],
+                     "collision_rate": coll, "mean_return": ret, "reused": stats.is_reused(pair),
+                     "reused_from": pair.get("reused_from")})
+    return rows
+
+
+def build_report(results: dict, a: str = "uno++", n_boot: int = stats.N_BOOT, seed: int = 0) -> dict[str, Any]:
+    """A shallow copy of ``results`` with ``pairing``, ``rows``, ``pooled``, ``best_learned`` and ``comparisons``
+    added (each left out, with a warning, if it cannot be computed)."""
+    out = dict(results)
+    out["pairing"] = stats.pairing_mode(results)
+    out["rows"] = _guard("per-pair rows", lambda: pair_rows(results), [])
+    conds, fes, _ = stats.study_grid(results)
+    scopes = stats.scope_conditions(conds)
+
+    def pooled() -> dict:
+        return {scope: {fe: s for fe in fes if (s := stats.pooled_success(results, fe, cs)) is not None}
+                for scope, cs in scopes.items() if cs}
+
+    out["pooled"] = _guard("pooled success", pooled, {})
+    out["best_learned"] = _guard("best learned fusion", lambda: stats.best_learned(results), None)
+    if a in fes:
+        out["comparisons"] = _guard("paired comparisons",
+                                    lambda: stats.comparisons(results, a=a, n_boot=n_boot, seed=seed), [])
+    else:
+        log.warning("no %r front-end in the results (have %s): no paired comparisons", a, fes)
+        out["comparisons"] = []
+    out["comparisons_a"] = a
+    out["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed)}
+    return out
+
+
+def _guard(what: str, fn: Callable[[], Any], default: Any = None) -> Any:
+    try:
+        return fn()
+    except Exception:  # reporting must never fail a finished run
+        log.warning("report: %s failed; continuing without it", what, exc_info=True)
+        return default
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None  # strict JSON: inf/NaN become null
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+# ---------------------------------------------------------------------- formatting
+def _f(x: Any, digits: int = 2) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return f"{x:.{digits}f}"
+
+
+def _ci(ci: Any, digits: int = 2) -> str:
+    return f"[{_f(ci[0], digits)}, {_f(ci[1], digits)}]" if ci else "-"
+
+
+def _p(p: float | None) -> str:
+    if p is None:
+        return "-"
+    return "<0.001" if p < 1e-3 else f"{p:.3f}"
+
+
+def _env_name(results: dict) -> str:
+    env_id = (results.get("config") or {}).get("env_id") or "study"
+    return str(env_id).split("/")[-1]
+
+
+def _order(report: dict) -> tuple[list[str], list[str]]:
+    conds, fes, _ = stats.study_grid(report)
+    rank = {"clean": 0, "in_distribution": 1, "ood": 2, "unknown": 3}
+    conds = sorted(conds, key=lambda c: (rank[stats.condition_kind(c)], conds.index(c)))
+    return conds, fes
+
+
+def _row_map(report: dict) -> dict[tuple[str, str], dict]:
+    return {(r["condition"], r["front_end"]): r for r in report.get("rows") or []}
+
+
+def success_table(report: dict) -> list[str]:
+    """Markdown rows: success [Wilson 95%] per condition x front-end, then the pooled OOD/clean rows."""
+    conds, fes = _order(report)
+    rows = _row_map(report)
+    md = ["| condition | kind | " + " | ".join(fes) + " |", "|---|---|" + "---|" * len(fes)]
+    for c in conds:
+        cells = []
+        for fe in fes:
+            r = rows.get((c, fe))
+            mark = REUSED_MARK if r and r["reused"] else ""
+            cells.append(f"{_f(r['success_rate'])} {_ci(r['success_ci95'])}{mark}" if r else "-")
+        md.append(f"| {c} | {stats.condition_kind(c)} | " + " | ".join(cells) + " |")
+    pooled = (report.get("pooled") or {}).get("ood")
+    if pooled:
+        cells = [f"**{_f(pooled[fe]['success_rate'])}** {_ci(pooled[fe]['success_ci95'])} (n={pooled[fe]['n']})"
+                 if fe in pooled else "-" for fe in fes]
+        n_conds = max(len(v["conditions"]) for v in pooled.values())
+        md.append(f"| **pooled OOD** | {n_conds} conditions | " + " | ".join(cells) + " |")
+    return md
+
+
+def comparison_table(report: dict, scopes: tuple[str, ...] | None = None) -> list[str]:
+    """Markdown rows of the paired comparisons (all scopes, or only ``scopes``)."""
+    comps = [c for c in report.get("comparisons") or [] if scopes is None or c["scope"] in scopes]
+    md = ["| a | b | scope | n | diff a-b [95% CI] | ratio a/b [95% CI] | McNemar p |", "|---|---|---|---|---|---|---|"]
+    for c in comps:
+        b = c["b"]
+        if b == stats.BEST_LEARNED and report.get("best_learned"):
+            b = f"best_learned ({report['best_learned']})"
+        md.append(f"| {c['a']} | {b} | {c['scope']} | {c['n']} | {_f(c['diff'])} {_ci(c['diff_ci95'])} | "
+                  f"{_f(c['ratio'])} {_ci(c['ratio_ci95'])} | {_p(c['mcnemar_p'])} |")
+    return md
+
+
+def _episodes_line(report: dict) -> str:
+    cfg = report.get("config") or {}
+    counts = sorted({r["episodes"] for r in report.get("rows") or []})
+    n = str(counts[0]) if len(counts) == 1 else (f"{counts[0]}-{counts[-1]}" if counts else "0")
+    parts = [f"{n} episodes per pair"]
+    if "seed" in cfg:
+        parts.append(f"base seed {cfg['seed']}")
+    if report.get("policy"):
+        parts.append(f"policy `{Path(str(report['policy'])).name}`")
+    if report.get("seconds"):
+        parts.append(f"{float(report['seconds']):.0f} s")
+    return ", ".join(parts)
+
+
+def _reuse_note(report: dict) -> str:
+    return (f"{REUSED_MARK} reused: the front-end's input does not depend on this condition, so the pair repeats "
+            "another condition's episodes; it is one measurement, counted once in pooled n, Wilson intervals and "
+            "McNemar counts.")
+
+
+def render_markdown(report: dict) -> str:
+    """The full ``results.md`` of a study."""
+    a = report.get("comparisons_a", "uno++")
+    boot = report.get("bootstrap") or {}
+    md = [f"# Robustness study: {(report.get('config') or {}).get('env_id', _env_name(report))}\n",
+          _episodes_line(report) + ". Generated by `uno-gym report` from `results.json`; do not edit by hand.\n",
+          f"Pairing: {PAIRING_NOTES[report.get('pairing', 'index')]}.\n",
+          "## Success rate (95% Wilson interval)\n",
+          "Pooled rows: mean over (condition, episode) cells; the interval's sample size n counts distinct "
+          "measurements.\n", *success_table(report), "", _reuse_note(report) + "\n"]
+    if report.get("comparisons"):
+        md += [f"## Paired comparisons: {a} vs each front-end, pooled\n",
+               f"Over shared episode seeds: success difference and ratio with paired-bootstrap 95% intervals "
+               f"({boot.get('resamples', stats.N_BOOT)} resamples of seeds, and of conditions in pooled scopes; "
+               f"seed {boot.get('seed', 0)}), exact McNemar p on the discordant pairs; n = distinct paired units. "
+               f"best_learned = {report.get('best_learned')} (the better of SSMA and FuseNet on pooled OOD success).\n",
+               *comparison_table(report, ("ood", "clean")), "",
+               "## Paired comparisons per condition\n", *comparison_table(report, tuple(_order(report)[0])), ""]
+    md += ["## Collision rate and mean return\n", "| condition | front-end | episodes | collision | return | reused |",
+           "|---|---|---|---|---|---|"]
+    conds, fes = _order(report)
+    rows = _row_map(report)
+    for c in conds:
+        for fe in fes:
+            if r := rows.get((c, fe)):
+                reused = (f"{REUSED_MARK} {r['reused_from']}" if r["reused_from"] else REUSED_MARK) if r["reused"] else ""
+                md.append(f"| {c} | {fe} | {r['episodes']} | {_f(r['collision_rate'])} | {_f(r['mean_return'])} | "
+                          f"{reused} |")
+    if report.get("targets"):
+        md += ["\n## Targets\n"] + [f"- {k}: {_f(v, 3) if isinstance(v, float) else v}"
+                                    for k, v in report["targets"].items()]
+    return "\n".join(md) + "\n"
+
+
+# ---------------------------------------------------------------------- files
+def write_csvs(report: dict, out: Path) -> None:
+    """``results.csv`` (one row per pair) and ``comparisons.csv``."""
+    fields = ["condition", "front_end", "kind", "episodes", "successes", "success_rate", "success_ci95_low",
+              "success_ci95_high", "collision_rate", "mean_return", "reused", "reused_from"]
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        for r in report.get("rows") or []:
+            w.writerow([r["condition"], r["front_end"], r["kind"], r["episodes"], r["successes"], r["success_rate"],
+                        r["success_ci95"][0], r["success_ci95"][1], r["collision_rate"], r["mean_return"],
+                        int(r["reused"]), r["reused_from"] or ""])
+    with open(out / "comparisons.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["a", "b", "scope", "n", "diff", "diff_ci95_low", "diff_ci95_high", "ratio", "ratio_ci95_low",
+                    "ratio_ci95_high", "mcnemar_p"])
+        for c in report.get("comparisons") or []:
+            w.writerow([c["a"], c["b"], c["scope"], c["n"], c["diff"], *c["diff_ci95"], c["ratio"], *c["ratio_ci95"],
+                        c["mcnemar_p"]])
+
+
+def plot_heatmap(report: dict, path: Path) -> None:
+    """Success as a condition x front-end heatmap, Wilson interval under each value, pooled OOD as the last row."""
+    from uno_gym.plots import heatmap
+
+    conds, fes = _order(report)
+    rows = _row_map(report)
+    names, values, labels = [], [], []
+    for c in conds:
+        names.append(c)
+        values.append([rows[(c, fe)]["success_rate"] if (c, fe) in rows else np.nan for fe in fes])
+        labels.append([f"{_f(r['success_rate'])}{REUSED_MARK if r['reused'] else ''}\n"
+                       f"{_f(r['success_ci95'][0])}-{_f(r['success_ci95'][1])}" if (r := rows.get((c, fe))) else ""
+                       for fe in fes])
+    separators = []
+    pooled = (report.get("pooled") or {}).get("ood")
+    if pooled:
+        separators.append(len(names))
+        names.append("pooled OOD")
+        values.append([pooled[fe]["success_rate"] if fe in pooled else np.nan for fe in fes])
+        labels.append([f"{_f(pooled[fe]['success_rate'])}\n{_f(pooled[fe]['success_ci95'][0])}-"
+                       f"{_f(pooled[fe]['success_ci95'][1])}" if fe in pooled else "" for fe in fes])
+    note = f"cells: success rate, Wilson 95% interval below; {REUSED_MARK} reused (condition-independent) measurement"
+    heatmap(names, fes, np.array(values, float), path, f"{_env_name(report)}: task success per condition and "
+            f"front-end ({_episodes_line(report).split(',')[0]})", labels=labels, separators=separators, footnote=note)
+
+
+def plot_forest(report: dict, path: Path) -> None:
+    """Paired differences a - X with bootstrap 95% intervals: one panel per X, rows pooled OOD, clean, conditions."""
+    from uno_gym.plots import forest
+
+    comps = report.get("comparisons") or []
+    if not comps:
+        raise ValueError("no comparisons to plot")
+    conds, _ = _order(report)
+    scope_rank = {s: i for i, s in enumerate(["ood", "clean", *conds])}
+    panels: dict[str, list[tuple[str, float, float, float]]] = {}
+    for c in sorted(comps, key=lambda c: scope_rank.get(c["scope"], len(scope_rank))):
+        title = c["b"] if c["b"] != stats.BEST_LEARNED else f"best_learned ({report.get('best_learned')})"
+        panels.setdefault(title, []).append((c["scope"], c["diff"], *c["diff_ci95"]))
+    panels = dict(sorted(panels.items(), key=lambda kv: not kv[0].startswith(stats.BEST_LEARNED)))  # headline first
+    a = report.get("comparisons_a", "uno++")
+    forest(panels, path, f"{_env_name(report)}: paired success difference {a} - X (bootstrap 95% CI; filled: "
+           "excludes 0)", xlabel=f"success({a}) - success(X)")
+
+
+def write_report(results: dict, out_dir: Path, a: str = "uno++", n_boot: int = stats.N_BOOT, seed: int = 0) -> None:
+    """Write results.json (+ comparisons), results.csv, comparisons.csv, results.md and the plots to ``out_dir``.
+
+    Never raises for a reporting failure: each step logs a warning and the others still run (``results`` is
+    not modified).
+    """
+    _write(results, Path(out_dir), a, n_boot, seed)
+
+
+def _write(results: dict, out: Path, a: str, n_boot: int, seed: int) -> dict[str, Any]:
+    """``write_report``'s work; returns the report it wrote."""
+    out.mkdir(parents=True, exist_ok=True)
+    report = _guard("statistics", lambda: build_report(results, a=a, n_boot=n_boot, seed=seed), dict(results))
+    _guard("results.json", lambda: (out / "results.json").write_text(
+        json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n"))
+    _guard("CSV tables", lambda: write_csvs(report, out))
+    _guard("results.md", lambda: (out / "results.md").write_text(render_markdown(report)))
+    _guard("success heatmap", lambda: plot_heatmap(report, out / "success_heatmap.png"))
+    _guard("forest plot", lambda: plot_forest(report, out / "forest.png"))
+    return report
+
+
+# ---------------------------------------------------------------------- README
+def readme_markers(env_name: str) -> tuple[str, str]:
+    """The start/end comment lines that fence a study's generated README block."""
+    return f"<!-- study:{env_name}:start -->", f"<!-- study:{env_name}:end -->"
+
+
+def readme_section(report: dict, results_dir: Path, readme: Path) -> str:
+    """The generated README block for one study: pooled comparisons, the success table, links to the files."""
+    rel = Path(os.path.relpath(Path(results_dir).resolve(), Path(readme).resolve().parent)).as_posix()
+    a = report.get("comparisons_a", "uno++")
+    lines = [f"<!-- generated by `uno-gym report {rel} --readme {Path(readme).name}`; do not edit by hand -->",
+             f"**{_env_name(report)}**: {_episodes_line(report)}; {PAIRING_NOTES[report.get('pairing', 'index')]}. "
+             f"Full report: [{rel}/results.md]({rel}/results.md).", ""]
+    if report.get("comparisons"):
+        lines += [f"Paired comparisons of {a} (bootstrap 95% intervals over seeds and conditions, exact McNemar):", "",
+                  *comparison_table(report, ("ood", "clean")), ""]
+    lines += ["Success rate (95% Wilson interval):", "", *success_table(report), "", _reuse_note(report), ""]
+    for name, alt in (("success_heatmap.png", "success per condition and front-end"),
+                      ("forest.png", f"paired differences {a} - X")):
+        if (Path(results_dir) / name).exists():
+            lines += [f"![{alt}]({rel}/{name})", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def update_readme(readme: Path, env_name: str, section: str) -> None:
+    """Replace the text between the study markers of ``env_name`` in ``readme`` with ``section``."""
+    start, end = readme_markers(env_name)
+    text = Path(readme).read_text()
+    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
+    if not pattern.search(text):
+        raise ValueError(f"{readme} has no block for {env_name}: add the two lines {start!r} and {end!r} where the "
+                         "generated tables should go")
+    Path(readme).write_text(pattern.sub(lambda _: f"{start}\n{section}{end}", text, count=1))
+
+
+# ---------------------------------------------------------------------- CLI
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``uno-gym report``."""
+    p.add_argument("results_dir", type=Path, help="directory holding the study's results.json")
+    p.add_argument("--readme", type=Path, default=None, help="also rewrite this README's generated study block")
+    p.add_argument("--a", default="uno++", help="front-end compared against every other one")
+    p.add_argument("--n-boot", type=int, default=stats.N_BOOT, help="paired-bootstrap resamples")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``uno-gym report``."""
+    path = Path(args.results_dir) / "results.json"
+    if not path.is_file():
+        raise ValueError(f"no results.json in {args.results_dir}; give the directory `uno-gym evaluate --out` wrote")
+    if args.n_boot < 1:
+        raise ValueError(f"--n-boot must be positive, got {args.n_boot}")
+    try:
+        results = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON: {err}") from None
+    if not isinstance(results, dict) or not isinstance(results.get("pairs"), dict):
+        raise ValueError(f"{path} has no 'pairs' mapping: not a study's results.json")
+    _, fes, _ = stats.study_grid(results)
+    if args.a not in fes:
+        raise ValueError(f"--a {args.a!r} is not in the results; valid: {fes}")
+    if args.readme is not None and not Path(args.readme).is_file():
+        raise ValueError(f"no README at {args.readme}")
+    report = _write(results, Path(args.results_dir), args.a, args.n_boot, args.seed)
+    if args.readme is not None:
+        update_readme(args.readme, _env_name(report), readme_section(report, args.results_dir, args.readme))
+        print(f"updated {args.readme}")
+    print(f"wrote {args.results_dir}/results.md")
+    return 0
