@@ -115,9 +115,9 @@ def test_front_end_class_count_mismatch():
 
 
 def test_vector_matches_single_env():
-    fe = DummyFrontEnd(num_classes())
+    fe, single_fe = DummyFrontEnd(num_classes()), DummyFrontEnd(num_classes())
     vec = VectorPerceptionObservation(SyncVectorEnv([make, make]), fe, size=(16, 16))
-    singles = [PerceptionObservation(make(), fe, size=(16, 16)) for _ in range(2)]
+    singles = [PerceptionObservation(make(), single_fe, size=(16, 16)) for _ in range(2)]
     actions = np.array([[0.5, 0.1], [0.3, -0.2]], np.float32)
     obs, infos = vec.reset(seed=3)
     outs = [s.reset(seed=3 + i) for i, s in enumerate(singles)]
@@ -131,7 +131,8 @@ def test_vector_matches_single_env():
         if step < 2:
             obs, _, _, _, infos = vec.step(actions)
             outs = [(o, info) for o, _, _, _, info in (s.step(actions[i]) for i, s in enumerate(singles))]
-    assert 2 in fe.calls  # one batched predict for both sub-environments
+    assert fe.calls == [2, 2, 2]  # reset + 2 steps: one batched predict for both sub-environments each time
+    assert single_fe.calls == [1] * 6
     vec.close()
 
 
@@ -157,3 +158,68 @@ def test_vector_oracle_autoreset(mode):
             assert "deviation" in infos["final_info"]
     assert saw_final == (mode == AutoresetMode.SAME_STEP)
     vec.close()
+
+
+class TrainedFrontEnd(DummyFrontEnd):
+    """A front-end that, like a learned one, remembers the max_depth and frame size of its training data."""
+
+    def __init__(self, num_classes: int, max_depth: float = 50.0, frame_size: tuple[int, int] = (32, 32)) -> None:
+        super().__init__(num_classes)
+        self.max_depth, self.frame_size = max_depth, frame_size
+
+
+def test_front_end_must_fit_max_depth_and_frame_size():
+    c = num_classes()
+    assert make().unwrapped.max_depth == 50.0
+    PerceptionObservation(make(), TrainedFrontEnd(c))  # the same max_depth and size: fine
+    with pytest.raises(ValueError, match=r"max_depth 50 m .* environment has max_depth 20 m; make the environment "
+                                         r"with max_depth=50"):
+        PerceptionObservation(make(max_depth=20.0), TrainedFrontEnd(c))
+    with pytest.raises(ValueError, match=r"trained on 64x48 frames but the environment renders 32x32; .*width=64, "
+                                         r"height=48"):
+        PerceptionObservation(make(), TrainedFrontEnd(c, frame_size=(48, 64)))
+    with pytest.raises(ValueError, match="max_depth"):
+        VectorPerceptionObservation(SyncVectorEnv([lambda: make(max_depth=20.0)]), TrainedFrontEnd(c))
+    with pytest.raises(ValueError, match="renders 32x32"):
+        VectorPerceptionObservation(SyncVectorEnv([make]), TrainedFrontEnd(c, frame_size=(64, 64)))
+    PerceptionObservation(make(max_depth=20.0), "oracle")  # the ground truth has no depth input
+
+
+def test_shipped_front_end_refuses_another_max_depth_or_size():
+    full = gym.make(ENV_ID)  # the shipped weights' own 64x64 frames, max_depth 50
+    env = PerceptionObservation(full, "rgb", size=(16, 16))
+    assert env.front_end.max_depth == 50.0 and env.front_end.frame_size == (64, 64)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    with pytest.raises(ValueError, match="max_depth 50 m .*max_depth 30 m"):
+        PerceptionObservation(gym.make(ENV_ID, max_depth=30.0), "rgb")
+    with pytest.raises(ValueError, match="trained on 64x64 frames but the environment renders 32x32"):
+        PerceptionObservation(make(), "uno")
+
+
+def test_device_argument():
+    env = PerceptionObservation(gym.make(ENV_ID), "depth", device="cpu")
+    assert env.front_end.device == torch.device("cpu")
+    assert env._saved_kwargs["device"] == "cpu"
+    with pytest.raises(ValueError, match=r"unknown device 'gpu'; valid: 'cpu', 'cuda', 'cuda:N'"):
+        PerceptionObservation(make(), "oracle", device="gpu")
+    with pytest.raises(ValueError, match="unknown device"):
+        VectorPerceptionObservation(SyncVectorEnv([make]), "oracle", device="tpu")
+    with pytest.raises(ValueError, match="device must be a string or torch.device"):
+        PerceptionObservation(make(), "oracle", device=3.5)
+
+
+@pytest.mark.parametrize("size", ["16", (0, 8), (8, 33), (8.5, 8), (True, 8), (8, 8, 8)])
+def test_bad_sizes_name_the_valid_range(size):
+    with pytest.raises(ValueError, match=r"size must .*1\.\.32 x 1\.\.32"):
+        PerceptionObservation(make(), "oracle", size=size)
+
+
+def test_bad_env_and_front_end_values():
+    with pytest.raises(ValueError, match="wraps a gymnasium.Env"):
+        PerceptionObservation(object(), "oracle")
+    with pytest.raises(ValueError, match="wraps a gymnasium.vector.VectorEnv"):
+        VectorPerceptionObservation(make(), "oracle")
+    with pytest.raises(ValueError, match="front_end must be one of oracle, rgb, .*uno\\+\\+ or an object with predict"):
+        PerceptionObservation(make(), 3)  # neither a name nor a front-end object
+    assert PerceptionObservation(make(), "oracle", size=np.int64(8)).size == (8, 8)

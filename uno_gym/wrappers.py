@@ -97,7 +97,8 @@ def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Calla
 
         front_end = load_front_end(front_end, env=family(), device=device)
     if not (_uses_segmentation(front_end) or callable(getattr(front_end, "predict", None))):
-        raise TypeError(f"front_end must be a name or have predict(rgb, depth), got {type(front_end).__name__}")
+        raise ValueError(f"front_end must be one of {', '.join(VALID_FRONT_ENDS)} or an object with predict(rgb, depth), "
+                         f"got {type(front_end).__name__}")
     n = getattr(front_end, "num_classes", num_classes)
     if int(n) != num_classes:
         raise ValueError(f"front-end predicts {n} classes but the environment has {num_classes}")
