@@ -207,8 +207,13 @@ def test_fit_temperature_errors():
         fit_temperature([z], [torch.full((1, 2, 2), 7)])
     with pytest.raises(ValueError, match="bounds"):
         fit_temperature([z], [torch.zeros(1, 2, 2)], bounds=(2.0, 1.0))
-    # all-uniform logits carry no information: any T is optimal, the bounds' end is returned
-    assert 0.05 <= fit_temperature([z], [torch.zeros(1, 2, 2)]) <= 20.0
+    # all-uniform logits carry no information: the NLL is flat in T, so the upper bound is returned exactly
+    assert fit_temperature([z], [torch.zeros(1, 2, 2)]) == 20.0
+    assert fit_temperature([z], [torch.zeros(1, 2, 2)], bounds=(0.5, 4.0)) == 4.0
+    # logits that always pick the right class: sharper is always better, the lower bound is returned
+    right = torch.zeros(1, 3, 2, 2)
+    right[:, 0] = 1.0
+    assert fit_temperature([right], [torch.zeros(1, 2, 2, dtype=torch.long)], bounds=(0.25, 8.0)) == 0.25
 
 
 # ---------------------------------------------------------------- bad inputs

@@ -113,8 +113,13 @@ def test_deviation_ratio_falls_by_hand():
 
 
 def test_deviation_ratio_guards():
-    assert deviation_ratio(torch.tensor([5.0]), 0.0, 0.0, "rises").item() > 0
-    assert deviation_ratio(torch.tensor([5.0]), -1.0, 0.0, "falls").item() > 0
+    # mu <= 0 is guarded with a tiny epsilon: any rise above it is maximally out of distribution (the floor) ...
+    assert deviation_ratio(torch.tensor([5.0]), 0.0, 0.0, "rises").item() == pytest.approx(DELTA_FLOOR)
+    assert deviation_ratio(torch.tensor([0.0]), 0.0, 0.0, "rises").item() == 1.0
+    # ... and for a falling metric a value above the (guarded) mean is in distribution, one below it is not
+    assert deviation_ratio(torch.tensor([5.0]), -1.0, 0.0, "falls").item() == 1.0
+    assert deviation_ratio(torch.tensor([-5.0]), -1.0, 0.0, "falls").item() == pytest.approx(DELTA_FLOOR)
+    assert deviation_ratio(torch.tensor([5.0]), 0.0, 0.0, "rises", floor=0.2).item() == pytest.approx(0.2)
     assert deviation_ratio(torch.tensor([float("nan")]), 1.0, 0.1, "rises").item() == pytest.approx(DELTA_FLOOR)
     assert deviation_ratio(1.0, 1.0, 0.0, "rises").shape == ()
     with pytest.raises(ValueError, match="direction"):
