@@ -116,20 +116,35 @@ def test_tempnet_loss_matches_cross_entropy_and_checks_shapes():
         tempnet_loss(logits, torch.ones(2, 1, 2, 2), labels)
 
 
-def test_ssma_block_small_widths():
+def test_ssma_block_gate_is_never_narrower_than_min_gate():
+    # 2C // eta would be 1 channel at C = 8: a rank-1 gate; the floor keeps 8 hidden channels
+    assert SSMABlock(8, eta=16).gate[0].out_channels == 8
+    assert SSMABlock(128, eta=16).gate[0].out_channels == 16  # wide features: eta decides, as in AdapNet++
+    assert SSMABlock(2, eta=16).gate[0].out_channels == 4  # never wider than the concatenation
+    assert SSMABlock(8, eta=16, min_gate=1).gate[0].out_channels == 1  # the legacy, un-floored block
     block = SSMABlock(2, eta=16)
-    assert block.gate[0].out_channels == 1
     assert block(torch.rand(1, 2, 4, 4), torch.rand(1, 2, 4, 4)).shape == (1, 2, 4, 4)
     with pytest.raises(ValueError, match="eta"):
         SSMABlock(4, eta=0)
+    with pytest.raises(ValueError, match="min_gate"):
+        SSMABlock(4, min_gate=0)
+
+
+def test_default_ssma_gates_are_real_gates():
+    model = build("ssma", ModelConfig(), 10)
+    blocks = [m for m in model.modules() if isinstance(m, SSMABlock)]
+    assert len(blocks) == ModelConfig().depth + 1  # every skip and the bottleneck
+    assert min(b.hidden_channels for b in blocks) >= 8
 
 
 def test_default_parameter_counts_are_comparable():
     cfg = ModelConfig()
     experts = count_parameters(build("rgb", cfg, 6)) + count_parameters(build("depth", cfg, 6))
     assert 20_000 <= count_parameters(build("rgb", cfg, 6)) <= 400_000
-    for kind in ("fusenet", "ssma"):
-        assert abs(count_parameters(build(kind, cfg, 6)) - experts) / experts < 0.15, kind
+    fusions = {kind: count_parameters(build(kind, cfg, 6)) for kind in ("fusenet", "ssma")}
+    for kind, n in fusions.items():  # within +-25% of the two experts together (equal-effort baselines)
+        assert abs(n - experts) / experts <= 0.25, kind
+    assert abs(fusions["fusenet"] - fusions["ssma"]) / fusions["ssma"] < 0.05  # and the same budget as each other
     assert count_parameters(build("tempnet_rgb", cfg)) < count_parameters(build("rgb", cfg, 6)) / 5
 
 

@@ -99,16 +99,20 @@ class DecoderBlock(nn.Module):
 class SSMABlock(nn.Module):
     """SSMA gated fusion (Valada et al. 2019): gate the concatenated modality features, then reduce.
 
-    concat (2C) -> conv3x3 to max(1, 2C // η) + ReLU -> conv3x3 to 2C + sigmoid -> multiply with the
-    concatenation -> conv3x3 to C + BN.
+    concat (2C) -> conv3x3 to max(min_gate, 2C // η) + ReLU -> conv3x3 to 2C + sigmoid -> multiply with
+    the concatenation -> conv3x3 to C + BN. η = 16 assumes C in the hundreds; at small widths ``min_gate``
+    keeps the bottleneck a real gate (a 1-channel bottleneck gives rank-1 gates that learn poorly).
     """
 
-    def __init__(self, channels: int, eta: int = 16) -> None:
+    def __init__(self, channels: int, eta: int = 16, min_gate: int = 8) -> None:
         super().__init__()
         if eta < 1:
             raise ValueError(f"SSMA eta must be >= 1, got {eta}")
+        if min_gate < 1:
+            raise ValueError(f"SSMA min_gate must be >= 1, got {min_gate}")
         both = 2 * channels
-        hidden = max(1, both // eta)
+        hidden = min(both, max(min_gate, both // eta))
+        self.hidden_channels = hidden
         self.gate = nn.Sequential(
             nn.Conv2d(both, hidden, 3, padding=1),
             nn.ReLU(inplace=True),

@@ -23,8 +23,8 @@ class ModelConfig:
     """Sizes of every network, sized for a 2-core CPU at 64x64 inputs.
 
     These are the shipped perception's sizes. Parameter counts, 10 classes: SegNet rgb 37.0 k, depth
-    36.9 k (73.8 k together), TempNet 5.2 k each, FuseNet 69.7 k, SSMA 73.0 k: the learned fusions have
-    about the budget of the two experts together.
+    36.9 k (73.8 k together), TempNet 5.2 k each, FuseNet 85.9 k, SSMA 86.2 k: the two learned fusions
+    have the same budget, 1.16x the two experts together.
     """
 
     width: int = 8
@@ -37,12 +37,14 @@ class ModelConfig:
     """TempNet: channels of its first block (its second has twice as many)."""
     tempnet_floor: float = 0.3
     """TempNet: lower bound of the predicted temperature (ReLU + floor), keeps t > 0."""
-    fusenet_width: int = 9
+    fusenet_width: int = 10
     """FuseNet: first-block channels, chosen so it has about the two experts' parameter count."""
     ssma_width: int = 6
     """SSMA: first-block channels, chosen so it has about the two experts' parameter count."""
     ssma_eta: int = 16
-    """SSMA: gate bottleneck reduction η (hidden channels max(1, 2C // η)); 16 as in the original."""
+    """SSMA: gate bottleneck reduction η (hidden channels max(ssma_min_gate, 2C // η)); 16 as in the original."""
+    ssma_min_gate: int = 8
+    """SSMA: narrowest gate bottleneck; at small widths 2C // η would be 1-3 channels (rank-1 gates)."""
 
     def to_dict(self) -> dict:
         """The config as a plain dict (for JSON next to saved weights)."""
@@ -68,4 +70,5 @@ def build(kind: str, cfg: ModelConfig | None = None, num_classes: int = 0) -> nn
         return SegNet(ch, num_classes, width=cfg.width, depth=cfg.depth, dropout=cfg.dropout)
     if kind == "fusenet":
         return FuseNet(num_classes, RGB_CHANNELS, DEPTH_CHANNELS, cfg.fusenet_width, cfg.depth, cfg.dropout)
-    return SSMA(num_classes, RGB_CHANNELS, DEPTH_CHANNELS, cfg.ssma_width, cfg.depth, cfg.ssma_eta, cfg.dropout)
+    return SSMA(num_classes, RGB_CHANNELS, DEPTH_CHANNELS, cfg.ssma_width, cfg.depth, cfg.ssma_eta, cfg.dropout,
+                cfg.ssma_min_gate)

@@ -28,13 +28,14 @@ class SSMA(nn.Module):
         depth: int = 3,
         eta: int = 16,
         dropout: float = 0.1,
+        min_gate: int = 8,
     ) -> None:
         super().__init__()
         self.rgb_channels, self.depth_channels, self.depth = rgb_channels, depth_channels, depth
         chans = [width * 2**i for i in range(depth)]
         self.rgb_enc, self.depth_enc = stream_pair(rgb_channels, depth_channels, chans)
-        self.skip_fusion = nn.ModuleList(SSMABlock(c, eta) for c in chans)
-        self.bottleneck_fusion = SSMABlock(chans[-1], eta)
+        self.skip_fusion = nn.ModuleList(SSMABlock(c, eta, min_gate) for c in chans)
+        self.bottleneck_fusion = SSMABlock(chans[-1], eta, min_gate)
         # decoder level i: upsampled input (chans[i+1], or chans[-1] from the bottleneck) + skip chans[i]
         ups = chans[1:] + [chans[-1]]
         self.decoders = nn.ModuleList(conv_stack(u + c, c) for u, c in zip(ups, chans))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from uno_gym.uno import UNOFusion
 
 from .dataset import load_split
 from .loader import EXPERT_INPUTS, SPECS, compose
-from .metrics import confusion, mean_iou
+from .metrics import confusion, iou_per_class, mean_iou
 from .weights import load_models, shipped_dir
 
 ABLATION: dict[str, tuple[str, ...]] = {
@@ -40,6 +41,10 @@ COMPARISON = ("rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t", 
 """Table II rows."""
 SENSITIVITY_METRICS = ("temperature", "entropy", "predictive_entropy", "mutual_information")
 """Table III rows."""
+LEARNED_FUSIONS = ("fusenet", "ssma")
+"""The learned RGB-D fusions; UNO++ is reported against the best of them, never a chosen one."""
+COST_FRAMES = 30
+"""Frames timed per front-end (batch 1, one thread) for the per-frame cost column."""
 
 
 def condition_frames(test: dict[str, np.ndarray], cond: cond_lib.Condition, max_depth: float,
@@ -109,7 +114,8 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
     if tuple(manifest["class_names"]) != tuple(meta.class_names):
         raise ValueError(f"the weights ({manifest['env_id']}) and the test data ({meta.env_id}) have different classes")
     ev = _Evaluator(models, stats, manifest["temperatures"], num_classes)
-    results: dict = {"miou": {}, "sensitivity": {}, "conditions": [c.name for c in conds], "env_id": meta.env_id}
+    results: dict = {"miou": {}, "class_iou": {}, "sensitivity": {}, "conditions": [c.name for c in conds],
+                     "env_id": meta.env_id, "class_names": list(meta.class_names)}
     for cond in tqdm(conds, desc="perception-eval", unit="condition", disable=not progress):
         rgb_np, depth_np, seg_np = condition_frames(test, cond, meta.max_depth, seed, max_frames)
         confs: dict[str, np.ndarray] = {}
@@ -124,7 +130,10 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
             for key, v in ratios.items():
                 ratio_sum[key] = ratio_sum.get(key, 0.0) + float(v.sum())
         results["miou"][cond.name] = {name: mean_iou(c) for name, c in confs.items()}
+        results["class_iou"][cond.name] = {name: [None if np.isnan(v) else float(v) * 100.0 for v in iou_per_class(c)]
+                                           for name, c in confs.items() if not name.startswith("ablation:")}
         results["sensitivity"][cond.name] = {f"{m}/{e}": ratio_sum[(m, e)] / len(seg_np) for (m, e) in ratio_sum}
+    results["cost"] = front_end_costs(ev, test, meta.max_depth)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_tables(results, out)
@@ -135,6 +144,30 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
         qualitative_grid(ev, test, meta, out / "qualitative.png", seed=seed)
         temperature_maps(models, test, meta, out / "temperature_maps.png")
     return results
+
+
+@torch.no_grad()
+def front_end_costs(ev: _Evaluator, test: dict[str, np.ndarray], max_depth: float,
+                    frames: int = COST_FRAMES) -> dict[str, dict[str, float]]:
+    """Per front-end: parameters of the networks it runs and its forward time per frame (ms, batch 1, the
+    current torch thread count), every front-end timed on the same fog-0 frames, interleaved."""
+    from uno_gym.models.blocks import count_parameters
+
+    sel = np.flatnonzero(test["fog"] == 0.0)[:frames]
+    rgb, depth = rgb_to_tensor(test["rgb"][sel]), depth_to_tensor(test["depth"][sel], max_depth)
+    seconds = dict.fromkeys(ev.comparison, 0.0)
+    for i in range(len(sel)):
+        for name, module in ev.comparison.items():  # interleaved: machine noise hits every front-end alike
+            t0 = time.perf_counter()
+            module(rgb[i : i + 1], depth[i : i + 1])
+            seconds[name] += time.perf_counter() - t0
+    return {name: {"params": count_parameters(module), "ms_per_frame": 1000.0 * seconds[name] / max(len(sel), 1)}
+            for name, module in ev.comparison.items()}
+
+
+def best_learned(results: dict, conds: list[str]) -> str:
+    """The learned fusion with the higher mean mIoU over ``conds`` (the baseline UNO++ is compared with)."""
+    return max(LEARNED_FUSIONS, key=lambda n: _avg([results["miou"][c][n] for c in conds]))
 
 
 def _avg(values: list[float]) -> float:
@@ -153,6 +186,36 @@ def table_rows(results: dict) -> dict[str, list[list]]:
             vals = [results["miou"][c][n] for c in conds]
             rows.append([n.removeprefix("ablation:"), *vals, _avg(vals), _avg([results["miou"][c][n] for c in ood])])
         tables[table] = rows
+    ind = [c for c in conds if cond_lib.resolve(c).in_distribution]
+    rows = [["scope", *conds, "ood_average"]]
+    best_ood = best_learned(results, ood)
+    rows.append(["best learned fusion", *[max(LEARNED_FUSIONS, key=lambda n, c=c: results["miou"][c][n]) for c in conds],
+                 best_ood])
+    rows.append(["best learned mIoU", *[max(results["miou"][c][n] for n in LEARNED_FUSIONS) for c in conds],
+                 _avg([results["miou"][c][best_ood] for c in ood])])
+    rows.append(["uno++ mIoU", *[results["miou"][c]["uno++"] for c in conds],
+                 _avg([results["miou"][c]["uno++"] for c in ood])])
+    rows.append(["uno++ / best learned", *[results["miou"][c]["uno++"] / max(results["miou"][c][n] for n in LEARNED_FUSIONS)
+                                          for c in conds],
+                 _avg([results["miou"][c]["uno++"] for c in ood]) / _avg([results["miou"][c][best_ood] for c in ood])])
+    best_model = {c: max(COMPARISON, key=lambda n, c=c: results["miou"][c][n]) for c in conds}
+    rows.append(["best model", *[best_model[c] for c in conds], ""])
+    rows.append(["uno++ - best model (points)", *[results["miou"][c]["uno++"] - results["miou"][c][best_model[c]]
+                                                  for c in conds], ""])
+    tables["versus_best"] = rows
+    if "class_iou" in results:
+        for key, scope in (("class_iou_ind", ind), ("class_iou_ood", ood)):
+            rows = [["class", *COMPARISON]]
+            for k, cls in enumerate(results["class_names"]):
+                rows.append([cls, *[_avg([results["class_iou"][c][n][k] for c in scope
+                                         if results["class_iou"][c][n][k] is not None]) for n in COMPARISON]])
+            tables[key] = rows
+    if "cost" in results:
+        rows = [["method", "parameters", "ms_per_frame", "in_dist_miou", "ood_miou"]]
+        for n in COMPARISON:
+            rows.append([n, results["cost"][n]["params"], results["cost"][n]["ms_per_frame"],
+                         _avg([results["miou"][c][n] for c in ind]), _avg([results["miou"][c][n] for c in ood])])
+        tables["cost"] = rows
     rows = [["metric", *conds]]
     for m in SENSITIVITY_METRICS:
         rows.append([m, *[f"{results['sensitivity'][c][f'{m}/rgb']:.2f}/{results['sensitivity'][c][f'{m}/depth']:.2f}"
@@ -167,7 +230,11 @@ def write_tables(results: dict, out: Path) -> None:
     md = [f"# Perception on {results['env_id']} test split (mIoU %, RGB/depth deviation ratios)\n"]
     titles = {"ablation": "Table I - ablation: Noisy-Or with deviation ratios from each metric",
               "comparison": "Table II - comparison of fusion methods",
-              "sensitivity": "Table III - sensitivity: mean deviation ratio (RGB/depth)"}
+              "sensitivity": "Table III - sensitivity: mean deviation ratio (RGB/depth)",
+              "versus_best": "UNO++ against the best learned fusion (max of FuseNet, SSMA) and the best model",
+              "class_iou_ind": "Per-class IoU (%), mean over the in-distribution conditions (fog 0, fog 50)",
+              "class_iou_ood": "Per-class IoU (%), mean over the out-of-distribution conditions",
+              "cost": "Cost: parameters and forward time per frame (batch 1, one thread) beside mIoU"}
     for name, rows in table_rows(results).items():
         with open(out / f"{name}.csv", "w", newline="") as f:
             csv.writer(f).writerows(rows)

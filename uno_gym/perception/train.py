@@ -24,6 +24,7 @@ from uno_gym.models.config import ModelConfig, build
 from uno_gym.models.tempnet import tempnet_loss
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
 
+from .balance import CLASS_WEIGHTINGS, class_frequencies, class_weights
 from .dataset import load_split
 from .metrics import confusion, mean_iou
 
@@ -54,6 +55,9 @@ class TrainConfig:
     """MC-dropout passes for predictive entropy and mutual information statistics."""
     threads: int = 1
     """torch CPU threads (1 avoids oversubscription when other jobs share the cores)."""
+    class_weighting: str = "sqrt_median_freq"
+    """Segmentation loss weights from train-split class frequencies (``balance.CLASS_WEIGHTINGS``); the
+    same for every segmentation model, so experts and learned fusions get equal treatment."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network sizes."""
 
@@ -114,8 +118,13 @@ class _Checkpoint:
 
 
 def train_model(kind: str, cfg: TrainConfig, train, val, num_classes: int, out: Path, writer=None,
-                expert: torch.nn.Module | None = None, progress: bool = True) -> tuple[torch.nn.Module, dict]:
-    """Train one model (resuming from ``out/checkpoints/<kind>.pt``); returns the best model and its record."""
+                expert: torch.nn.Module | None = None, progress: bool = True,
+                weights: torch.Tensor | None = None) -> tuple[torch.nn.Module, dict]:
+    """Train one model (resuming from ``out/checkpoints/<kind>.pt``); returns the best model and its record.
+
+    ``weights``: per-class cross-entropy weights for segmentation models (TempNets ignore them: their
+    NLL is a calibration objective and must not be reweighted).
+    """
     torch.manual_seed(cfg.seed * 100 + (SEG_KINDS + TEMPNET_KINDS).index(kind))
     model = build(kind, cfg.model, num_classes)
     is_temp = kind in TEMPNET_KINDS
@@ -149,7 +158,7 @@ def train_model(kind: str, cfg: TrainConfig, train, val, num_classes: int, out: 
                     logits = _forward(kind.removeprefix("tempnet_"), expert, r, d)
                 loss = tempnet_loss(logits, model(r if kind == "tempnet_rgb" else d), s)
             else:
-                loss = F.cross_entropy(_forward(kind, model, r, d), s)
+                loss = F.cross_entropy(_forward(kind, model, r, d), s, weight=weights)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -217,12 +226,17 @@ def train_perception(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig
     num_classes = len(meta.class_names)
     train = _tensors(train_np, meta.max_depth)
     val = _tensors(val_np, meta.max_depth)
+    weights = None
+    if cfg.class_weighting != "none":
+        freq = class_frequencies(train[2], num_classes)
+        weights = torch.as_tensor(class_weights(freq, cfg.class_weighting), dtype=torch.float32)
     torch.manual_seed(cfg.seed)
     writer = SummaryWriter(str(out / "tb"))
     t0 = time.time()
     models, records = {}, {}
     for kind in SEG_KINDS:
-        models[kind], records[kind] = train_model(kind, cfg, train, val, num_classes, out, writer, progress=progress)
+        models[kind], records[kind] = train_model(kind, cfg, train, val, num_classes, out, writer, progress=progress,
+                                                  weights=weights)
     for kind in TEMPNET_KINDS:
         expert = models[kind.removeprefix("tempnet_")]
         for p in expert.parameters():
@@ -248,6 +262,7 @@ def train_perception(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig
         "class_names": list(meta.class_names),
         "class_colors": [list(c) for c in meta.class_colors],
         "max_depth": meta.max_depth,
+        "class_weights": None if weights is None else [round(float(w), 4) for w in weights],
         "validation": {k: r["best_val"] for k, r in records.items()},
         "temperatures": temperatures,
         "train_seconds": round(time.time() - t0, 1),
@@ -281,6 +296,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size, help="batch size")
     p.add_argument("--max-train-frames", type=int, default=None, help="cap on training frames")
     p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch CPU threads")
+    p.add_argument("--class-weighting", choices=CLASS_WEIGHTINGS, default=TrainConfig.class_weighting,
+                   help="segmentation loss class weights from train-split frequencies")
+    p.add_argument("--lr", type=float, default=TrainConfig.lr, help="Adam learning rate of the segmentation models")
     p.add_argument("--width", type=int, default=ModelConfig.width, help="SegNet expert width")
     p.add_argument("--tempnet-width", type=int, default=ModelConfig.tempnet_width, help="TempNet width")
     p.add_argument("--fusenet-width", type=int, default=ModelConfig.fusenet_width, help="FuseNet width")
@@ -297,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
                         ssma_width=args.ssma_width)
     cfg = TrainConfig(seed=args.seed, epochs=args.epochs, tempnet_epochs=args.tempnet_epochs,
                       batch_size=args.batch_size, max_train_frames=args.max_train_frames, threads=args.threads,
-                      model=model)
+                      class_weighting=args.class_weighting, lr=args.lr, model=model)
     manifest = train_perception(args.data, args.out, cfg, command="uno-gym " + " ".join(sys.argv[1:]))
     print(json.dumps(manifest["validation"], indent=2))
     return 0
