@@ -1,22 +1,74 @@
-"""Loading trained policies for inference."""
+"""Loading trained policies for inference.
+
+Policies are Stable-Baselines3 zips. **Loading one unpickles Python objects (cloudpickle) from it, which can
+run arbitrary code**: load only files you trust. Before loading, ``load_policy`` checks the file against the
+``"sha256"`` map of the ``manifest.json`` beside it where one lists it (always for the shipped policies in
+``uno_gym/agents/weights/``, which must have the record), so a damaged or swapped file is refused.
+"""
 
 from __future__ import annotations
 
+import json
+import zipfile
 from pathlib import Path
 
 from stable_baselines3 import PPO
 
+from uno_gym.perception.weights import verify_sha256
+
 from .features import SemanticStateExtractor  # noqa: F401  (the saved policy refers to it)
+
+SHIPPED_POLICIES = Path(__file__).resolve().parent / "weights"
+"""Directory of the shipped policies (one folder per environment, each with policy.zip and manifest.json)."""
+
+
+def _is_shipped(path: Path) -> bool:
+    try:
+        path.resolve().relative_to(SHIPPED_POLICIES)
+    except ValueError:
+        return False
+    return True
+
+
+def verify_policy_file(path: str | Path) -> None:
+    """Check a policy zip against the sha256 record in the ``manifest.json`` beside it (ValueError on mismatch).
+
+    Files without a manifest, or whose manifest has no ``sha256`` map, pass unless they are shipped ones.
+    """
+    path = Path(path)
+    manifest_file = path.parent / "manifest.json"
+    shipped = _is_shipped(path)
+    manifest: dict = {}
+    if manifest_file.is_file():
+        try:
+            manifest = json.loads(manifest_file.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"corrupted manifest {manifest_file}: {err}") from err
+        if not isinstance(manifest, dict):
+            raise ValueError(f"corrupted manifest {manifest_file}: expected a JSON object")
+    elif shipped:
+        raise ValueError(f"shipped policy {path} has no manifest.json beside it; refusing to load it unverified")
+    hashes = manifest.get("sha256")
+    if shipped or (isinstance(hashes, dict) and path.name in hashes):
+        verify_sha256(path.parent, manifest, [path.name], required=True)
 
 
 def load_policy(path: str | Path, device: str = "cpu") -> PPO:
     """Load a PPO zip (``policy.zip`` or a checkpoint) without an environment; use ``.predict(obs, deterministic=True)``.
 
-    ``path`` may also be a run directory holding ``policy.zip``.
+    ``path`` may also be a run directory holding ``policy.zip``. The zip is verified against the sha256
+    record of the ``manifest.json`` beside it (mandatory for the shipped policies) before it is opened;
+    SB3 zips unpickle code on load, so only load files you trust. Missing, damaged or mismatching files
+    raise ``ValueError``.
     """
     path = Path(path)
     if path.is_dir():
         path = path / "policy.zip"
     if not path.is_file():
-        raise FileNotFoundError(f"no policy at {path}")
-    return PPO.load(path, device=device)
+        raise ValueError(f"no policy at {path}: pass a policy zip or a run directory holding policy.zip "
+                         "(written by `uno-gym train-policy`)")
+    verify_policy_file(path)
+    try:
+        return PPO.load(path, device=device)
+    except (zipfile.BadZipFile, EOFError, KeyError, ValueError) as err:
+        raise ValueError(f"cannot load policy file {path} (damaged, or not an SB3 PPO zip): {err}") from err

@@ -17,21 +17,32 @@ from tqdm import tqdm
 
 def collect_demonstrations(env, steps: int, noise: float, seed: int, progress: bool = True
                            ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """``steps`` (observation, clean autopilot action) pairs from ``env`` executing noisy autopilot actions."""
+    """``steps`` (observation, clean autopilot action) pairs from ``env`` executing noisy autopilot actions.
+
+    Returns ``({key: (steps, *shape)}, actions (steps, action_dim) float32)``; the arrays are allocated once
+    up front (each observation key keeps its dtype), so the peak memory is the result itself.
+    """
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    if not np.isfinite(noise) or noise < 0:
+        raise ValueError(f"noise must be a finite number >= 0, got {noise!r}")
+    steps = int(steps)
     rng = np.random.default_rng(seed)
-    obs_buf: dict[str, list[np.ndarray]] = {}
-    actions = []
     obs, _ = env.reset(seed=seed)
-    for _ in tqdm(range(steps), desc="demonstrations", unit="step", disable=not progress):
+    obs_buf = {k: np.empty((steps, *np.shape(v)), np.asarray(v).dtype) for k, v in obs.items()}
+    actions: np.ndarray | None = None
+    for t in tqdm(range(steps), desc="demonstrations", unit="step", disable=not progress):
         clean = np.asarray(env.unwrapped.autopilot(), np.float32)
+        if actions is None:
+            actions = np.empty((steps, *clean.shape), np.float32)
         for k, v in obs.items():
-            obs_buf.setdefault(k, []).append(v)
-        actions.append(clean)
+            obs_buf[k][t] = v
+        actions[t] = clean
         executed = np.clip(clean + rng.normal(0.0, noise, clean.shape), -1, 1).astype(np.float32)
         obs, _, term, trunc, _ = env.step(executed)
         if term or trunc:
             obs, _ = env.reset(seed=int(rng.integers(2**31)))
-    return {k: np.stack(v) for k, v in obs_buf.items()}, np.stack(actions)
+    return obs_buf, actions
 
 
 def behavior_clone(model, observations: dict[str, np.ndarray], actions: np.ndarray, epochs: int = 10,

@@ -1,8 +1,13 @@
 """Train a PPO driving/navigation policy on semantic maps (oracle + perception noise by default), resumable.
 
-Writes OUT/policy.zip, OUT/manifest.json, checkpoints in OUT/checkpoints and TensorBoard logs in OUT/tb.
+Writes OUT/policy.zip, OUT/manifest.json (with the policy's sha256), checkpoints in OUT/checkpoints
+(``bc_policy.zip`` after the behaviour-cloning warm start, ``ppo_<steps>_steps.zip`` during PPO) and
+TensorBoard logs in OUT/tb. A rerun resumes from the latest PPO checkpoint, else from the warm start.
 Training episodes draw their fog from the in-distribution levels (0 and 50); the same policy is later
 evaluated with every perception front-end (see ``uno_gym.agents.augment`` for why).
+
+Checkpoints are Stable-Baselines3 zips, which unpickle code when loaded: resume only from run
+directories you trust.
 """
 
 from __future__ import annotations
@@ -10,6 +15,8 @@ from __future__ import annotations
 import argparse
 import inspect
 import json
+import math
+import os
 import platform
 import re
 import shlex
@@ -22,7 +29,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from uno_gym.perception.frontend import ORACLE
+from uno_gym.perception.frontend import ORACLE, check_device
+from uno_gym.perception.weights import sha256_file
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
 from .augment import PerceptionNoise
@@ -32,6 +40,9 @@ from .policy import load_policy
 __all__ = ["FogChoice", "add_arguments", "latest_checkpoint", "load_policy", "make_env_fn", "run", "train_policy"]
 
 CHECKPOINT_PREFIX = "ppo"
+BC_CHECKPOINT = "bc_policy.zip"
+"""The warm-start checkpoint in OUT/checkpoints (its loss statistics beside it in ``bc_policy.json``)."""
+VEC_ENV_KINDS = ("auto", "dummy", "subproc")
 
 
 class FogChoice(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -69,10 +80,19 @@ def _accepts_kwarg(env_id: str, name: str) -> bool:
     return False
 
 
-def make_env_fn(cfg: PolicyConfig, front_end: str, rank: int) -> Callable[[], gym.Env]:
-    """Factory for environment ``rank``: make -> random fog -> perception -> (noise if oracle) -> Monitor."""
+def make_env_fn(cfg: PolicyConfig, front_end: str, rank: int, torch_threads: int | None = None
+                ) -> Callable[[], gym.Env]:
+    """Factory for environment ``rank``: make -> random fog -> perception -> (noise if oracle) -> Monitor.
+
+    ``torch_threads``: if set, the factory first calls ``torch.set_num_threads`` with it (subprocess workers use
+    1: a learned front-end in each of n workers at torch's default thread count oversubscribes the cores).
+    """
 
     def _make() -> gym.Env:
+        if torch_threads is not None:
+            import torch
+
+            torch.set_num_threads(int(torch_threads))
         from stable_baselines3.common.monitor import Monitor
 
         import uno_gym  # noqa: F401  (registers the ids in subprocesses)
@@ -93,13 +113,15 @@ def make_env_fn(cfg: PolicyConfig, front_end: str, rank: int) -> Callable[[], gy
 def _make_vec_env(cfg: PolicyConfig, front_end: str):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    fns = [make_env_fn(cfg, front_end, i) for i in range(cfg.n_envs)]
     kind = cfg.vec_env if cfg.vec_env != "auto" else ("subproc" if cfg.n_envs > 1 else "dummy")
     if kind == "dummy":
-        return DummyVecEnv(fns)
+        return DummyVecEnv([make_env_fn(cfg, front_end, i) for i in range(cfg.n_envs)])
     if kind == "subproc":
-        return SubprocVecEnv(fns)
-    raise ValueError(f"vec_env must be auto, dummy or subproc, got {cfg.vec_env!r}")
+        # Build one environment here first: bad kwargs or an unfit front-end then raise a clear ValueError in this
+        # process instead of killing a worker.
+        make_env_fn(cfg, front_end, 0)().close()
+        return SubprocVecEnv([make_env_fn(cfg, front_end, i, torch_threads=1) for i in range(cfg.n_envs)])
+    raise ValueError(f"vec_env must be one of {', '.join(VEC_ENV_KINDS)}, got {cfg.vec_env!r}")
 
 
 def latest_checkpoint(out_dir: str | Path) -> Path | None:
@@ -132,15 +154,61 @@ def _progress_callback(total: int):
     return TqdmCallback()
 
 
-def _validate(cfg: PolicyConfig) -> None:
-    if cfg.env_id not in gym.registry:
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)) \
+        and math.isfinite(float(value))
+
+
+def validate_config(cfg: PolicyConfig) -> None:
+    """ValueError, naming the valid values, for any field of ``cfg`` that training cannot use."""
+    if not isinstance(cfg.env_id, str) or cfg.env_id not in gym.registry:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; registered uno-gym ids: "
                          f"{', '.join(k for k in gym.registry if k.startswith('uno_gym/'))}")
-    for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_freq", "semantic_size"):
-        if int(getattr(cfg, name)) < 1:
-            raise ValueError(f"{name} must be positive, got {getattr(cfg, name)!r}")
+    for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_freq", "semantic_size",
+                 "cnn_dim", "state_dim"):
+        value = getattr(cfg, name)
+        if not _is_int(value) or value < 1:
+            raise ValueError(f"{name} must be a positive integer (1, 2, ...), got {value!r}")
+    for name in ("bc_steps", "bc_epochs", "seed"):
+        value = getattr(cfg, name)
+        if not _is_int(value) or value < 0:
+            raise ValueError(f"{name} must be a non-negative integer (0, 1, ...), got {value!r}")
+    if cfg.bc_steps > 0 and cfg.bc_epochs < 1:
+        raise ValueError(f"bc_epochs must be at least 1 when bc_steps > 0, got {cfg.bc_epochs!r}")
+    if cfg.features_dim is not None and (not _is_int(cfg.features_dim) or cfg.features_dim < 1):
+        raise ValueError(f"features_dim must be None or a positive integer, got {cfg.features_dim!r}")
+    positive = ("learning_rate", "clip_range", "max_grad_norm")
+    non_negative = ("augment_strength", "bc_noise", "ent_coef", "vf_coef")
+    unit = ("gamma", "gae_lambda")
+    for name in (*positive, *non_negative, *unit):
+        value = getattr(cfg, name)
+        if not _is_real(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+        if name in positive and not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+        if name in non_negative and value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+        if name in unit and not 0 <= value <= 1:
+            raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+    if cfg.vec_env not in VEC_ENV_KINDS:
+        raise ValueError(f"vec_env must be one of {', '.join(VEC_ENV_KINDS)}, got {cfg.vec_env!r}")
+    if not isinstance(cfg.env_kwargs, dict):
+        raise ValueError(f"env_kwargs must be a dict of gym.make keyword arguments, got {type(cfg.env_kwargs).__name__}")
+    if not cfg.net_arch or not all(_is_int(v) and v >= 1 for v in cfg.net_arch):
+        raise ValueError(f"net_arch must be a non-empty sequence of positive layer widths, got {cfg.net_arch!r}")
     if not cfg.train_fogs:
-        raise ValueError("train_fogs must not be empty")
+        raise ValueError("train_fogs must not be empty; valid fog levels are 0..100 (in distribution: 0 and 50)")
+    bad = [f for f in cfg.train_fogs if not _is_real(f) or not 0 <= float(f) <= 100]
+    if bad:
+        raise ValueError(f"train_fogs must lie in 0..100, got {bad}")
+    check_device(cfg.device)
+
+
+_validate = validate_config
 
 
 def _stats(model) -> dict[str, Any]:
@@ -166,6 +234,29 @@ def _versions() -> dict[str, str]:
             "torch": torch.__version__, "gymnasium": gymnasium.__version__, "numpy": np.__version__}
 
 
+def _load_checkpoint(path: Path, venv, cfg: PolicyConfig, tb_dir: Path):
+    """``PPO.load`` of a checkpoint (an SB3 zip: loading unpickles code, so only trusted run directories).
+
+    A damaged or incompatible checkpoint raises ``ValueError`` naming it.
+    """
+    import zipfile
+
+    from stable_baselines3 import PPO
+
+    try:
+        return PPO.load(path, env=venv, device=cfg.device, tensorboard_log=str(tb_dir))
+    except (zipfile.BadZipFile, EOFError, KeyError, ValueError) as err:
+        raise ValueError(f"cannot resume from checkpoint {path} (damaged, or saved for other settings): {err}; "
+                         "delete it or pass --no-resume") from err
+
+
+def _save_atomic(model, path: Path) -> None:
+    """Save ``model`` to ``path`` through a temporary file, so a crash never leaves a half-written zip."""
+    tmp = path.with_name(path.stem + ".partial.zip")
+    model.save(tmp)
+    os.replace(tmp, path)
+
+
 def _warm_start(model, cfg: PolicyConfig, progress: bool) -> dict[str, Any]:
     """Behaviour-clone the autopilot into ``model`` on oracle maps (+ perception noise) before PPO."""
     from .pretrain import behavior_clone, collect_demonstrations
@@ -183,17 +274,22 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
     """Train (or resume) a PPO policy with ``cfg``; return the path of ``OUT/policy.zip``.
 
     With ``resume`` and a checkpoint in ``OUT/checkpoints``, the latest is loaded and training continues up to
-    ``cfg.timesteps`` total steps (the loaded model keeps its own PPO hyperparameters).
+    ``cfg.timesteps`` total steps (the loaded model keeps its own PPO hyperparameters); with no PPO checkpoint
+    but a finished warm start (``bc_policy.zip``), PPO starts from it without cloning again. Checkpoints are
+    SB3 zips (they unpickle code on load): resume only from directories you trust. Bad settings, an unknown
+    front-end or an ``out_dir`` that is a file raise ``ValueError``.
     """
     check_front_end_name(front_end)
-    _validate(cfg)
+    validate_config(cfg)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out_dir {out} is a file; pass a directory (created if missing)")
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.utils import set_random_seed
 
     from .features import SemanticStateExtractor
 
-    out = Path(out_dir)
     ckpt_dir, tb_dir = out / "checkpoints", out / "tb"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     set_random_seed(cfg.seed)
@@ -201,10 +297,17 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
     start = time.time()
     try:
         ckpt = latest_checkpoint(out) if resume else None
+        bc_file, bc_json = ckpt_dir / BC_CHECKPOINT, ckpt_dir / "bc_policy.json"
+        bc_resume = ckpt is None and resume and cfg.bc_steps > 0 and bc_file.is_file()
+        bc_stats = json.loads(bc_json.read_text()) if (ckpt is not None or bc_resume) and bc_json.is_file() else None
         if ckpt is not None:
-            model = PPO.load(ckpt, env=venv, device=cfg.device, tensorboard_log=str(tb_dir))
+            model = _load_checkpoint(ckpt, venv, cfg, tb_dir)
             model._last_obs = None  # fresh environments: force a reset before the first rollout
             venv.seed(cfg.seed + model.num_timesteps)  # new episodes rather than a replay of the first ones
+        elif bc_resume:  # crashed after the warm start, before the first PPO checkpoint: keep the cloning
+            model = _load_checkpoint(bc_file, venv, cfg, tb_dir)
+            model._last_obs = None
+            venv.seed(cfg.seed)
         else:
             model = PPO(
                 "MultiInputPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
@@ -218,10 +321,11 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
                     "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
                 },
             )
-        bc_stats = None
-        if ckpt is None and cfg.bc_steps > 0:
+        if ckpt is None and not bc_resume and cfg.bc_steps > 0:
             bc_stats = _warm_start(model, cfg, progress)
-            model.save(ckpt_dir / "bc_policy.zip")
+            _save_atomic(model, bc_file)
+            bc_json.write_text(json.dumps(bc_stats, indent=2) + "\n")
+        resumed_from = ckpt if ckpt is not None else bc_file if bc_resume else None
         start_steps = int(model.num_timesteps)
         remaining = int(cfg.timesteps) - start_steps
         if remaining > 0:
@@ -233,7 +337,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
                         reset_num_timesteps=ckpt is None)
             model.save(ckpt_dir / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip")
         policy_path = out / "policy.zip"
-        model.save(policy_path)
+        _save_atomic(model, policy_path)
         manifest = {
             "command": shlex.join(command) if command is not None else None,
             "python_executable": sys.executable,
@@ -243,12 +347,13 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
             "config": cfg.to_dict(),
             "timesteps_requested": int(cfg.timesteps),
             "timesteps_done": int(model.num_timesteps),
-            "resumed_from": str(ckpt) if ckpt is not None else None,
+            "resumed_from": str(resumed_from) if resumed_from is not None else None,
             "timesteps_this_run": int(model.num_timesteps) - start_steps,
             "wall_time_s": round(time.time() - start, 2),
             "final_stats_last_100_episodes": _stats(model),
             "behaviour_cloning": bc_stats,
             "versions": _versions(),
+            "sha256": {policy_path.name: sha256_file(policy_path)},
         }
         (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     finally:
@@ -265,7 +370,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed")
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/policy/ENV/FRONT_END/seedS)")
     parser.add_argument("--n-envs", type=int, default=None, help="parallel environments")
-    parser.add_argument("--vec-env", choices=("auto", "dummy", "subproc"), default=None, help="vector env kind")
+    parser.add_argument("--vec-env", choices=VEC_ENV_KINDS, default=None, help="vector env kind")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per environment")
     parser.add_argument("--batch-size", type=int, default=None, help="PPO minibatch size")
     parser.add_argument("--n-epochs", type=int, default=None, help="PPO epochs per rollout")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -217,3 +218,221 @@ def test_behavior_cloning_imitates_the_autopilot():
     assert error() < 0.5 * before
     assert stats["bc_loss_last"] < stats["bc_loss_first"]
     env.close()
+
+
+# ---------------------------------------------------------------------- hardening
+def test_subprocess_workers_use_one_torch_thread(monkeypatch):
+    """SubprocVecEnv workers get factories that set torch to one thread before building the env."""
+    import stable_baselines3.common.vec_env as vec_env_mod
+
+    from uno_gym.agents.train import _make_vec_env
+
+    captured = []
+
+    class FakeSubproc:
+        def __init__(self, fns):
+            captured.extend(fns)
+
+    monkeypatch.setattr(vec_env_mod, "SubprocVecEnv", FakeSubproc)
+    cfg = config_for(ENV_ID, **{**TINY, "n_envs": 2, "vec_env": "subproc"})
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        _make_vec_env(cfg, "oracle")  # builds one env here to check the settings; that one keeps the threads
+        assert len(captured) == 2 and torch.get_num_threads() == 2
+        env = captured[1]()  # what worker 1 runs first
+        assert torch.get_num_threads() == 1
+        env.close()
+        torch.set_num_threads(2)
+        in_process = config_for(ENV_ID, **TINY)  # DummyVecEnv: the training process keeps its threads
+        _make_vec_env(in_process, "oracle").close()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_crash_after_behaviour_cloning_resumes_from_it(tmp_path, monkeypatch):
+    """A crash before the first PPO checkpoint keeps the warm start: the rerun loads bc_policy.zip, no cloning."""
+    import stable_baselines3
+
+    import uno_gym.agents.pretrain as pretrain_mod
+
+    cfg = config_for(ENV_ID, timesteps=32, seed=2, **TINY)
+    real_learn = stable_baselines3.PPO.learn
+
+    def crash(self, *args, **kwargs):
+        raise RuntimeError("killed during the first rollout")
+
+    monkeypatch.setattr(stable_baselines3.PPO, "learn", crash)
+    with pytest.raises(RuntimeError, match="killed"):
+        train_policy(cfg, tmp_path, progress=False)
+    ckpts = tmp_path / "checkpoints"
+    assert sorted(p.name for p in ckpts.iterdir()) == ["bc_policy.json", "bc_policy.zip"]
+    bc_weights = load_policy(ckpts / "bc_policy.zip").policy.state_dict()
+
+    monkeypatch.setattr(stable_baselines3.PPO, "learn", real_learn)
+
+    def no_cloning(*args, **kwargs):
+        raise AssertionError("behaviour cloning ran again")
+
+    monkeypatch.setattr(pretrain_mod, "collect_demonstrations", no_cloning)
+    monkeypatch.setattr(pretrain_mod, "behavior_clone", no_cloning)
+    seen = {}
+    real_learn_spy = stable_baselines3.PPO.learn
+
+    def spy(self, *args, **kwargs):  # PPO starts from exactly the cloned weights
+        seen["start"] = {k: v.clone() for k, v in self.policy.state_dict().items()}
+        return real_learn_spy(self, *args, **kwargs)
+
+    monkeypatch.setattr(stable_baselines3.PPO, "learn", spy)
+    train_policy(cfg, tmp_path, progress=False)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["resumed_from"].endswith("bc_policy.zip") and manifest["timesteps_done"] == 32
+    assert manifest["behaviour_cloning"]["bc_samples"] == 48  # the first run's statistics are kept
+    for k, v in bc_weights.items():
+        torch.testing.assert_close(seen["start"][k], v)
+    assert latest_checkpoint(tmp_path).name == "ppo_32_steps.zip"
+
+
+def _list_demonstrations(env, steps, noise, seed):
+    """The former list-based collector, kept here as the reference for the preallocated one."""
+    rng = np.random.default_rng(seed)
+    obs_buf, actions = {}, []
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
+        clean = np.asarray(env.unwrapped.autopilot(), np.float32)
+        for k, v in obs.items():
+            obs_buf.setdefault(k, []).append(v)
+        actions.append(clean)
+        executed = np.clip(clean + rng.normal(0.0, noise, clean.shape), -1, 1).astype(np.float32)
+        obs, _, term, trunc, _ = env.step(executed)
+        if term or trunc:
+            obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    return {k: np.stack(v) for k, v in obs_buf.items()}, np.stack(actions)
+
+
+def test_demonstrations_are_preallocated_and_unchanged():
+    from uno_gym.agents.pretrain import collect_demonstrations
+    from uno_gym.agents.train import make_env_fn
+
+    cfg = config_for(ENV_ID, seed=3, **{**TINY, "env_kwargs": {"width": 32, "height": 32, "max_episode_steps": 20}})
+    env = make_env_fn(cfg, "oracle", 0)()
+    obs, actions = collect_demonstrations(env, 45, noise=0.3, seed=4, progress=False)  # spans episode resets
+    ref_obs, ref_actions = _list_demonstrations(make_env_fn(cfg, "oracle", 0)(), 45, 0.3, 4)
+    space = env.observation_space
+    assert set(obs) == set(space.spaces) == set(ref_obs)
+    for k in obs:
+        assert obs[k].shape == (45, *space[k].shape) and obs[k].dtype == space[k].dtype == ref_obs[k].dtype
+        assert obs[k].flags.c_contiguous
+        np.testing.assert_array_equal(obs[k], ref_obs[k])
+    assert actions.shape == (45, 2) and actions.dtype == np.float32
+    np.testing.assert_array_equal(actions, ref_actions)
+    with pytest.raises(ValueError, match="steps must be a positive integer"):
+        collect_demonstrations(env, 0, noise=0.3, seed=0, progress=False)
+    with pytest.raises(ValueError, match="noise must be"):
+        collect_demonstrations(env, 5, noise=-1.0, seed=0, progress=False)
+    env.close()
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"timesteps": -5}, "timesteps must be a positive integer"),
+    ({"n_envs": 0}, "n_envs must be a positive integer"),
+    ({"batch_size": 1.5}, "batch_size must be a positive integer"),
+    ({"bc_steps": -1}, "bc_steps must be a non-negative integer"),
+    ({"learning_rate": -1e-3}, "learning_rate must be > 0"),
+    ({"learning_rate": float("nan")}, "learning_rate must be a finite number"),
+    ({"gamma": 1.5}, r"gamma must lie in \[0, 1\]"),
+    ({"augment_strength": -0.1}, "augment_strength must be >= 0"),
+    ({"vec_env": "ray"}, "vec_env must be one of auto, dummy, subproc"),
+    ({"train_fogs": (0.0, 150.0)}, r"train_fogs must lie in 0\.\.100"),
+    ({"train_fogs": ()}, "train_fogs must not be empty"),
+    ({"net_arch": (32, 0)}, "net_arch must be"),
+    ({"device": "gpu"}, "unknown device 'gpu'; valid: 'cpu', 'cuda'"),
+    ({"env_id": "uno_gym/Fly-v0"}, "unknown environment id 'uno_gym/Fly-v0'; registered uno-gym ids: .*Drive-v0"),
+])
+def test_train_policy_rejects_bad_settings(override, message, tmp_path):
+    cfg = config_for(ENV_ID, **TINY)
+    cfg = merged(cfg, override)
+    with pytest.raises(ValueError, match=message):
+        train_policy(cfg, tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()  # refused before any work
+
+
+def test_train_policy_rejects_bad_front_end_and_out(tmp_path):
+    cfg = config_for(ENV_ID, **TINY)
+    with pytest.raises(ValueError, match="unknown front-end 'unoo'; valid: oracle, rgb"):
+        train_policy(cfg, tmp_path, front_end="unoo", progress=False)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="is a file; pass a directory"):
+        train_policy(cfg, tmp_path / "file", progress=False)
+    with pytest.raises(ValueError, match="trained on 64x64 frames but the environment renders 32x32"):
+        train_policy(cfg, tmp_path / "sized", front_end="uno", progress=False)  # shipped perception is 64x64
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--timesteps", "-5"], "timesteps must be a positive integer"),
+    (["--front-end", "bogus"], "unknown front-end 'bogus'; valid: oracle"),
+    (["--n-envs", "0"], "n_envs must be a positive integer"),
+    (["--learning-rate", "-1"], "learning_rate must be > 0"),
+    (["--semantic-size", "64"], r"size must lie within 1\.\.32 x 1\.\.32"),
+    (["--out", "{file}"], "is a file"),
+    (["--width", "-3"], "width"),
+])
+def test_cli_bad_arguments_exit_2(argv, message, capsys, tmp_path):
+    (tmp_path / "file").write_text("x")
+    argv = [a.replace("{file}", str(tmp_path / "file")) for a in argv]
+    base = ["train-policy", ENV_ID, "--out", str(tmp_path / "run"), "--width", "32", "--height", "32",
+            "--vec-env", "dummy", "--no-progress"]
+    assert main(base + argv) == 2
+    err = capsys.readouterr().err
+    assert "uno-gym train-policy: error:" in err and re.search(message, err), err
+
+
+def test_policy_sha256_is_recorded_and_checked(trained, tmp_path):
+    from uno_gym.perception.weights import sha256_file
+
+    _, path = trained
+    manifest = json.loads((path.parent / "manifest.json").read_text())
+    assert manifest["sha256"] == {"policy.zip": sha256_file(path)}
+    run = tmp_path / "run"
+    shutil.copytree(path.parent, run)
+    load_policy(run)  # matches
+    data = bytearray((run / "policy.zip").read_bytes())
+    data[-10] ^= 0xFF  # flip one byte
+    (run / "policy.zip").write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"sha256 mismatch for .*run/policy\.zip"):
+        load_policy(run)
+    (tmp_path / "loose.zip").write_bytes(b"not a zip")  # no manifest beside it: opened, and refused as damaged
+    with pytest.raises(ValueError, match=r"cannot load policy file .*loose\.zip"):
+        load_policy(tmp_path / "loose.zip")
+    with pytest.raises(ValueError, match="no policy at .*missing"):
+        load_policy(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("env", ["drive", "navigate"])
+def test_shipped_policies_are_verified(env, tmp_path, monkeypatch):
+    import uno_gym.agents.policy as policy_mod
+    from uno_gym.perception.weights import sha256_file
+
+    shipped = Path(policy_mod.__file__).parent / "weights" / env
+    manifest = json.loads((shipped / "manifest.json").read_text())
+    assert manifest["sha256"] == {"policy.zip": sha256_file(shipped / "policy.zip")}
+    fake = tmp_path / "weights"
+    shutil.copytree(shipped.parent, fake)
+    monkeypatch.setattr(policy_mod, "SHIPPED_POLICIES", fake.resolve())
+    (fake / env / "policy.zip").write_bytes(b"swapped")
+    with pytest.raises(ValueError, match=rf"sha256 mismatch for .*{env}/policy\.zip"):
+        load_policy(fake / env)
+    manifest.pop("sha256")
+    (fake / env / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="has no 'sha256' records"):
+        load_policy(fake / env / "policy.zip")
+
+
+def test_damaged_checkpoint_is_a_clear_error(trained, tmp_path):
+    _, path = trained
+    run = tmp_path / "run"
+    shutil.copytree(path.parent, run)
+    (run / "checkpoints" / "ppo_32_steps.zip").write_bytes(b"truncated")
+    with pytest.raises(ValueError, match=r"cannot resume from checkpoint .*ppo_32_steps\.zip.*--no-resume"):
+        train_policy(config_for(ENV_ID, timesteps=64, seed=5, **TINY), run, progress=False)
