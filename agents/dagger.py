@@ -97,6 +97,10 @@ class DaggerConfig:
     """First validation seed; validation seeds must avoid the study's (``STUDY_SEEDS``)."""
     val_condition: str = "fog_0"
     """Condition of the validation episodes (a training condition: validation is in distribution)."""
+    val_front_ends: tuple[str, ...] | None = None
+    """Front-ends validated (None: every front-end of the mix)."""
+    perception_device: str = "cpu"
+    """torch device of the learned front-ends ("cpu", "cuda", "auto", ...); outputs are NumPy either way."""
     store_dtype: str = "float16"
     """dtype of the stored semantic maps (float16 halves the memory; probabilities lose < 1e-3)."""
     torch_threads: int = 1
@@ -116,6 +120,11 @@ def _check(cfg: DaggerConfig) -> None:
         raise ValueError(f"front_ends must not be empty; valid: {', '.join(DEFAULT_FRONT_ENDS)}")
     for name in cfg.front_ends:
         check_front_end_name(name)
+    if cfg.val_front_ends is not None:
+        bad = [f for f in cfg.val_front_ends if f not in cfg.front_ends]
+        if bad or not cfg.val_front_ends:
+            raise ValueError(f"val_front_ends {list(cfg.val_front_ends)} must be a non-empty subset of the mix; "
+                             f"valid: {', '.join(cfg.front_ends)}")
     train = [c.name for c in cond_lib.TRAIN_CONDITIONS]
     if not cfg.conditions:
         raise ValueError(f"conditions must not be empty; valid: {train}")
@@ -222,7 +231,7 @@ def _make_envs(cfg: DaggerConfig, overrides: Mapping[str, Any] | None) -> tuple[
         elif name != ORACLE:
             from uno_gym.perception import load_front_end
 
-            fe = load_front_end(name, env=family, weights=cfg.weights)
+            fe = load_front_end(name, env=family, weights=cfg.weights, device=cfg.perception_device)
         wrapped[name] = PerceptionObservation(raw, fe, (cfg.semantic_size, cfg.semantic_size))
     return raw, wrapped
 
@@ -304,6 +313,8 @@ def validate_policy(cfg: DaggerConfig, envs: Mapping[str, PerceptionObservation]
     out: dict[str, Any] = {}
     seeds = list(range(cfg.val_seed, cfg.val_seed + cfg.val_episodes))
     for name, env in envs.items():
+        if cfg.val_front_ends is not None and name not in cfg.val_front_ends:
+            continue
         wins = 0
         for s in tqdm(seeds, desc=f"validate {name}", unit="episode", disable=not progress, dynamic_ncols=True):
             obs, _ = env.reset(seed=s, options={"condition": cfg.val_condition})
@@ -337,7 +348,8 @@ def _check_resumable(cfg: DaggerConfig, out: Path) -> None:
         return
     saved = json.loads(saved_path.read_text())
     now = json.loads(json.dumps(cfg.to_dict()))
-    free = {"iterations", "val_episodes", "val_seed", "val_condition", "torch_threads"}
+    free = {"iterations", "val_episodes", "val_seed", "val_condition", "val_front_ends", "torch_threads",
+            "perception_device"}
     diff = sorted(k for k in set(saved) | set(now) if k not in free and saved.get(k) != now.get(k))
     if diff:
         raise ValueError(f"{out} holds a DAgger run with other settings ({', '.join(diff)}); "
@@ -464,6 +476,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init-policy", default=None, help="start from this policy zip (trusted files only: SB3 unpickles)")
     p.add_argument("--val-episodes", type=int, default=d.val_episodes, help="validation episodes per front-end")
     p.add_argument("--val-seed", type=int, default=d.val_seed, help="first validation seed (never the study's)")
+    p.add_argument("--val-front-ends", default=None, help="comma-separated front-ends to validate (default: the mix)")
+    p.add_argument("--device", default="cpu", help="torch device of the learned front-ends (cpu, cuda, auto)")
     p.add_argument("--width", type=int, default=None, help="camera width (environment default if unset)")
     p.add_argument("--height", type=int, default=None, help="camera height (environment default if unset)")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
@@ -480,7 +494,9 @@ def config_from_args(args: argparse.Namespace) -> DaggerConfig:
                        beta_decay=args.beta_decay, action_noise=args.action_noise, epochs=args.epochs,
                        batch_size=args.batch_size, learning_rate=args.learning_rate, semantic_size=args.semantic_size,
                        env_kwargs=env_kwargs, weights=args.weights, init_policy=args.init_policy,
-                       val_episodes=args.val_episodes, val_seed=args.val_seed)
+                       val_episodes=args.val_episodes, val_seed=args.val_seed,
+                       val_front_ends=_names(args.val_front_ends, DEFAULT_FRONT_ENDS) if args.val_front_ends else None,
+                       perception_device=args.device)
     _check(cfg)
     return cfg
 

@@ -120,6 +120,7 @@ def test_resume_skips_finished_iterations(straight, tmp_path, monkeypatch):
     ({"val_condition": "blackout"}, "not a training condition"),
     ({"val_seed": 990, "val_episodes": 30}, "must avoid the study's seeds 1000..1999"),
     ({"front_ends": ("oracle", "segformer")}, "valid: oracle, rgb"),
+    ({"val_front_ends": ("uno++",)}, "non-empty subset of the mix; valid: oracle, rgb"),
     ({"steps_per_iteration": 0}, "steps_per_iteration must be positive"),
     ({"beta_decay": 1.5}, "must lie in \\[0, 1\\]"),
     ({"store_dtype": "int8"}, "store_dtype must be one of"),
