@@ -9,8 +9,8 @@ by ``"seed"``; older results without it by ``("seed_slot", "episode")`` and, fai
 
 Reused measurements: a pair whose input does not depend on the condition (the oracle; the depth
 expert under RGB-only corruptions) may be a copy of another condition's episodes, marked by
-``pair["reused_from"] = "<condition>"`` or ``episode["reused"] = True`` (optionally with
-``episode["reused_from"]``). Copies are one measurement: they never add to ``n``, to a Wilson
+``pair["reused_from"] = "<condition>"``, ``episode["reused_from"] = "<condition>"`` or
+``episode["reused"] = True``. Copies are one measurement: they never add to ``n``, to a Wilson
 interval's sample size or to McNemar's discordant counts; in pooled scopes their outcome is simply
 perfectly correlated across conditions, which the bootstrap over conditions already reflects.
 """
@@ -222,7 +222,7 @@ def pair_source(pair: dict, condition: str) -> str:
 
 def is_reused(pair: dict) -> bool:
     """Whether a pair (or any of its episodes) is marked as a copy of a condition-independent measurement."""
-    return bool(pair.get("reused_from")) or any(e.get("reused") for e in pair_episodes(pair))
+    return bool(pair.get("reused_from")) or any(e.get("reused") or e.get("reused_from") for e in pair_episodes(pair))
 
 
 def outcomes(pair: dict, condition: str, mode: str) -> dict[Any, tuple[bool, str]]:
@@ -231,8 +231,10 @@ def outcomes(pair: dict, condition: str, mode: str) -> dict[Any, tuple[bool, str
     src = pair_source(pair, condition)
     for i, ep in enumerate(pair_episodes(pair)):
         ep_src = src
-        if ep.get("reused"):
-            ep_src = str(ep.get("reused_from") or pair.get("reused_from") or "*reused*")
+        if ep.get("reused_from"):
+            ep_src = str(ep["reused_from"])
+        elif ep.get("reused"):
+            ep_src = str(pair.get("reused_from") or "*reused*")
         out[_episode_key(ep, i, mode)] = (bool(ep["success"]), ep_src)
     return out
 

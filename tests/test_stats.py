@@ -177,3 +177,14 @@ def test_reused_pairs_count_once():
     assert both["n"] == 4 and both["discordant"] == [2, 0]  # one measurement, not two conditions' worth
     mixed = stats.compare(res, "uno++", "oracle", ["snow", "fog_100"], n_boot=200)
     assert mixed["n"] == 8  # uno++ measured anew under each condition
+
+
+def test_reuse_marked_per_episode_like_the_engine():
+    # agents/engine.py copies the source's episodes with episode["reused_from"] and pair["reused_from"]
+    res = make_results({("snow", "depth"): [1, 0, 1], ("frost", "depth"): [1, 0, 1], ("snow", "uno++"): [1, 1, 1],
+                        ("frost", "uno++"): [0, 0, 1]})
+    for e in res["pairs"]["frost|depth"]["episodes"]:
+        e["reused_from"] = "snow"
+    assert stats.is_reused(res["pairs"]["frost|depth"]) and not stats.is_reused(res["pairs"]["snow|depth"])
+    assert stats.pooled_success(res, "depth", ["snow", "frost"])["n"] == 3
+    assert stats.compare(res, "uno++", "depth", ["snow", "frost"], n_boot=50)["n"] == 6
