@@ -325,7 +325,7 @@ def comparisons(results: dict, a: str = "uno++", n_boot: int = N_BOOT, seed: int
     others = [(fe, fe) for fe in fes if fe != a]
     best = best_learned(results)
     if best is not None and best != a:
-        others.append((BEST_LEARNED, best))
+        others.insert(0, (BEST_LEARNED, best))  # the headline comparison first
     out = []
     for scope, scope_conds in scopes.items():
         for label, fe in others:
