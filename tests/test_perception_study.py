@@ -19,6 +19,8 @@ from uno_gym.perception.evaluate import ABLATION, COMPARISON, SENSITIVITY_METRIC
 from uno_gym.perception.metrics import confusion, mean_iou
 from uno_gym.perception.train import TrainConfig, train_perception
 from uno_gym.perception.weights import shipped_dir
+from uno_gym.preprocess import to_tensors
+from uno_gym.uno import per_image_metrics
 
 
 def _load_tiny(root):
@@ -73,10 +75,18 @@ def test_tiny_study_produces_every_table(tiny_study):
             probs, deltas = load_front_end(front, weights=weights).predict(rgb, depth)
             conf = confusion(torch.from_numpy(probs.argmax(1)), torch.from_numpy(seg), probs.shape[1])
             assert results["miou"][name][front] == pytest.approx(mean_iou(conf), abs=1e-6), (name, front)
-        _, deltas = load_front_end("uno", weights=weights).predict(rgb, depth)
-        for e in ("rgb", "depth"):  # UNO's delta_min is the min of its two metrics' mean ratios image by image
-            assert deltas[e].mean() <= min(results["sensitivity"][name][f"temperature/{e}"],
-                                           results["sensitivity"][name][f"entropy/{e}"]) + 1e-6
+        uno = load_front_end("uno", weights=weights)
+        _, deltas = uno.predict(rgb, depth)
+        r, d = to_tensors(rgb, depth, uno.max_depth)
+        per_metric = {}
+        for e, x in (("rgb", r), ("depth", d)):
+            with torch.no_grad():
+                values = per_image_metrics(uno.module.experts[e], uno.module.tempnets[e], x, ("temperature", "entropy"))
+            for m, v in values.items():  # Table III: the mean deviation ratio per metric and modality
+                per_metric[m] = uno.module.stats.ratio(e, m, v)
+                assert results["sensitivity"][name][f"{m}/{e}"] == pytest.approx(float(per_metric[m].mean()), abs=1e-5)
+            # UNO's delta is the per-image min of the two
+            np.testing.assert_allclose(deltas[e], np.minimum(*(per_metric[m].numpy() for m in values)), atol=1e-6)
     out = root / "eval"
     for name, rows in (("ablation", len(ABLATION)), ("comparison", len(COMPARISON)),
                        ("sensitivity", len(SENSITIVITY_METRICS))):
@@ -275,8 +285,6 @@ def test_front_end_device(tiny_study, monkeypatch):
     # on the meta device the networks and their inputs move there (shapes only, no data)
     meta = load_front_end("rgb", weights=root / "weights", device="meta")
     assert next(meta.module.parameters()).device.type == "meta"
-    from uno_gym.preprocess import to_tensors
-
     out, _ = meta.predict_tensors(*to_tensors(rgb, depth, meta.max_depth))
     assert out.device.type == "meta" and tuple(out.shape) == (2, 6, 32, 32)
     if not torch.cuda.is_available():
@@ -287,7 +295,6 @@ def test_front_end_device(tiny_study, monkeypatch):
 def test_uno_delta_falls_under_blackout(tiny_study, tmp_path):
     """Behaviour, not plumbing: a briefly trained RGB expert + TempNet give delta < 1 under blackout, 1 at fog 0."""
     from uno_gym.perception.train import _tensors, train_model
-    from uno_gym.preprocess import to_tensors
     from uno_gym.uno import UNOFusion, fit_calibration
 
     root, _, _ = tiny_study
