@@ -41,3 +41,30 @@ def _with_sensitivity(res: dict) -> dict:
     metrics = ("temperature", "entropy", "predictive_entropy", "mutual_information")
     res["sensitivity"] = {c: {f"{m}/{e}": 1.0 for m in metrics for e in ("rgb", "depth")} for c in res["conditions"]}
     return res
+
+
+def test_readme_block_is_generated_from_results_and_only_between_its_markers(tmp_path):
+    import json
+
+    from uno_gym.cli import main
+
+    res = _with_sensitivity(_results({
+        "fog_0": {"fusenet": 60.0, "ssma": 50.0, "uno++": 59.0},
+        "snow": {"fusenet": 20.0, "ssma": 30.0, "uno++": 45.0},
+    }))
+    res["env_id"] = "uno_gym/Drive-v0"
+    res["cost"] = {m: {"params": 1000, "ms_per_frame": 1.5} for m in COMPARISON}
+    out = tmp_path / "perception"
+    out.mkdir()
+    (out / "results.json").write_text(json.dumps(res))
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- perception:Drive-v0:start -->\nstale\n<!-- perception:Drive-v0:end -->\noutro\n")
+    assert main(["perception-report", str(out), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert "stale" not in text and text.startswith("intro\n") and text.endswith("outro\n")
+    assert "| uno++ | 59.0 | **45.0** | **45.0** |" in text  # snow and the OOD average are UNO++'s
+    assert "**1.50x**" in text  # 45 / ssma's 30 on the OOD mean
+    assert (out / "tables.md").is_file()
+    readme.write_text("no markers here\n")
+    assert main(["perception-report", str(out), "--readme", str(readme)]) == 2  # names the missing markers
+    assert main(["perception-report", str(tmp_path / "nowhere")]) == 2

@@ -12,6 +12,7 @@ COMMANDS: dict[str, str] = {
     "collect": "uno_gym.perception.collect",
     "train-perception": "uno_gym.perception.train",
     "perception-eval": "uno_gym.perception.evaluate",
+    "perception-report": "uno_gym.perception.report",
     "train-policy": "uno_gym.agents.train",
     "train-policy-dagger": "uno_gym.agents.dagger",
     "evaluate": "uno_gym.agents.evaluate",
