@@ -269,13 +269,14 @@ class VectorPerceptionObservation(VectorWrapper):
             raise ValueError("VectorPerceptionObservation needs a Dict observation space with rgb, depth and state")
         class_names = tuple(env.get_attr("class_names")[0])
         spec = env.get_attr("spec")[0]
-        try:
-            max_depth = env.get_attr("max_depth")[0]
-        except AttributeError:
-            max_depth = None
+        max_depth = _space_max_depth(single)  # the depth box's bound (asking async workers for a missing attribute
+        if max_depth is None:                  # would kill them), else the attribute
+            try:
+                max_depth = env.get_attr("max_depth")[0]
+            except AttributeError:
+                max_depth = None
         family = lambda: _family(spec.id if spec is not None else None, "", class_names)  # noqa: E731
-        self.front_end = resolve_front_end(front_end, len(class_names), family, device=device,
-                                           max_depth=max_depth if max_depth is not None else _space_max_depth(single),
+        self.front_end = resolve_front_end(front_end, len(class_names), family, device=device, max_depth=max_depth,
                                            frame=tuple(single["rgb"].shape[:2]))
         self.size = _resolve_size(size, single["rgb"].shape[:2])
         self._perceive = _Perceiver(self.front_end, self.size)
