@@ -126,15 +126,47 @@ def _ratio(
     std: torch.Tensor | float,
     rises: torch.Tensor | bool,
     floor: float = DELTA_FLOOR,
+    dtype: torch.dtype = torch.float64,
 ) -> torch.Tensor:
-    """Deviation ratio in float64 with the direction as a (broadcastable) boolean: True = "rises"."""
-    v = value.to(torch.float64)
-    mu = torch.as_tensor(mean, dtype=torch.float64, device=v.device).clamp_min(_EPS)
-    sigma = torch.as_tensor(std, dtype=torch.float64, device=v.device).abs()
+    """The deviation ratio (the one implementation), in ``dtype``, direction a (broadcastable) bool: True = "rises"."""
+    v = value.to(dtype)
+    mu = torch.as_tensor(mean, dtype=dtype, device=v.device).clamp_min(_EPS)
+    sigma = torch.as_tensor(std, dtype=dtype, device=v.device).abs()
     rising = mu / (mu + (v - (mu + sigma)).clamp_min(0.0))
     falling = (mu + (v - (mu - sigma)).clamp_max(0.0)) / mu
     delta = torch.where(torch.as_tensor(rises, device=v.device), rising, falling)
     return torch.nan_to_num(delta, nan=floor).clamp_(floor, 1.0)
+
+
+class DeltaCalibrator:
+    """δ_min per expert from cached float32 (μ, σ) tensors: one vectorised ratio over (expert, metric, image).
+
+    Built once from ``CalibrationStats`` for an ordered list of experts and metrics; calling it with the
+    stacked per-image values ``(E, M, B)`` gives ``(E, B)`` without host syncs or per-call tensor building.
+    """
+
+    def __init__(self, stats: CalibrationStats, experts: Sequence[str], metrics: Sequence[str],
+                 dtype: torch.dtype = torch.float32) -> None:
+        if not metrics:
+            raise ValueError("DeltaCalibrator needs at least one metric")
+        unknown = [m for m in metrics if m not in METRIC_DIRECTION]
+        if unknown:
+            raise ValueError(f"unknown metric(s) {unknown}; known: {sorted(METRIC_DIRECTION)}")
+        self.stats, self.experts, self.metrics, self.dtype = stats, tuple(experts), tuple(metrics), dtype
+        pairs = [[stats.get(e, m) for m in self.metrics] for e in self.experts]  # ValueError naming what is missing
+        self.mu = torch.tensor([[p[0] for p in row] for row in pairs], dtype=dtype).reshape(len(pairs), -1, 1)
+        self.sd = torch.tensor([[p[1] for p in row] for row in pairs], dtype=dtype).reshape(len(pairs), -1, 1)
+        self.rises = torch.tensor([METRIC_DIRECTION[m] == "rises" for m in self.metrics]).reshape(1, -1, 1)
+
+    def subset(self, experts: Sequence[str]) -> DeltaCalibrator:
+        """The calibrator for some of the experts, in the given order."""
+        return DeltaCalibrator(self.stats, experts, self.metrics, self.dtype)
+
+    def __call__(self, values: torch.Tensor) -> torch.Tensor:
+        """``(E, M, B)`` per-image metric values (metrics in ``self.metrics`` order) -> δ_min ``(E, B)``."""
+        if self.mu.device != values.device:
+            self.mu, self.sd, self.rises = (t.to(values.device) for t in (self.mu, self.sd, self.rises))
+        return _ratio(values, self.mu, self.sd, self.rises, dtype=self.dtype).amin(dim=1)
 
 
 def combine_min(ratios: Mapping[str, torch.Tensor], metrics: Sequence[str]) -> torch.Tensor:

@@ -14,14 +14,16 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
-from .fusion import calibrated_probs, get_fusion_rule
+from .fusion import fuse_log_probs, get_fusion_rule
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
     MC_METRICS,
     METRIC_DIRECTION,
     CalibrationStats,
+    DeltaCalibrator,
     image_mean,
     mean_entropy,
     mean_entropy_with_probs,
@@ -73,6 +75,44 @@ def per_image_metrics(
     return out
 
 
+def uno_fuse(
+    logits: torch.Tensor,
+    metric_values: Mapping[str, torch.Tensor],
+    calibrator: DeltaCalibrator | None = None,
+    leak_logits: torch.Tensor | None = None,
+    inv_temperature: torch.Tensor | None = None,
+    rule: str = "noisy_or",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """UNO's own work in one branch-free pass: entropy, δ_min, ``softmax(logits · δ / T)`` and the fusion.
+
+    ``logits``: stacked modality experts ``(E, B, C, H, W)``; ``metric_values``: metric -> per-image values
+    ``(E, B)`` for the calibrator's metrics other than entropy (entropy comes from the one ``log_softmax``
+    unless given); ``calibrator``: δ from cached float32 statistics (None: δ = 1); ``leak_logits``
+    ``(B, C, H, W)``: the leak expert, scaled by the min of the experts' δ; ``inv_temperature``: ``(E[+1],)``
+    classic 1/T per expert (leak last). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``.
+    No data-dependent Python branches and no host syncs: every frame takes the same path.
+    """
+    e, b = logits.shape[:2]
+    if calibrator is not None:
+        values = []
+        for m in calibrator.metrics:
+            if m == "entropy" and m not in metric_values:
+                logp = torch.log_softmax(logits, dim=2)
+                values.append(-(logp.exp() * logp).sum(dim=2).mean(dim=(-2, -1)))
+            else:
+                values.append(metric_values[m])
+        delta = calibrator(torch.stack(values, dim=1).to(logits.dtype))
+    else:
+        delta = logits.new_ones(e, b)
+    if leak_logits is not None:
+        leak_delta = delta.amin(dim=0, keepdim=True) if e else logits.new_ones(1, b)
+        delta = torch.cat([delta, leak_delta])
+        logits = torch.cat([logits, leak_logits[None]])
+    scale = delta if inv_temperature is None else delta * inv_temperature.to(delta.dtype)[:, None]
+    log_probs = torch.log_softmax(logits * scale[:, :, None, None, None], dim=2)
+    return fuse_log_probs(log_probs, rule), delta
+
+
 class UNOFusion(nn.Module):
     """Uncertainty-aware Noisy-Or fusion over named modality experts and an optional leak expert.
 
@@ -80,7 +120,11 @@ class UNOFusion(nn.Module):
     ``tempnets``: name -> TempNet (needed for metric ``"temperature"``); ``stats``: in-distribution
     statistics for the deviation ratio (None: δ = 1); ``leak``: a model ``(rgb, depth) -> logits``;
     ``metrics``: those whose ratios are min-combined; ``fusion``: ``"noisy_or"``, ``"soft_mult"`` or
-    ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
+    ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``;
+    ``tempnet_stride``: run the TempNets on inputs average-pooled by this factor (1: full resolution; only
+    their image mean is used, see ``benchmarks/fusion_speed.py`` for what 2 changes).
+
+    This module only runs the networks; δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
     """
 
     def __init__(
@@ -94,6 +138,7 @@ class UNOFusion(nn.Module):
         fusion: str = "noisy_or",
         mc_samples: int = 8,
         temperatures: Mapping[str, float] | None = None,
+        tempnet_stride: int = 1,
     ) -> None:
         super().__init__()
         if not experts and leak is None:
@@ -103,6 +148,8 @@ class UNOFusion(nn.Module):
         for name in experts:
             if inputs.get(name) not in MODALITIES:
                 raise ValueError(f"expert {name!r} needs an input in {MODALITIES}, got {inputs.get(name)!r}")
+        if int(tempnet_stride) < 1:
+            raise ValueError(f"tempnet_stride must be a positive integer, got {tempnet_stride!r}")
         self.experts = nn.ModuleDict(dict(experts))
         self.inputs = {name: inputs[name] for name in experts}
         self.tempnets = nn.ModuleDict(dict(tempnets or {}))
@@ -111,6 +158,7 @@ class UNOFusion(nn.Module):
         self.fusion = fusion
         self._rule = get_fusion_rule(fusion)
         self.mc_samples = int(mc_samples)
+        self.tempnet_stride = int(tempnet_stride)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
         bad_t = {k: v for k, v in self.temperatures.items() if not v > 0}
@@ -125,6 +173,8 @@ class UNOFusion(nn.Module):
             missing = [n for n in experts if n not in self.tempnets]
             if missing:
                 raise ValueError(f"metric 'temperature' needs a TempNet for expert(s) {missing}")
+        self._calibrators: dict[tuple[str, ...], DeltaCalibrator] = {}
+        self._inv_t: dict[tuple[str, ...], torch.Tensor | None] = {}
 
     @property
     def uses_deviation(self) -> bool:
@@ -151,7 +201,32 @@ class UNOFusion(nn.Module):
         use_leak = self.leak is not None and LEAK not in drop
         if not names and not use_leak:
             raise ValueError("every expert was dropped; nothing to fuse")
+        if use_leak and not names and self.uses_deviation:
+            raise ValueError("the leak expert's δ is the min of the modality experts' δ: with every modality expert "
+                             "dropped it is undefined; keep one modality expert or drop 'leak' too")
         return names, use_leak
+
+    def _calibrator(self, names: Sequence[str]) -> DeltaCalibrator | None:
+        """The cached calibrator for these experts (None when δ = 1)."""
+        if not self.uses_deviation or not names:
+            return None
+        key = tuple(names)
+        if key not in self._calibrators:
+            self._calibrators[key] = DeltaCalibrator(self.stats, key, self.metrics)
+        return self._calibrators[key]
+
+    def _inv_temperature(self, names: Sequence[str], leak: bool) -> torch.Tensor | None:
+        """Cached 1/T per expert (leak last); None without fixed temperatures."""
+        key = (*names, *((LEAK,) if leak else ()))
+        if key not in self._inv_t:
+            self._inv_t[key] = (torch.tensor([1.0 / self.temperatures.get(n, 1.0) for n in key])
+                                if self.temperatures else None)
+        return self._inv_t[key]
+
+    def _tempnet_mean(self, name: str, x: torch.Tensor) -> torch.Tensor:
+        if self.tempnet_stride > 1:
+            x = F.avg_pool2d(x, self.tempnet_stride)
+        return image_mean(self.tempnets[name](x))
 
     def collect(
         self,
@@ -163,14 +238,13 @@ class UNOFusion(nn.Module):
         """Run the present modality experts: logits, per-image metrics, and any softmax already computed.
 
         ``metrics`` defaults to the fusion's own (none when δ is fixed at 1, to save the cost). The third
-        dict holds ``softmax(logits)`` per expert where the entropy metric produced it (reused by
-        ``fuse_logits`` where δ = 1).
+        dict holds ``softmax(logits)`` per expert where the entropy metric produced it.
         """
         names, _ = self._present(drop)
         if metrics is None:
             metrics = self.metrics if self.uses_deviation else ()
         metrics = _check_metrics(metrics)
-        others = tuple(m for m in metrics if m != "entropy")
+        others = tuple(m for m in metrics if m not in ("entropy", "temperature"))
         logits, values, probs = {}, {}, {}
         for name in names:
             x = self._input(name, rgb, depth)
@@ -178,16 +252,22 @@ class UNOFusion(nn.Module):
             logits[name], values[name] = z, {}
             if "entropy" in metrics:
                 values[name]["entropy"], probs[name] = mean_entropy_with_probs(z)
+            if "temperature" in metrics:
+                if name not in self.tempnets:
+                    raise ValueError(f"metric 'temperature' needs a TempNet for expert {name!r}; none was given")
+                values[name]["temperature"] = self._tempnet_mean(name, x)
             if others:
-                tempnet = self.tempnets[name] if name in self.tempnets else None
-                values[name].update(per_image_metrics(self.experts[name], tempnet, x, others, self.mc_samples))
+                values[name].update(per_image_metrics(self.experts[name], None, x, others, self.mc_samples))
         return logits, values, probs
 
     def deltas(self, metric_values: Mapping[str, Mapping[str, torch.Tensor]], batch: int) -> dict:
         """δ_min per expert ``(B,)`` from its per-image metrics (ones when δ is not in use)."""
-        if self.uses_deviation:
-            return self.stats.delta_min(metric_values, self.metrics)
-        return {name: torch.ones(batch) for name in metric_values}
+        names = list(metric_values)
+        cal = self._calibrator(names)
+        if cal is None:
+            return {name: torch.ones(batch) for name in names}
+        v = torch.stack([torch.stack([metric_values[n][m] for m in cal.metrics]) for n in names])
+        return dict(zip(names, cal(v).unbind(0)))
 
     def fuse_logits(
         self,
@@ -196,11 +276,11 @@ class UNOFusion(nn.Module):
         leak_logits: torch.Tensor | None = None,
         probs: Mapping[str, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Deviation ratios, calibrated probabilities and fusion, from already computed expert outputs.
+        """Deviation ratios, calibrated probabilities and fusion (``uno_fuse``) from already computed expert outputs.
 
-        ``probs``: optional ``softmax(logits)`` per expert, reused instead of recomputed where the
-        scale (δ / T) is exactly one for the whole batch.
+        ``probs`` is accepted for compatibility and unused: ``uno_fuse`` always takes the same path.
         """
+        names = list(logits)
         all_logits = dict(logits)
         if leak_logits is not None:
             all_logits[LEAK] = leak_logits
@@ -212,25 +292,22 @@ class UNOFusion(nn.Module):
                 raise ValueError(f"expert {name!r} logits {tuple(z.shape)} differ from {ref_name!r} {tuple(ref.shape)}")
         if self.uses_deviation and self.stats.num_classes != ref.shape[1]:
             raise ValueError(f"calibration stats are for {self.stats.num_classes} classes, experts give {ref.shape[1]}")
-        batch = ref.shape[0]
-        per_expert = {name: metric_values.get(name, {}) for name in logits}
-        deltas = {k: v.to(ref.device, ref.dtype) for k, v in self.deltas(per_expert, batch).items()}
-        if leak_logits is not None:
-            deltas[LEAK] = (
-                torch.stack(list(deltas.values())).amin(dim=0)
-                if deltas
-                else torch.ones(batch, device=ref.device, dtype=ref.dtype)
-            )
-        probs = probs or {}
-        calibrated = {}
-        for name, z in all_logits.items():
-            scale = deltas[name] / self.temperatures[name] if name in self.temperatures else deltas[name]
-            if bool((scale == 1).all()):
-                calibrated[name] = probs[name] if name in probs else torch.softmax(z, dim=1)
-            else:
-                calibrated[name] = calibrated_probs(z, scale)
-        leak_p = calibrated.pop(LEAK, None)
-        return self._rule(calibrated, leak=leak_p, validate=False), deltas
+        if leak_logits is not None and not names and self.uses_deviation:
+            self._present(self.experts)  # the same clear ValueError as forward
+        cal = self._calibrator(names)
+        stacked_values = {}
+        if cal is not None:
+            missing = [(n, m) for n in names for m in cal.metrics if m not in metric_values.get(n, {})
+                       and m != "entropy"]
+            if missing:
+                raise ValueError(f"no per-image values for (expert, metric) {missing}")
+            stacked_values = {m: torch.stack([metric_values[n][m] for n in names]) for m in cal.metrics
+                              if all(m in metric_values.get(n, {}) for n in names)}
+        stacked = torch.stack([logits[n] for n in names]) if names else ref.new_zeros((0, *ref.shape))
+        fused, delta = uno_fuse(stacked, stacked_values, cal, leak_logits,
+                                self._inv_temperature(names, leak_logits is not None), self.fusion)
+        keys = [*names, *((LEAK,) if leak_logits is not None else ())]
+        return fused, dict(zip(keys, delta.unbind(0)))
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()
@@ -239,15 +316,23 @@ class UNOFusion(nn.Module):
 
         ``drop`` names experts (or ``"leak"``) missing at run time; the rest are fused.
         """
-        drop = tuple(drop)
-        _, use_leak = self._present(drop)
-        logits, values, probs = self.collect(rgb, depth, drop)
+        names, use_leak = self._present(tuple(drop))
         leak_logits = None
         if use_leak:
             if rgb is None or depth is None:
                 raise ValueError("the leak expert needs both rgb and depth inputs; drop 'leak' otherwise")
             leak_logits = self.leak(rgb, depth)
-        return self.fuse_logits(logits, values, leak_logits, probs)
+        logits, values = {}, {}
+        metrics = self.metrics if self.uses_deviation else ()
+        mc = tuple(m for m in metrics if m in MC_METRICS)
+        for name in names:
+            x = self._input(name, rgb, depth)
+            logits[name], values[name] = self.experts[name](x), {}
+            if "temperature" in metrics:
+                values[name]["temperature"] = self._tempnet_mean(name, x)
+            if mc:
+                values[name].update(per_image_metrics(self.experts[name], None, x, mc, self.mc_samples))
+        return self.fuse_logits(logits, values, leak_logits)
 
 
 def fit_calibration(
