@@ -1,9 +1,11 @@
 """Robustness episodes: the shipped policy driven by each perception front-end under each condition.
 
-Every (condition, front-end) pair runs the same fixed episode seeds, so scenes are identical across
-front-ends and only perception differs. Reports success rate with 95% Wilson intervals, collision
-rate, mean return and mean deviation ratio per expert; writes Markdown, CSV and JSON, a plot of
-success per condition and front-end, and a side-by-side GIF of one episode per front-end.
+Every (condition, front-end) pair runs the same episode seeds (seed + k), so scenes and sensor noise are
+identical across front-ends and only perception differs. Episodes run on a pool of workers (``--workers``,
+default all cores; ``--backend ray`` for a cluster) and are logged one by one, so ``--resume`` continues a
+killed run. Reports success rate with 95% Wilson intervals, collision rate, mean return and mean deviation
+ratio per expert; writes Markdown, CSV and JSON, a plot of success per condition and front-end, and a
+side-by-side GIF of one episode per front-end.
 
 Full study: ``uno-gym evaluate uno_gym/Drive-v0 --episodes 30 --conditions all --front-ends all``.
 """
@@ -17,14 +19,17 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
 from uno_gym import conditions as cond_lib
 from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE
 
+from . import engine
 from .stats import wilson_interval
+from .video import VIDEO_CONDITION, record_video
+
+__all__ = ["EvalConfig", "VIDEO_CONDITION", "record_video", "run_study", "summarize", "validate"]
 
 STUDY_FRONT_ENDS: tuple[str, ...] = ("oracle", "uno++", "uno", "ssma", "fusenet", "softmult", "noisyor", "rgb", "depth")
 """Front-ends of the study, in report order."""
@@ -33,7 +38,6 @@ STUDY_SCHEDULES: tuple[str, ...] = ("fog_rolling_in", "rgb_camera_failing")
 DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_100", "snow", "impulse_noise", "depth_shot_noise",
                                        "fog_rolling_in", "rgb_camera_failing")
 """The quick default subset (about 10 minutes on 2 cores); ``--conditions all`` runs the whole grid."""
-VIDEO_CONDITION = "snow"
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
 
@@ -50,9 +54,9 @@ class EvalConfig:
     front_ends: tuple[str, ...] = STUDY_FRONT_ENDS
     """Perception front-ends (each drives the same policy)."""
     seed: int = 1000
-    """Base episode seed, shared by every front-end (sub-env i starts at seed + i)."""
-    n_envs: int = 2
-    """Parallel sub-environments (one worker process each)."""
+    """Base episode seed, shared by every front-end: episode k has seed + k."""
+    workers: int = 0
+    """Worker processes (0: all cores); results do not depend on it."""
     semantic_size: int = 32
     """Side of the semantic map fed to the policy."""
     video: bool = True
@@ -87,60 +91,24 @@ def validate(cfg: EvalConfig) -> None:
             cond_lib.resolve(name)
         except ValueError as err:
             raise ValueError(f"{err}; or a schedule {list(cond_lib.SCHEDULES)}") from None
-    if cfg.episodes < 1 or cfg.n_envs < 1:
-        raise ValueError("episodes and n_envs must be positive")
+    if cfg.episodes < 1 or cfg.workers < 0:
+        raise ValueError(f"episodes must be positive and workers non-negative, got {cfg.episodes}, {cfg.workers}")
 
 
-def _make(env_id: str, env_kwargs: dict):
-    def make():
-        import uno_gym  # noqa: F401
-
-        return gym.make(env_id, **env_kwargs)
-
-    return make
+RUN_ONLY_FIELDS = ("workers", "video", "video_steps")
+"""Config fields that change how a run goes, not its results: left out of the config hash."""
 
 
-def run_pair(vec_env, policy, front_end, condition: str, cfg: EvalConfig) -> list[dict]:
-    """Run the fixed episodes of one (condition, front-end) pair on a raw RGB-D vector env."""
-    from uno_gym.wrappers import VectorPerceptionObservation
-
-    env = VectorPerceptionObservation(vec_env, front_end, (cfg.semantic_size, cfg.semantic_size))
-    n = vec_env.num_envs
-    quota = [len(range(i, cfg.episodes, n)) for i in range(n)]
-    obs, infos = env.reset(seed=[cfg.seed + i for i in range(n)], options={"condition": condition})
-    episodes: list[dict] = []
-    done_count = [0] * n
-    ret, length, dev_sum = np.zeros(n), np.zeros(n, int), [dict() for _ in range(n)]
-    pending = np.zeros(n, bool)
-    while any(d < q for d, q in zip(done_count, quota)):
-        actions, _ = policy.predict(obs, deterministic=True)
-        obs, rewards, term, trunc, infos = env.step(actions)
-        for i in range(n):
-            if pending[i]:  # this step was the autoreset of sub-env i
-                pending[i] = False
-                continue
-            if done_count[i] >= quota[i]:
-                continue
-            ret[i] += rewards[i]
-            length[i] += 1
-            for name, vals in infos.get("deviation", {}).items():
-                if not name.startswith("_"):
-                    dev_sum[i][name] = dev_sum[i].get(name, 0.0) + float(vals[i])
-            if term[i] or trunc[i]:
-                episodes.append({
-                    "seed_slot": i, "episode": done_count[i],
-                    "success": bool(infos["is_success"][i]), "collision": bool(infos["collision"][i]),
-                    "return": float(ret[i]), "length": int(length[i]),
-                    "deviation": {k: v / length[i] for k, v in dev_sum[i].items()},
-                })
-                done_count[i] += 1
-                ret[i], length[i], dev_sum[i] = 0.0, 0, {}
-                pending[i] = True
-    return episodes
+def study_config(cfg: EvalConfig, policy_file: Path) -> dict:
+    """What decides the results (hashed for ``--resume``): the config less run-only fields, plus the policy's hash."""
+    out = {k: v for k, v in asdict(cfg).items() if k not in RUN_ONLY_FIELDS}
+    out["conditions"], out["front_ends"] = list(cfg.conditions), list(cfg.front_ends)
+    out["policy_sha256"] = engine.file_hash(policy_file)
+    return out
 
 
 def summarize(episodes: list[dict]) -> dict:
-    """Success rate (+ Wilson 95%), collision rate, mean return/length and mean deviation per expert."""
+    """Success rate (+ Wilson 95%), collision rate, mean return/steps and mean deviation per expert."""
     n = len(episodes)
     s = sum(e["success"] for e in episodes)
     lo, hi = wilson_interval(s, n)
@@ -148,18 +116,101 @@ def summarize(episodes: list[dict]) -> dict:
     for e in episodes:
         for k, v in e["deviation"].items():
             dev.setdefault(k, []).append(v)
+    mean_steps = float(np.mean([e["steps"] for e in episodes])) if n else float("nan")
     return {
-        "episodes": n, "success_rate": s / n if n else float("nan"), "success_ci95": [lo, hi],
+        "n_episodes": n, "success_rate": s / n if n else float("nan"), "success_ci95": [lo, hi],
         "collision_rate": sum(e["collision"] for e in episodes) / n if n else float("nan"),
         "mean_return": float(np.mean([e["return"] for e in episodes])) if n else float("nan"),
-        "mean_length": float(np.mean([e["length"] for e in episodes])) if n else float("nan"),
+        "mean_steps": mean_steps, "mean_length": mean_steps,
         "mean_deviation": {k: float(np.mean(v)) for k, v in dev.items()},
     }
 
 
-def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | None = None,
-              progress: bool = True) -> dict:
-    """The whole study: every pair, then tables, plot and video in ``out_dir``; returns the results."""
+def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[engine.EpisodeLog, dict]:
+    """The run's episode log and its finished episodes; refuses to resume under a different config."""
+    log, meta_path = engine.EpisodeLog(out / "episodes.jsonl"), out / "run.json"
+    if resume and meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("config_hash") != digest:
+            old = meta.get("config", {})
+            diff = sorted(k for k in set(old) | set(study) if old.get(k) != study.get(k))
+            raise ValueError(f"--resume: {out} holds a run with a different config (differs in {diff}); "
+                             "use another --out, or rerun without --resume to start over")
+        return log, log.load()
+    log.reset()
+    engine.write_json_atomic(meta_path, {"config_hash": digest, "config": study})
+    return log, {}
+
+
+def _results(cfg: EvalConfig, study: dict, digest: str, policy_file: Path, records, reuse) -> dict:
+    pairs = engine.assemble(records, cfg.conditions, cfg.front_ends, reuse, summarize)
+    return {"config": {**asdict(cfg), "conditions": list(cfg.conditions), "front_ends": list(cfg.front_ends)},
+            "config_hash": digest, "policy": str(policy_file), "policy_sha256": study["policy_sha256"],
+            "reused": {f"{c}|{fe}": src for (c, fe), src in reuse.items()}, "pairs": pairs}
+
+
+def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | None = None, progress: bool = True,
+              resume: bool = False, backend: str = "local", ray_address: str | None = None) -> dict:
+    """The whole study: every episode (resumable), then tables, plot and video in ``out_dir``; returns the results."""
+    validate(cfg)
+    if backend not in engine.BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid: {list(engine.BACKENDS)}")
+    policy_file = Path(policy_file) if policy_file else policy_path(cfg.env_id)
+    if not policy_file.exists():
+        raise ValueError(f"no policy at {policy_file}; train one with `uno-gym train-policy` or pass --policy")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    study = study_config(cfg, policy_file)
+    digest = engine.config_hash(study)
+    log, done = _open_log(out, study, digest, resume)
+    base_fog = float(cfg.env_kwargs.get("fog", 0.0))
+    tasks, reuse = engine.plan(cfg.conditions, cfg.front_ends, cfg.episodes, cfg.seed, base_fog)
+    wanted = {t.key for t in tasks}
+    records = {k: r for k, r in done.items() if k in wanted}
+    todo = [t for t in tasks if t.key not in records]
+    spec = engine.WorkerSpec(cfg.env_id, str(policy_file), dict(cfg.env_kwargs), cfg.semantic_size, cfg.weights)
+    workers = cfg.workers or engine.default_workers()
+    t0 = last_write = time.time()
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode", desc="evaluate",
+               disable=not progress)
+    try:
+        for rec in engine.run_tasks(spec, todo, workers, backend, ray_address):
+            log.append(rec)
+            records[(rec["condition"], rec["front_end"], rec["seed"])] = rec
+            bar.update(1)
+            bar.set_postfix(condition=rec["condition"], front_end=rec["front_end"])
+            if time.time() - last_write > 30:  # a readable partial results.json (the log is the durable record)
+                engine.write_json_atomic(out / "results.json",
+                                         _results(cfg, study, digest, policy_file, records.values(), reuse))
+                last_write = time.time()
+    finally:
+        bar.close()
+    results = _results(cfg, study, digest, policy_file, records.values(), reuse)
+    results["run"] = {"seconds": round(time.time() - t0, 1), "workers": workers, "backend": backend,
+                      "episodes_run": len(todo), "episodes_resumed": len(tasks) - len(todo),
+                      "episodes_reused": sum(p["n_episodes"] for p in results["pairs"].values() if p["reused_from"])}
+    results["seconds"] = results["run"]["seconds"]
+    results["targets"] = targets(results, cfg)
+    engine.write_json_atomic(out / "results.json", results)
+    _report(results, cfg, out)
+    if cfg.video:
+        _video(cfg, policy_file, out / "episode.gif")
+    return results
+
+
+def _report(results: dict, cfg: EvalConfig, out: Path) -> None:
+    """The reporting module's ``write_report`` where it exists, else the built-in tables and plot."""
+    try:
+        from .report import write_report
+    except ImportError:
+        write_reports(results, cfg, out)
+        return
+    write_report(results, out)
+
+
+def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
+    """The side-by-side GIF, in this process (after the workers are gone)."""
+    import gymnasium as gym
     import torch
 
     from uno_gym.perception import load_front_end
@@ -167,42 +218,14 @@ def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | No
 
     from .policy import load_policy
 
-    validate(cfg)
     torch.set_num_threads(1)
-    policy_file = Path(policy_file) if policy_file else policy_path(cfg.env_id)
-    if not policy_file.exists():
-        raise ValueError(f"no policy at {policy_file}; train one with `uno-gym train-policy` or pass --policy")
-    policy = load_policy(policy_file)
     env_short = cfg.env_id.split("/")[-1].split("-")[0]
-    front_ends = {f: load_front_end(f, env=env_short, weights=cfg.weights) for f in cfg.front_ends if f != ORACLE}
-    vec = gym.vector.AsyncVectorEnv([_make(cfg.env_id, cfg.env_kwargs) for _ in range(cfg.n_envs)],
-                                    context="forkserver")
-    num_classes = len(vec.get_attr("class_names")[0])
-    front_ends = {f: OracleFrontEnd(num_classes) if f == ORACLE else front_ends[f] for f in cfg.front_ends}
-    results: dict = {"config": asdict(cfg), "policy": str(policy_file), "pairs": {}}
-    t0 = time.time()
-    bar = tqdm(total=len(cfg.conditions) * len(cfg.front_ends) * cfg.episodes, unit="episode",
-               desc="evaluate", disable=not progress)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        for cond in cfg.conditions:
-            for fe_name, fe in front_ends.items():
-                eps = run_pair(vec, policy, fe, cond, cfg)
-                results["pairs"][f"{cond}|{fe_name}"] = {"condition": cond, "front_end": fe_name,
-                                                         **summarize(eps), "per_episode": eps}
-                bar.update(len(eps))
-                bar.set_postfix(condition=cond, front_end=fe_name)
-            (out / "results.json").write_text(json.dumps(results, indent=2))  # partial results survive a stop
-    finally:
-        vec.close()
-        bar.close()
-    results["seconds"] = round(time.time() - t0, 1)
-    results["targets"] = targets(results, cfg)
-    write_reports(results, cfg, out)
-    if cfg.video:
-        record_video(cfg, policy, front_ends, out / "episode.gif")
-    return results
+    probe = gym.make(cfg.env_id)
+    num_classes = len(probe.unwrapped.class_names)
+    probe.close()
+    front_ends = {f: OracleFrontEnd(num_classes) if f == ORACLE else load_front_end(f, env=env_short, weights=cfg.weights)
+                  for f in cfg.front_ends}
+    record_video(cfg, load_policy(policy_file), front_ends, path)
 
 
 def _ood(names) -> list[str]:
@@ -232,15 +255,14 @@ def targets(results: dict, cfg: EvalConfig) -> dict:
 
 
 def write_reports(results: dict, cfg: EvalConfig, out: Path) -> None:
-    """results.json, results.csv, results.md and success.png."""
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    """results.csv, results.md and success.png (built-in reporting, until ``agents/report.py`` exists)."""
     fields = ["condition", "front_end", "episodes", "success_rate", "success_ci95_low", "success_ci95_high",
-              "collision_rate", "mean_return", "mean_length", "mean_deviation"]
+              "collision_rate", "mean_return", "mean_steps", "mean_deviation", "reused_from"]
     rows = []
     for p in results["pairs"].values():
-        rows.append([p["condition"], p["front_end"], p["episodes"], p["success_rate"], p["success_ci95"][0],
-                     p["success_ci95"][1], p["collision_rate"], p["mean_return"], p["mean_length"],
-                     ";".join(f"{k}={v:.3f}" for k, v in p["mean_deviation"].items())])
+        rows.append([p["condition"], p["front_end"], p["n_episodes"], p["success_rate"], p["success_ci95"][0],
+                     p["success_ci95"][1], p["collision_rate"], p["mean_return"], p["mean_steps"],
+                     ";".join(f"{k}={v:.3f}" for k, v in p["mean_deviation"].items()), p.get("reused_from") or ""])
     with open(out / "results.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(fields)
@@ -254,8 +276,12 @@ def write_reports(results: dict, cfg: EvalConfig, out: Path) -> None:
         cells = []
         for fe in cfg.front_ends:
             p = results["pairs"].get(f"{c}|{fe}")
-            cells.append(f"{p['success_rate']:.2f} [{p['success_ci95'][0]:.2f}, {p['success_ci95'][1]:.2f}]" if p else "-")
+            mark = "*" if p and p.get("reused_from") else ""
+            cells.append(f"{p['success_rate']:.2f}{mark} [{p['success_ci95'][0]:.2f}, {p['success_ci95'][1]:.2f}]"
+                         if p else "-")
         md.append(f"| {c} | " + " | ".join(cells) + " |")
+    md.append("\n\\* reused: this front-end's input does not depend on the condition, so these are the episodes "
+              "of the condition named in results.json (`reused_from`), not a new measurement.")
     md += ["\n## Collision rate / mean return / mean deviation ratio (min over experts)\n",
            "| condition | front-end | collision | return | deviation |", "|---|---|---|---|---|"]
     for p in results["pairs"].values():
@@ -282,41 +308,6 @@ def plot_success(results: dict, cfg: EvalConfig, path: Path) -> None:
                  f"{cfg.env_id}: task success per condition and perception front-end", intervals, ylim=(0, 1.05))
 
 
-def record_video(cfg: EvalConfig, policy, front_ends: dict, path: Path, condition: str = VIDEO_CONDITION) -> None:
-    """One episode per front-end under ``condition``, chase views side by side, as a GIF; the inset in each
-    panel's corner is the front-end's fused segmentation (argmax of the semantic map the policy sees)."""
-    import cv2
-    import imageio.v2 as imageio
-
-    import uno_gym  # noqa: F401
-    from uno_gym.wrappers import PerceptionObservation
-
-    panels = []
-    for name, fe in front_ends.items():
-        env = PerceptionObservation(gym.make(cfg.env_id, render_mode="rgb_array", render_size=128, **cfg.env_kwargs), fe,
-                                    (cfg.semantic_size, cfg.semantic_size))
-        obs, _ = env.reset(seed=cfg.seed, options={"condition": condition})
-        frames = []
-        for _ in range(cfg.video_steps):
-            action, _ = policy.predict(obs, deterministic=True)
-            obs, _, term, trunc, info = env.step(action)
-            frame = env.render().copy()
-            belief = env.unwrapped.class_colors[obs["semantic"].argmax(0)]  # what the policy is told it sees
-            frame[:48, -48:] = cv2.resize(belief, (48, 48), interpolation=cv2.INTER_NEAREST)
-            cv2.putText(frame, name, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-            if term or trunc:
-                tag = "success" if info.get("is_success") else "collision" if info.get("collision") else "fail"
-                cv2.putText(frame, tag, (3, 124), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1, cv2.LINE_AA)
-                frames.append(frame)
-                break
-            frames.append(frame)
-        env.close()
-        panels.append(frames)
-    length = max(len(p) for p in panels)
-    video = [np.concatenate([p[min(t, len(p) - 1)] for p in panels], axis=1) for t in range(length)]
-    imageio.mimsave(path, video, duration=0.1, loop=0)
-
-
 def _csv(value: str, all_values: tuple[str, ...]) -> tuple[str, ...]:
     if value == "all":
         return all_values
@@ -330,7 +321,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="comma-separated conditions/schedules, or 'all' (paper grid + schedules)")
     p.add_argument("--front-ends", default=",".join(STUDY_FRONT_ENDS), help="comma-separated front-ends, or 'all'")
     p.add_argument("--seed", type=int, default=EvalConfig.seed, help="base episode seed")
-    p.add_argument("--n-envs", type=int, default=EvalConfig.n_envs, help="parallel sub-environments")
+    p.add_argument("--workers", type=int, default=EvalConfig.workers, help="worker processes (0: all cores)")
+    p.add_argument("--n-envs", dest="workers", type=int, help=argparse.SUPPRESS)  # the old name
+    p.add_argument("--backend", choices=engine.BACKENDS, default="local",
+                   help="local multiprocessing, or ray (pip install 'uno-gym[ray]')")
+    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--resume", action="store_true", help="skip episodes already logged in --out (same config only)")
     p.add_argument("--policy", default=None, help="policy zip (default: the shipped one)")
     p.add_argument("--out", default=None, help="results directory (default results/evaluate/<env>)")
     p.add_argument("--no-video", action="store_true", help="skip the side-by-side GIF")
@@ -341,7 +337,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """EvalConfig from CLI arguments (validated)."""
     cfg = EvalConfig(env_id=args.env_id, episodes=args.episodes,
                      conditions=_csv(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
-                     front_ends=_csv(args.front_ends, STUDY_FRONT_ENDS), seed=args.seed, n_envs=args.n_envs,
+                     front_ends=_csv(args.front_ends, STUDY_FRONT_ENDS), seed=args.seed, workers=args.workers,
                      video=not args.no_video, weights=args.weights)
     validate(cfg)
     return cfg
@@ -350,6 +346,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     out = Path(args.out or f"results/evaluate/{cfg.env_id.split('/')[-1]}")
-    results = run_study(cfg, out, args.policy)
-    print((out / "results.md").read_text())
+    results = run_study(cfg, out, args.policy, resume=args.resume, backend=args.backend, ray_address=args.ray_address)
+    if (out / "results.md").exists():
+        print((out / "results.md").read_text())
     return 0 if results["pairs"] else 1

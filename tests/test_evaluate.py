@@ -39,38 +39,37 @@ def test_wilson_interval_known_values():
 def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_0", "rgb_camera_failing"), front_ends=("oracle", "uno++"),
-                     n_envs=2, semantic_size=16, env_kwargs={"width": 32, "height": 32}, weights=str(root / "weights"),
+                     workers=2, semantic_size=16, env_kwargs={"width": 32, "height": 32}, weights=str(root / "weights"),
                      video_steps=5)
     results = run_study(cfg, tmp_path, tiny_policy, progress=False)
     assert set(results["pairs"]) == {f"{c}|{f}" for c in cfg.conditions for f in cfg.front_ends}
+    keys = {"seed", "success", "collision", "return", "steps", "scene_hash", "reused_from", "deviation"}
     for pair in results["pairs"].values():
-        assert pair["episodes"] == 2 and 0 <= pair["success_rate"] <= 1
+        assert pair["n_episodes"] == 2 and 0 <= pair["success_rate"] <= 1
         lo, hi = pair["success_ci95"]
         assert lo <= pair["success_rate"] <= hi
-        assert [e["seed_slot"] for e in pair["per_episode"]] == [0, 1] or sorted(
-            e["seed_slot"] for e in pair["per_episode"]) == [0, 1]
+        assert [e["seed"] for e in pair["episodes"]] == [cfg.seed, cfg.seed + 1]
+        assert all(keys <= set(e) for e in pair["episodes"])
+    # every front-end saw the same scenes
+    hashes = {fe: [e["scene_hash"] for e in results["pairs"][f"fog_0|{fe}"]["episodes"]] for fe in cfg.front_ends}
+    assert hashes["oracle"] == hashes["uno++"] and len(set(hashes["oracle"])) == 2
+    # the oracle's input does not depend on the condition: measured once, reported as reused
+    reused = results["pairs"]["rgb_camera_failing|oracle"]
+    assert reused["reused_from"] == "fog_0" and all(e["reused_from"] == "fog_0" for e in reused["episodes"])
+    assert results["pairs"]["rgb_camera_failing|uno++"]["reused_from"] is None
+    assert results["run"]["episodes_run"] == 6 and results["run"]["episodes_reused"] == 2
     assert set(results["pairs"]["fog_0|uno++"]["mean_deviation"]) >= {"rgb", "depth", "leak"}
     assert results["pairs"]["fog_0|oracle"]["mean_deviation"] == {}
-    with open(tmp_path / "results.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert len(rows) == 4
-    assert set(rows[0]) == {"condition", "front_end", "episodes", "success_rate", "success_ci95_low",
-                            "success_ci95_high", "collision_rate", "mean_return", "mean_length", "mean_deviation"}
-    md = (tmp_path / "results.md").read_text()
-    assert "rgb_camera_failing" in md and "uno++" in md and "Targets" in md
-    assert json.loads((tmp_path / "results.json").read_text())["pairs"]
-    assert (tmp_path / "success.png").stat().st_size > 1000
+    assert results["config"]["episodes"] == 2
+    assert json.loads((tmp_path / "results.json").read_text())["pairs"].keys() == results["pairs"].keys()
     assert (tmp_path / "episode.gif").stat().st_size > 1000
-
-
-def test_same_seeds_give_identical_oracle_episodes(tiny_study, tiny_policy, tmp_path):
-    root, _, _ = tiny_study
-    cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_50",), front_ends=("oracle",), n_envs=2,
-                     semantic_size=16, env_kwargs={"width": 32, "height": 32}, weights=str(root / "weights"),
-                     video=False)
-    a = run_study(cfg, tmp_path / "a", tiny_policy, progress=False)["pairs"]["fog_50|oracle"]["per_episode"]
-    b = run_study(cfg, tmp_path / "b", tiny_policy, progress=False)["pairs"]["fog_50|oracle"]["per_episode"]
-    assert sorted(a, key=lambda e: e["seed_slot"]) == sorted(b, key=lambda e: e["seed_slot"])
+    with open(tmp_path / "results.csv") as f:  # agents/report.py's tables, or the built-in fallback
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 and {"condition", "front_end", "success_rate"} <= set(rows[0])
+    md = (tmp_path / "results.md").read_text()
+    assert "rgb_camera_failing" in md and "uno++" in md
+    assert any((tmp_path / p).exists() and (tmp_path / p).stat().st_size > 1000
+               for p in ("success.png", "success_heatmap.png"))
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -1,0 +1,167 @@
+"""The study engine: per-episode seeds, reuse derived from the condition grid, crash-safe log, resume, backends."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import ENV
+from test_evaluate import tiny_policy  # noqa: F401  (module fixture)
+
+from uno_gym import conditions as cond_lib
+from uno_gym.agents import engine
+from uno_gym.agents.evaluate import STUDY_SCHEDULES, EvalConfig, run_study
+
+SMALL = {"width": 32, "height": 32, "max_episode_steps": 25}  # gym.make caps episodes: fast tests
+
+
+def _cfg(root, **kw) -> EvalConfig:
+    base = dict(env_id=ENV, episodes=2, conditions=("fog_0", "impulse_noise"), front_ends=("oracle", "rgb", "uno"),
+                workers=1, semantic_size=16, env_kwargs=SMALL, weights=str(root / "weights"), video=False)
+    return EvalConfig(**{**base, **kw})
+
+
+def _pairs(results: dict) -> dict:
+    return {k: v for k, v in results["pairs"].items()}
+
+
+def test_reuse_is_derived_from_the_condition_grid():
+    conds = (*cond_lib.names(), *STUDY_SCHEDULES, "depth_sensor_failing")
+    fes = ("oracle", "rgb", "depth", "uno++")
+    reuse = engine.reuse_map(conds, fes)
+    first = conds[0]
+    assert all(reuse[(c, "oracle")] == first for c in conds[1:])
+    assert not any((c, "uno++") in reuse for c in conds)
+    for c in conds:
+        sched = cond_lib.resolve_schedule(c) if cond_lib.is_schedule_name(c) else ((0, cond_lib.resolve(c)),)
+        touches_depth = any(x.modality == "depth" for _, x in sched)
+        touches_rgb = any(x.modality == "rgb" or x.fog > 0 for _, x in sched)
+        assert ((c, "depth") in reuse) == (c != first and not touches_depth), c
+        assert ((c, "rgb") in reuse) == (c != first and not touches_rgb), c
+    # the same depth corruption under two names would be one measurement; a different severity would not
+    assert engine.input_signature("depth_shot_noise", "depth") != engine.input_signature("depth_gaussian_noise", "depth")
+    tasks, reuse = engine.plan(("fog_0", "snow"), ("oracle", "depth", "rgb"), 4, 100)
+    assert {(t.condition, t.front_end) for t in tasks} == {("fog_0", "oracle"), ("fog_0", "depth"), ("fog_0", "rgb"),
+                                                          ("snow", "rgb")}
+    assert sorted(t.seed for t in tasks if t.front_end == "rgb" and t.condition == "snow") == [100, 101, 102, 103]
+
+
+def test_fog_leaves_depth_untouched_so_reuse_is_sound():
+    import uno_gym  # noqa: F401
+
+    frames = {}
+    for cond in ("fog_0", "fog_100", "snow"):
+        env = gym.make(ENV, **SMALL)
+        obs, _ = env.reset(seed=3, options={"condition": cond})
+        frames[cond] = obs
+        env.close()
+    np.testing.assert_array_equal(frames["fog_0"]["depth"], frames["fog_100"]["depth"])
+    np.testing.assert_array_equal(frames["fog_0"]["depth"], frames["snow"]["depth"])
+    assert not np.array_equal(frames["fog_0"]["rgb"], frames["fog_100"]["rgb"])
+
+
+def test_same_seed_same_scene_and_noise_whatever_the_actions():
+    """What makes front-ends comparable: scene and per-step sensor noise depend on the seed alone."""
+    import uno_gym  # noqa: F401
+
+    runs = []
+    for actions in (np.zeros(2), np.array([1.0, -1.0])):
+        env = gym.make(ENV, condition="impulse_noise", **SMALL)
+        obs, _ = env.reset(seed=7)
+        record = [engine.scene_hash(env), obs["rgb"].copy()]
+        for _ in range(5):
+            env.step(actions)
+            record.append(env.unwrapped._noise_rng.bit_generator.state["state"]["state"])
+        runs.append(record)
+        env.close()
+    (h1, rgb1, *n1), (h2, rgb2, *n2) = runs
+    assert h1 == h2
+    np.testing.assert_array_equal(rgb1, rgb2)  # the first frame's noise too
+    assert n1 == n2 and len(set(n1)) == 5  # the noise stream advances identically, step by step
+    env = gym.make(ENV, **SMALL)
+    env.reset(seed=8)
+    assert engine.scene_hash(env) != h1
+    env.close()
+
+
+def test_log_survives_a_torn_line(tmp_path):
+    log = engine.EpisodeLog(tmp_path / "e.jsonl")
+    log.reset()
+    recs = [{"condition": "fog_0", "front_end": "rgb", "seed": s, "success": True} for s in (1, 2)]
+    for r in recs:
+        log.append(r)
+    with open(log.path, "ab") as f:
+        f.write(b'{"condition": "fog_0", "front_e')  # killed mid-write
+    assert list(log.load().values()) == recs
+    log.append({**recs[0], "seed": 3})
+    assert sorted(k[2] for k in log.load()) == [1, 2, 3]
+
+
+def test_results_do_not_depend_on_workers(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+    root, _, _ = tiny_study
+    one = run_study(_cfg(root, workers=1), tmp_path / "one", tiny_policy, progress=False)
+    two = run_study(_cfg(root, workers=2), tmp_path / "two", tiny_policy, progress=False)
+    assert _pairs(one) == _pairs(two)
+    assert one["pairs"]["impulse_noise|oracle"]["reused_from"] == "fog_0"
+    assert one["config_hash"] == two["config_hash"]  # workers is not part of the results' config
+
+
+def test_ray_backend_matches_local(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+    ray = pytest.importorskip("ray")  # the optional extra uno-gym[ray]
+    root, _, _ = tiny_study
+    cfg = _cfg(root, workers=2, conditions=("fog_0",), front_ends=("oracle", "uno"))
+    local = run_study(cfg, tmp_path / "local", tiny_policy, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        via_ray = run_study(cfg, tmp_path / "ray", tiny_policy, progress=False, backend="ray")
+    finally:
+        ray.shutdown()
+    assert via_ray["pairs"] == local["pairs"] and via_ray["run"]["backend"] == "ray"
+
+
+def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+    root, _, _ = tiny_study
+    cfg = _cfg(root, episodes=3, front_ends=("rgb", "uno"))
+    ref = run_study(cfg, tmp_path / "ref", tiny_policy, progress=False)
+    out = tmp_path / "killed"
+    payload = json.dumps({**cfg.__dict__, "workers": 2})
+    code = ("import json\nfrom uno_gym.agents.evaluate import EvalConfig, run_study\n"
+            f"run_study(EvalConfig(**json.loads({payload!r})), {str(out)!r}, {str(tiny_policy)!r}, progress=False)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    log = out / "episodes.jsonl"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if log.exists() and log.read_bytes().count(b"\n") >= 3:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = log.read_bytes().count(b"\n")
+    assert 3 <= done < 12
+    resumed = run_study(cfg, out, tiny_policy, progress=False, resume=True)
+    assert resumed["run"]["episodes_resumed"] == done and resumed["run"]["episodes_run"] == 12 - done
+    assert resumed["pairs"] == ref["pairs"]
+
+
+def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+    root, _, _ = tiny_study
+    cfg = _cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",))
+    run_study(cfg, tmp_path, tiny_policy, progress=False)
+    again = run_study(cfg, tmp_path, tiny_policy, progress=False, resume=True)
+    assert again["run"]["episodes_run"] == 0 and again["run"]["episodes_resumed"] == 1
+    with pytest.raises(ValueError, match=r"different config \(differs in \['seed'\]\)"):
+        run_study(_cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",), seed=5), tmp_path, tiny_policy,
+                  progress=False, resume=True)
+    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "evaluate", ENV, "--episodes", "1", "--conditions", "fog_0",
+                          "--front-ends", "oracle", "--out", str(tmp_path), "--policy", str(tiny_policy), "--resume",
+                          "--no-video"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "different config" in res.stderr
