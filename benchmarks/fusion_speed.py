@@ -1,17 +1,17 @@
 """How much UNO costs on top of the two experts' forward pass (SegNet RGB + SegNet depth).
 
-Measures, at the default ``ModelConfig`` in eval mode under ``torch.no_grad``:
+Measures, at the default ``ModelConfig`` in eval mode under ``torch.no_grad``, interleaved per repetition
+(so load from other processes hits all stages alike), medians of per-repetition ratios:
 
 * experts: the RGB and depth SegNets' forward passes (the cost any late fusion pays);
-* (a) UNO's own work given the experts' logits and TempNet maps: per-pixel entropy, per-image means,
-  deviation ratios, their min, ``softmax(logits · δ)`` and Noisy-Or (target: <= 5 % of experts), both
-  in distribution (δ = 1: the entropy's softmax is reused) and degraded (δ < 1: a second softmax);
-* (b) the whole UNO forward, TempNet passes included (metrics min(Ave.Temp, Ave.En), the paper's pick);
+* (a) UNO's fusion math, ``uno_fuse``, given the experts' logits and the TempNets' image means: entropy
+  from one log-softmax, δ from cached float32 statistics, ``softmax(logits · δ)``, Noisy-Or with the leak
+  (target <= 5 % of the experts); "before" is the previous dict-based path (float64 ratios, checks);
+* (b) all UNO-only work: (a) plus both TempNets, at full resolution and at half (``tempnet_stride=2``)
+  (target <= 25 %);
 * (c) for reference, UNO with the MC-dropout metrics (predictive entropy + mutual information).
 
-Timings are interleaved per repetition (so load from other processes hits all alike), after warm-up;
-the table reports medians. On a shared machine, other processes' load makes multi-threaded torch ops
-stall; ``--threads 1`` gives steadier numbers. Run: ``python benchmarks/fusion_speed.py [--threads 1]``.
+Run: ``python benchmarks/fusion_speed.py --threads 1``.
 """
 
 from __future__ import annotations
@@ -23,10 +23,12 @@ import time
 from collections.abc import Callable
 
 import torch
+import torch.nn.functional as F
 
+from uno_gym.fusion import calibrated_probs, noisy_or
 from uno_gym.models import ModelConfig, build, count_parameters
-from uno_gym.uncertainty import CalibrationStats, image_mean, mean_entropy_with_probs
-from uno_gym.uno import UNOFusion
+from uno_gym.uncertainty import CalibrationStats, DeltaCalibrator, image_mean, mean_entropy_with_probs
+from uno_gym.uno import UNOFusion, uno_fuse
 
 INPUTS = {"rgb": "rgb", "depth": "depth"}
 
@@ -51,43 +53,52 @@ def _stats(num_classes: int, in_distribution: bool) -> CalibrationStats:
 
 
 def bench(batch: int, size: int, num_classes: int, reps: int, warmup: int, mc: int) -> dict[str, float]:
-    """Median milliseconds of each stage for one batch size."""
+    """Median milliseconds of each stage for one batch size, and median ratios to the experts."""
     cfg = ModelConfig()
     torch.manual_seed(0)
     experts = {"rgb": build("rgb", cfg, num_classes).eval(), "depth": build("depth", cfg, num_classes).eval()}
     tempnets = {"rgb": build("tempnet_rgb", cfg).eval(), "depth": build("tempnet_depth", cfg).eval()}
     metrics = ("temperature", "entropy")
-    uno_id = UNOFusion(experts, INPUTS, tempnets, _stats(num_classes, True), metrics=metrics)
-    uno_ood = UNOFusion(experts, INPUTS, tempnets, _stats(num_classes, False), metrics=metrics)
-    uno_mc = UNOFusion(
-        experts,
-        INPUTS,
-        tempnets,
-        _stats(num_classes, True),
-        metrics=("predictive_entropy", "mutual_information"),
-        mc_samples=mc,
-    )
+    stats = _stats(num_classes, False)
+    uno_mc = UNOFusion(experts, INPUTS, tempnets, _stats(num_classes, True),
+                       metrics=("predictive_entropy", "mutual_information"), mc_samples=mc)
+    cal = DeltaCalibrator(stats, list(INPUTS), metrics)
     rgb, depth = torch.rand(batch, 3, size, size), torch.rand(batch, 1, size, size)
+    x = {"rgb": rgb, "depth": depth}
     with torch.no_grad():
         logits = {"rgb": experts["rgb"](rgb), "depth": experts["depth"](depth)}
-        tmaps = {"rgb": tempnets["rgb"](rgb), "depth": tempnets["depth"](depth)}
-        deltas = uno_ood(rgb, depth)[1]
-        assert all(bool((d < 1).all()) for d in deltas.values()), "OOD stats should give delta < 1"
-        assert all(bool((d == 1).all()) for d in uno_id(rgb, depth)[1].values())
+        leak = logits["rgb"].clone()  # a leak expert's logits: same cost as SSMA's output for the fusion math
+        stacked = torch.stack(list(logits.values()))
+        tmaps = {n: tempnets[n](x[n]) for n in INPUTS}
+        tmean = torch.stack([image_mean(tmaps[n]) for n in INPUTS])
+        assert bool((uno_fuse(stacked, {"temperature": tmean}, cal, leak)[1] < 1).all()), "stats should give delta < 1"
 
-    def own_work(uno: UNOFusion):
-        """What UNO adds to the experts and TempNets: metrics, δ, scaling, Noisy-Or."""
+    def before():
+        """The previous path: dict of per-expert metrics, float64 ratios, per-expert softmax, checked rule."""
         values, probs = {}, {}
         for n, z in logits.items():
             h, probs[n] = mean_entropy_with_probs(z)
             values[n] = {"entropy": h, "temperature": image_mean(tmaps[n])}
-        return uno.fuse_logits(logits, values, probs=probs)
+        deltas = stats.delta_min(values, metrics)
+        deltas["leak"] = torch.stack(list(deltas.values())).amin(0)
+        cal_p = {n: calibrated_probs(z, deltas[n]) for n, z in logits.items()}
+        return noisy_or(cal_p, leak=calibrated_probs(leak, deltas["leak"]), validate=False)
+
+    def math_a():
+        return uno_fuse(torch.stack([logits["rgb"], logits["depth"]]), {"temperature": tmean}, cal, leak)
+
+    def all_b(stride: int):
+        def run():
+            t = torch.stack([image_mean(tempnets[n](F.avg_pool2d(x[n], stride) if stride > 1 else x[n])) for n in INPUTS])
+            return uno_fuse(torch.stack([logits["rgb"], logits["depth"]]), {"temperature": t}, cal, leak)
+        return run
 
     stages = {
         "experts": lambda: (experts["rgb"](rgb), experts["depth"](depth)),
-        "own_id": lambda: own_work(uno_id),
-        "own_ood": lambda: own_work(uno_ood),
-        "total": lambda: uno_ood(rgb, depth),
+        "before": before,
+        "a": math_a,
+        "b_full": all_b(1),
+        "b_half": all_b(2),
         "mc_total": lambda: uno_mc(rgb, depth),
     }
     times: dict[str, list[float]] = {k: [] for k in stages}
@@ -100,8 +111,7 @@ def bench(batch: int, size: int, num_classes: int, reps: int, warmup: int, mc: i
                 if i >= warmup:
                     times[name].append(t)
     out = {k: statistics.median(v) for k, v in times.items()}
-    # ratios per repetition (same moment, same load), then their median: robust to load drifting
-    for k, v in times.items():
+    for k, v in times.items():  # ratios per repetition (same moment, same load), then their median
         out[k + "_ratio"] = statistics.median(a / b for a, b in zip(v, times["experts"]))
     return out
 
@@ -126,29 +136,18 @@ def main() -> None:
         f"load avg {os.getloadavg()[0]:.2f}; input {args.size}x{args.size}, {args.classes} classes; "
         f"experts {seg / 1e3:.0f} k params, TempNets {tn / 1e3:.1f} k"
     )
-    header = (
-        f"{'batch':>5} | {'experts':>8} | {'(a) own, d=1':>13} {'ratio':>6} | {'(a) own, d<1':>13} {'ratio':>6} | "
-        f"{'(b) total':>10} {'ratio':>6} | {'(c) MC T=' + str(args.mc):>11} {'ratio':>6}"
-    )
+    header = (f"{'batch':>5} | {'experts ms':>10} | {'before (a)':>10} | {'(a) math':>9} | {'(b) full-res':>12} | "
+              f"{'(b) half-res':>12} | {'(c) MC T=' + str(args.mc):>11}")
     print(header)
     print("-" * len(header))
     for b in args.batches:
         reps = args.reps or (200 if b == 1 else 30)
         r = bench(b, args.size, args.classes, reps, warmup=max(5, reps // 10), mc=args.mc)
-        e = r["experts"]
-        print(
-            f"{b:>5} | {e:>8.2f} | {r['own_id']:>13.3f} {r['own_id_ratio']:>6.1%} | "
-            f"{r['own_ood']:>13.3f} {r['own_ood_ratio']:>6.1%} | "
-            f"{r['total']:>10.2f} {r['total_ratio']:>5.2f}x | {r['mc_total']:>11.2f} {r['mc_total_ratio']:>5.2f}x"
-        )
-    print(
-        "ms, medians. experts: SegNet rgb + depth forward. (a) UNO's own work given the logits and TempNet "
-        "maps (entropy, means, deviation ratios, min, softmax(logits*delta), Noisy-Or), in distribution "
-        "(delta = 1, softmax reused) and degraded (delta < 1); ratio = median over repetitions of its time / "
-        "the experts' time in the same repetition. (b) whole "
-        "UNO forward (experts + TempNets + (a), delta < 1) relative to the experts alone. (c) UNO with "
-        "predictive entropy + mutual information from MC dropout instead of TempNet + entropy."
-    )
+        print(f"{b:>5} | {r['experts']:>10.2f} | {r['before_ratio']:>10.1%} | {r['a_ratio']:>9.1%} | "
+              f"{r['b_full_ratio']:>12.1%} | {r['b_half_ratio']:>12.1%} | {r['mc_total_ratio']:>10.2f}x")
+    print("Shares of the experts' forward time (median of per-repetition ratios). before (a): the previous dict-based "
+          "fusion path; (a) uno_fuse: entropy, delta, scaled softmax, Noisy-Or with leak (target <= 5%); (b) (a) plus "
+          "both TempNets at full / half resolution (target <= 25%); (c) whole UNO with MC-dropout metrics / experts.")
 
 
 if __name__ == "__main__":

@@ -39,7 +39,8 @@ def test_wilson_interval_known_values():
 def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_0", "rgb_camera_failing"), front_ends=("oracle", "uno++"),
-                     workers=2, semantic_size=16, env_kwargs={"width": 32, "height": 32}, weights=str(root / "weights"),
+                     workers=2, semantic_size=16, env_kwargs={"width": 32, "height": 32, "max_episode_steps": 40},
+                     weights=str(root / "weights"),
                      video_steps=5)
     results = run_study(cfg, tmp_path, tiny_policy, progress=False)
     assert set(results["pairs"]) == {f"{c}|{f}" for c in cfg.conditions for f in cfg.front_ends}

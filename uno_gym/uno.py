@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .fusion import fuse_log_probs, get_fusion_rule
+from .fusion import get_fusion_rule
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
     MC_METRICS,
@@ -32,6 +32,8 @@ from .uncertainty import (
 )
 
 MODALITIES = ("rgb", "depth")
+LINEAR_NOISY_OR_MAX = 5
+"""Up to this many Noisy-Or factors (each >= float32 eps) the product is taken directly: eps**5 > 1e-35."""
 LEAK = "leak"
 """Name of the multimodal leak expert in ``deltas``, ``temperatures`` and ``drop``."""
 
@@ -75,6 +77,34 @@ def per_image_metrics(
     return out
 
 
+def _scaled_softmax(logits: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``softmax(logits · scale)`` over classes (dim -3), ``scale`` one value per leading index."""
+    return torch.softmax(logits * scale[..., None, None, None], dim=-3)
+
+
+def _noisy_or(groups: list[tuple[torch.Tensor, torch.Tensor]], factors: int, dtype: torch.dtype) -> torch.Tensor:
+    """``I = 1 − Π(1 − p)``, normalised over classes; each factor clamped to ``[eps, 1]``.
+
+    With at most ``LINEAR_NOISY_OR_MAX`` factors the product of clamped factors cannot underflow, so it is
+    taken directly (no log/exp per element); with more it is a sum of ``log1p(−p)``. ``Σ_c I ≥ 1`` for
+    softmax inputs, so the normalisation never divides by zero.
+    """
+    eps = torch.finfo(dtype).eps
+    if factors <= LINEAR_NOISY_OR_MAX:
+        prod = None
+        for z, s in groups:
+            for q in _scaled_softmax(z, s).neg_().add_(1.0).clamp_(min=eps).unbind(0):
+                prod = q if prod is None else prod.mul_(q)
+        score = prod.neg_().add_(1.0)
+    else:
+        log_not = None
+        for z, s in groups:
+            term = _scaled_softmax(z, s).clamp_(max=1.0 - eps).neg_().log1p_().sum(dim=0)
+            log_not = term if log_not is None else log_not.add_(term)
+        score = log_not.expm1_().neg_()
+    return score.div_(score.sum(dim=1, keepdim=True))
+
+
 def uno_fuse(
     logits: torch.Tensor,
     metric_values: Mapping[str, torch.Tensor],
@@ -86,11 +116,13 @@ def uno_fuse(
     """UNO's own work in one branch-free pass: entropy, δ_min, ``softmax(logits · δ / T)`` and the fusion.
 
     ``logits``: stacked modality experts ``(E, B, C, H, W)``; ``metric_values``: metric -> per-image values
-    ``(E, B)`` for the calibrator's metrics other than entropy (entropy comes from the one ``log_softmax``
-    unless given); ``calibrator``: δ from cached float32 statistics (None: δ = 1); ``leak_logits``
-    ``(B, C, H, W)``: the leak expert, scaled by the min of the experts' δ; ``inv_temperature``: ``(E[+1],)``
-    classic 1/T per expert (leak last). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``.
-    No data-dependent Python branches and no host syncs: every frame takes the same path.
+    ``(E, B)`` for the calibrator's metrics (entropy is computed here, from one log-softmax, unless given);
+    ``calibrator``: δ from cached float32 statistics (None: δ = 1); ``leak_logits`` ``(B, C, H, W)``: the
+    leak expert, scaled by the min of the experts' δ; ``inv_temperature``: ``(E[+1],)`` classic 1/T per
+    expert (leak last). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
+    data-dependent Python branches and no host syncs: every frame takes the same path. Noisy-Or is
+    ``I = 1 − Π(1 − p)`` = ``−expm1(Σ log1p(−p))`` with ``p ≤ 1 − eps``; ``Σ_c I ≥ 1`` for softmax inputs,
+    so the normalisation never divides by zero.
     """
     e, b = logits.shape[:2]
     if calibrator is not None:
@@ -98,19 +130,35 @@ def uno_fuse(
         for m in calibrator.metrics:
             if m == "entropy" and m not in metric_values:
                 logp = torch.log_softmax(logits, dim=2)
-                values.append(-(logp.exp() * logp).sum(dim=2).mean(dim=(-2, -1)))
+                values.append((logp.exp() * logp).sum(dim=2).mean(dim=(-2, -1)).neg_())
             else:
                 values.append(metric_values[m])
         delta = calibrator(torch.stack(values, dim=1).to(logits.dtype))
     else:
         delta = logits.new_ones(e, b)
+    leak_delta = None
     if leak_logits is not None:
-        leak_delta = delta.amin(dim=0, keepdim=True) if e else logits.new_ones(1, b)
-        delta = torch.cat([delta, leak_delta])
-        logits = torch.cat([logits, leak_logits[None]])
-    scale = delta if inv_temperature is None else delta * inv_temperature.to(delta.dtype)[:, None]
-    log_probs = torch.log_softmax(logits * scale[:, :, None, None, None], dim=2)
-    return fuse_log_probs(log_probs, rule), delta
+        leak_delta = delta.amin(dim=0) if e else logits.new_ones(b)
+    scale, leak_scale = delta, leak_delta
+    if inv_temperature is not None:
+        inv_t = inv_temperature.to(delta.dtype)
+        scale = delta * inv_t[:e, None]
+        if leak_delta is not None:
+            leak_scale = leak_delta * inv_t[e]
+    groups = ([(logits, scale)] if e else []) + ([(leak_logits[None], leak_scale[None])] if leak_logits is not None else [])
+    if rule == "noisy_or":
+        fused = _noisy_or(groups, e + (leak_logits is not None), logits.dtype)
+    elif rule == "soft_mult":
+        log_prod = None
+        for z, s in groups:
+            term = torch.log_softmax(z * s[..., None, None, None], dim=-3).sum(dim=0)
+            log_prod = term if log_prod is None else log_prod.add_(term)
+        fused = torch.softmax(log_prod, dim=1)
+    elif rule == "soft_average":
+        fused = sum(_scaled_softmax(z, s).sum(dim=0) for z, s in groups).div_(e + (leak_logits is not None))
+    else:
+        raise ValueError(f"unknown fusion rule {rule!r}; known: noisy_or, soft_mult, soft_average")
+    return fused, delta if leak_delta is None else torch.cat([delta, leak_delta[None]])
 
 
 class UNOFusion(nn.Module):
