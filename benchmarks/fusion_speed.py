@@ -116,6 +116,46 @@ def bench(batch: int, size: int, num_classes: int, reps: int, warmup: int, mc: i
     return out
 
 
+def tempnet_agreement(env: str, frames: int) -> None:
+    """δ of the shipped UNO with TempNets at full vs half resolution, per paper-grid condition (env frames)."""
+    import gymnasium as gym
+    import numpy as np
+
+    import uno_gym  # noqa: F401
+    from uno_gym import conditions as cond_lib
+    from uno_gym.perception import load_front_end
+    from uno_gym.preprocess import to_tensors
+
+    fe = load_front_end("uno", env=env.split("/")[-1].split("-")[0])
+    uno = fe.module
+    print(f"{'condition':>22} | {'delta rgb full/half':>20} | {'delta depth full/half':>21} | {'max |diff|':>10} | "
+          f"{'d<0.99 agree':>12}")
+    worst, agree_all = 0.0, []
+    for cond in cond_lib.names():
+        e = gym.make(env, condition=cond)
+        rgbs, depths = [], []
+        for k in range(frames):
+            obs, _ = e.reset(seed=k)
+            rgbs.append(obs["rgb"])
+            depths.append(obs["depth"])
+        e.close()
+        r, d = to_tensors(np.stack(rgbs), np.stack(depths), fe.max_depth)
+        out = {}
+        with torch.no_grad():
+            for stride in (1, 2):
+                uno.tempnet_stride = stride
+                out[stride] = uno(r, d)[1]
+        uno.tempnet_stride = 1
+        diff = max(float((out[1][n] - out[2][n]).abs().max()) for n in ("rgb", "depth"))
+        agree = float(np.mean([((out[1][n] < 0.99) == (out[2][n] < 0.99)).float().mean() for n in ("rgb", "depth")]))
+        worst, agree_all = max(worst, diff), [*agree_all, agree]
+        print(f"{cond:>22} | {float(out[1]['rgb'].mean()):>9.3f} / {float(out[2]['rgb'].mean()):<8.3f} | "
+              f"{float(out[1]['depth'].mean()):>10.3f} / {float(out[2]['depth'].mean()):<8.3f} | {diff:>10.3f} | "
+              f"{agree:>12.0%}")
+    print(f"worst |delta_full - delta_half| {worst:.3f}; mean agreement of the 'degraded' call (delta < 0.99) "
+          f"{np.mean(agree_all):.0%}; {frames} frames per condition (episode starts, seeds 0..{frames - 1}).")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=64, help="square input size (pixels)")
@@ -124,9 +164,15 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=0, help="repetitions per batch size (0: 200 for b1, 30 else)")
     ap.add_argument("--mc", type=int, default=8, help="MC-dropout samples for the reference row")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    ap.add_argument("--tempnet-agreement", type=int, default=0, metavar="FRAMES",
+                    help="instead: delta at full vs half TempNet resolution on the shipped weights, FRAMES per condition")
+    ap.add_argument("--env", default="uno_gym/Drive-v0", help="environment for --tempnet-agreement")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.tempnet_agreement:
+        tempnet_agreement(args.env, args.tempnet_agreement)
+        return
 
     cfg = ModelConfig()
     seg = count_parameters(build("rgb", cfg, args.classes)) + count_parameters(build("depth", cfg, args.classes))
