@@ -232,13 +232,14 @@ def _probe(env: gym.Env, rng: np.random.Generator, stats: Stats) -> None:
     stats.fail("missed_rejections", f"probe {k} was accepted")
 
 
-def fuzz_env(env_id: str, steps: int, seed: int = 0) -> dict[str, Any]:
-    """Run ``steps`` random steps of ``env_id``; returns the summary (counts, failures, steps/s)."""
+def fuzz_env(env_id: str, steps: int, seed: int = 0, max_crashes: int = 50) -> dict[str, Any]:
+    """Run ``steps`` random steps of ``env_id`` (stopping early after ``max_crashes`` crashes); returns the
+    summary (counts, failures, steps/s)."""
     rng = np.random.default_rng([seed, ENV_IDS.index(env_id) if env_id in ENV_IDS else 99])
     stats = Stats()
     t0 = time.perf_counter()
     env = None
-    while stats.steps < steps:
+    while stats.steps < steps and stats.crashes < max_crashes:
         kwargs = random_make_kwargs(rng, env_id)
         follows_fog = "condition" not in kwargs and "schedule" not in kwargs
         try:

@@ -54,8 +54,8 @@ def _check_max_depth(v: object) -> float:
 
 def _check_render_size(v: object) -> tuple[int, int]:
     lo, hi = RENDER_SIDE
-    if _is_int(v):
-        return _check_int_in("render_size", v, lo, hi), int(v)
+    if _is_int(v) and lo <= v <= hi:
+        return int(v), int(v)
     if isinstance(v, (tuple, list, np.ndarray)) and len(v) == 2 and all(_is_int(x) and lo <= x <= hi for x in v):
         return int(v[0]), int(v[1])
     raise ValueError(f"render_size must be an integer or a (width, height) pair of integers in {lo}..{hi}, got {v!r}")
@@ -213,7 +213,9 @@ class UnoMujocoEnv(gym.Env):
 
     def active_condition(self, step: int | None = None) -> cond_lib.Condition:
         """The condition in force at ``step`` (default: the current step)."""
-        step = self.steps if step is None else step
+        if step is not None and (not _is_int(step) or step < 0):
+            raise ValueError(f"step must be a non-negative integer or None, got {step!r}")
+        step = self.steps if step is None else int(step)
         active = self._schedule[0][1]
         for start, c in self._schedule:
             if start <= step:
@@ -393,6 +395,9 @@ class UnoMujocoEnv(gym.Env):
 
         Lets datasets render one simulator state under several fog levels.
         """
+        if self.data is None:
+            raise RuntimeError("call reset() before render_sensors()")
+        fog = cond_lib.check_fog(fog)
         r = self._bind_renderer()
         rgb, depth = r.rgb_depth(self.data, self._ego_cam, fog_visibility(fog, self.fog_range) if fog > 0 else None)
         seg = r.segmentation(self.data, self._ego_cam, self.geom_class, self.background_class)

@@ -195,6 +195,8 @@ class NavigateEnv(UnoMujocoEnv):
 
     def autopilot(self) -> np.ndarray:
         """Descend the BFS distance field a few cells ahead and steer towards that point (privileged)."""
+        if self.data is None:
+            raise RuntimeError("call reset() before autopilot()")
         x, y, yaw = self.ego_pose()
         n = len(self._centers)
         cell = np.clip(np.round((np.array([x, y]) + self.arena_size / 2) / GRID - 0.5).astype(int), 0, n - 1)

@@ -14,15 +14,29 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def gl_context_class() -> type:
+    """The GL context class for ``MUJOCO_GL`` as it is now (default egl).
+
+    ``mujoco.gl_context`` fixes its backend when ``mujoco`` is first imported, so ``import mujoco`` before
+    ``import uno_gym`` would leave it on glfw (which needs a display); choosing here makes import order moot.
+    """
+    backend = os.environ.get("MUJOCO_GL", "egl").lower().strip()
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        from mujoco.gl_context import GLContext
+    return GLContext
+
+
 class SensorRenderer:
     """Renders one camera of a model to RGB (uint8), z-depth in metres (float32) and semantic ids."""
 
     def __init__(self, width: int, height: int, max_geom: int = 2000) -> None:
-        from mujoco.gl_context import GLContext
-
         self.width, self.height = int(width), int(height)
         self._max_geom = max_geom
-        self._gl = GLContext(self.width, self.height)
+        self._gl = gl_context_class()(self.width, self.height)
         self._gl.make_current()
         self._model: mujoco.MjModel | None = None
         self._ctx: mujoco.MjrContext | None = None

@@ -317,3 +317,35 @@ def test_bad_rng(rng):
         degrade.apply("gaussian_noise", IMG, 3, rng)
     with pytest.raises(ValueError, match="numpy.random.Generator"):
         degrade.depth.gaussian_noise(DEP, 3, rng)
+
+
+@pytest.mark.parametrize("name", [["snow"], None, 3, b"snow"])
+def test_non_string_name_lists_valid_names(name):
+    with pytest.raises(ValueError, match=r"unknown rgb corruption .*valid rgb corruptions: \['fog'"):
+        degrade.apply(name, IMG, 3, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("modality", [["rgb"], None, 0])
+def test_non_string_modality_lists_valid_ones(modality):
+    with pytest.raises(ValueError, match=r"valid modalities: \['rgb', 'depth'\]"):
+        degrade.apply("snow", IMG, 3, np.random.default_rng(0), modality=modality)
+
+
+@pytest.mark.parametrize("severity", [np.int32(1), np.uint8(5), np.int16(2), np.int64(4)])
+def test_every_numpy_integer_severity_accepted(severity):
+    for name, modality, image in (("snow", "rgb", IMG), ("dropout", "depth", DEP), ("motion_blur", "rgb", IMG)):
+        out = run(name, modality, image, severity, 1)
+        assert np.array_equal(out, run(name, modality, image, int(severity), 1))
+
+
+@pytest.mark.parametrize("severity", [np.bool_(True), np.float64(3.0), np.float32(2)])
+def test_numpy_non_integer_severity_rejected(severity):
+    with pytest.raises(ValueError, match="1 to 5"):
+        degrade.apply("snow", IMG, severity, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("max_depth", [np.float32(20.0), np.int64(20), 20])
+def test_numpy_max_depth_accepted(max_depth):
+    out = degrade.apply("gaussian_noise", DEP, 3, np.random.default_rng(0), modality="depth", max_depth=max_depth)
+    ref = degrade.apply("gaussian_noise", DEP, 3, np.random.default_rng(0), modality="depth", max_depth=20.0)
+    assert np.array_equal(out, ref) and out.max() <= 20.0
