@@ -60,14 +60,14 @@ def old_engine(commit: str, env_id: str, episodes: int, workers: int, env_kwargs
     src = subprocess.run(["git", "show", f"{commit}:agents/evaluate.py"], capture_output=True, text=True, check=True).stdout
     src = src.replace("from .stats import", "from uno_gym.agents.stats import").replace(
         "from .policy import", "from uno_gym.agents.policy import")
-    path = out / "old_evaluate.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("old_evaluate", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    (out / "old_evaluate.py").write_text(src)
+    sys.path.insert(0, str(out))  # importable by name, also in the forkserver workers (they get sys.path)
+    mod = importlib.import_module("old_evaluate")
     cfg = mod.EvalConfig(env_id=env_id, episodes=episodes, conditions=CONDITIONS, front_ends=FRONT_ENDS, n_envs=workers,
                          env_kwargs=env_kwargs, video=False)
-    res = mod.run_study(cfg, out / "old", progress=False)
+    from uno_gym.agents.evaluate import policy_path
+
+    res = mod.run_study(cfg, out / "old", policy_path(env_id), progress=False)
     return sum(p["episodes"] for p in res["pairs"].values())
 
 
@@ -101,10 +101,12 @@ def main() -> None:
         t = time.perf_counter()
         n = naive(args.env, args.episodes, 1000, kw)
         rows["naive loop"] = (n, n, time.perf_counter() - t)
+        print(f"naive loop: {rows['naive loop'][2]:.1f} s", flush=True)
         if args.old_commit:
             t = time.perf_counter()
             n = old_engine(args.old_commit, args.env, args.episodes, workers, kw, out)
             rows["old engine"] = (n, n, time.perf_counter() - t)
+            print(f"old engine: {rows['old engine'][2]:.1f} s", flush=True)
         t = time.perf_counter()
         delivered, simulated = new_engine(args.env, args.episodes, workers, kw, out)
         rows["new engine"] = (delivered, simulated, time.perf_counter() - t)
