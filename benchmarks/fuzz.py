@@ -18,6 +18,7 @@ import os
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -232,13 +233,28 @@ def _probe(env: gym.Env, rng: np.random.Generator, stats: Stats) -> None:
     stats.fail("missed_rejections", f"probe {k} was accepted")
 
 
-def fuzz_env(env_id: str, steps: int, seed: int = 0, max_crashes: int = 50) -> dict[str, Any]:
+def fuzz_env(env_id: str, steps: int, seed: int = 0, max_crashes: int = 50,
+             progress: Callable[[dict[str, Any]], None] | None = None, progress_every: int = 5000) -> dict[str, Any]:
     """Run ``steps`` random steps of ``env_id`` (stopping early after ``max_crashes`` crashes); returns the
-    summary (counts, failures, steps/s)."""
+    summary (counts, failures, steps/s). ``progress`` gets the summary so far every ``progress_every`` steps."""
     rng = np.random.default_rng([seed, ENV_IDS.index(env_id) if env_id in ENV_IDS else 99])
     stats = Stats()
     t0 = time.perf_counter()
     env = None
+    next_report = progress_every
+
+    def summary(complete: bool) -> dict[str, Any]:
+        wall = time.perf_counter() - t0
+        return {
+            "env_id": env_id, "complete": complete, "steps": stats.steps, "episodes": stats.episodes,
+            "instances": stats.instances, "crashes": stats.crashes, "nans": stats.nans,
+            "out_of_space": stats.out_of_space, "bad_segmentation": stats.bad_segmentation,
+            "rejected_bad_inputs": stats.rejected, "missed_rejections": stats.missed_rejections,
+            "conditions_seen": len(stats.conditions), "wall_s": round(wall, 2),
+            "steps_per_s": round(stats.steps / wall, 1) if wall > 0 else None, "seed": seed,
+            "failures": list(stats.failures),
+        }
+
     while stats.steps < steps and stats.crashes < max_crashes:
         kwargs = random_make_kwargs(rng, env_id)
         follows_fog = "condition" not in kwargs and "schedule" not in kwargs
@@ -266,6 +282,9 @@ def fuzz_env(env_id: str, steps: int, seed: int = 0, max_crashes: int = 50) -> d
                     where = f"step {t} of episode under make({kwargs!r}), options {opts!r}, action {action!r}"
                     obs, reward, terminated, truncated, info = env.step(action)
                     stats.steps += 1
+                    if progress is not None and stats.steps >= next_report:
+                        next_report += progress_every
+                        progress(summary(False))
                     _check(env, obs, info, reward, stats, where)
                     if env.render_mode and rng.random() < 0.05:
                         frame = env.render()
@@ -279,15 +298,7 @@ def fuzz_env(env_id: str, steps: int, seed: int = 0, max_crashes: int = 50) -> d
             if env is not None:
                 env.close()
                 env = None
-    wall = time.perf_counter() - t0
-    return {
-        "env_id": env_id, "steps": stats.steps, "episodes": stats.episodes, "instances": stats.instances,
-        "crashes": stats.crashes, "nans": stats.nans, "out_of_space": stats.out_of_space,
-        "bad_segmentation": stats.bad_segmentation, "rejected_bad_inputs": stats.rejected,
-        "missed_rejections": stats.missed_rejections, "conditions_seen": len(stats.conditions),
-        "wall_s": round(wall, 2), "steps_per_s": round(stats.steps / wall, 1) if wall > 0 else None,
-        "seed": seed, "failures": stats.failures,
-    }
+    return summary(True)
 
 
 def failures(summary: dict[str, Any]) -> int:
@@ -306,8 +317,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1:
         p.error("--steps must be a positive integer")
     bad = 0
+
+    def write(s: dict[str, Any]) -> None:
+        if args.out:
+            short = s["env_id"].split("/")[-1]
+            path = args.out.replace("{}", short) if "{}" in args.out else args.out
+            os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+            s = {**s, "command": " ".join([os.path.basename(sys.executable), *sys.argv])}
+            with open(path + ".tmp", "w") as fh:
+                json.dump(s, fh, indent=1)
+            os.replace(path + ".tmp", path)
+
+    def report(s: dict[str, Any]) -> None:
+        print(f"  ... {s['env_id']}: {s['steps']} steps, {s['episodes']} episodes, crashes {s['crashes']}, "
+              f"NaNs {s['nans']}, {s['steps_per_s']} steps/s", flush=True)
+        write(s)
+
     for env_id in args.env or ENV_IDS:
-        s = fuzz_env(env_id, args.steps, args.seed)
+        s = fuzz_env(env_id, args.steps, args.seed, progress=report)
         bad += failures(s)
         print(f"{env_id}: {s['steps']} steps, {s['episodes']} episodes ({s['instances']} envs made, "
               f"{s['conditions_seen']} conditions), crashes {s['crashes']}, NaNs {s['nans']}, "
@@ -316,13 +343,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['steps_per_s']} steps/s", flush=True)
         for f in s["failures"]:
             print("  " + f.replace("\n", "\n    "), flush=True)
-        if args.out:
-            short = env_id.split("/")[-1]
-            path = args.out.replace("{}", short) if "{}" in args.out else args.out
-            os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-            s["command"] = " ".join([os.path.basename(sys.executable), *sys.argv])
-            with open(path, "w") as fh:
-                json.dump(s, fh, indent=1)
+        write(s)
     return 1 if bad else 0
 
 
