@@ -31,6 +31,8 @@ from .metrics import confusion, mean_iou
 SEG_KINDS = ("rgb", "depth", "fusenet", "ssma")
 TEMPNET_KINDS = ("tempnet_rgb", "tempnet_depth")
 ALL_METRICS = ("temperature", "entropy", "predictive_entropy", "mutual_information")
+CALIBRATION_NOTE = ("deviation-ratio statistics (calibration.json) and the scalar temperatures are fitted on the "
+                    "validation split (fog 0 and 50, in distribution); the test split is never used")
 
 
 @dataclass
@@ -263,6 +265,7 @@ def train_perception(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig
         "class_colors": [list(c) for c in meta.class_colors],
         "max_depth": meta.max_depth,
         "class_weights": None if weights is None else [round(float(w), 4) for w in weights],
+        "calibration": CALIBRATION_NOTE,
         "validation": {k: r["best_val"] for k, r in records.items()},
         "temperatures": temperatures,
         "train_seconds": round(time.time() - t0, 1),
