@@ -255,7 +255,9 @@ def run_local(spec: WorkerSpec, tasks: Sequence[Task], workers: int) -> Iterator
     import multiprocessing as mp
 
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["torch", "stable_baselines3", "uno_gym.agents.engine"])
+    # imported once in the fork server, so each worker starts without re-importing torch, SB3, the envs
+    ctx.set_forkserver_preload(["torch", "stable_baselines3", "uno_gym.agents.policy", "uno_gym.perception.loader",
+                                "uno_gym.wrappers", "uno_gym.agents.engine"])
     with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker, initargs=(spec,)) as pool:
         yield from pool.imap_unordered(_run_task, tasks, chunksize=1)
 

@@ -91,6 +91,27 @@ def test_same_seed_same_scene_and_noise_whatever_the_actions():
     env.close()
 
 
+def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(tiny_study, tiny_policy):  # noqa: F811
+    from uno_gym.agents.policy import load_policy
+    from uno_gym.perception import load_front_end
+    from uno_gym.wrappers import PerceptionObservation
+
+    root, _, _ = tiny_study
+    policy = load_policy(tiny_policy)
+    fe = load_front_end("uno", env="Navigate", weights=root / "weights")
+    task = engine.Task("snow", "uno", 11, 0)
+    records = []
+    for skip in (False, True):
+        env = PerceptionObservation(gym.make(ENV, **SMALL), fe, (16, 16))
+        env.reset(seed=0)
+        if skip:
+            engine._skip_segmentation(env)
+            assert env.unwrapped._renderer._study_blank_segmentation
+        records.append(engine.run_episode(env, policy, task))
+        env.close()
+    assert records[0] == records[1] and records[0]["steps"] > 1
+
+
 def test_log_survives_a_torn_line(tmp_path):
     log = engine.EpisodeLog(tmp_path / "e.jsonl")
     log.reset()

@@ -139,27 +139,6 @@ def soft_average(
     return torch.stack(_inputs(experts, leak, validate), dim=0).mean(dim=0)
 
 
-def fuse_log_probs(log_probs: torch.Tensor, rule: str = "noisy_or") -> torch.Tensor:
-    """Branch-free fusion of stacked expert log-probabilities ``(N, B, C, ...)`` -> ``(B, C, ...)``.
-
-    The same rules as ``noisy_or`` / ``soft_mult`` / ``soft_average`` (equal within float round-off), for
-    inputs from ``log_softmax``: no validation, no data-dependent Python branches, no host syncs.
-    Noisy-Or: ``I = 1 − Π(1 − p)`` as ``−expm1(Σ log1p(−p))`` with ``p ≤ 1 − eps``; uniform where ``Σ_c I = 0``.
-    """
-    c = log_probs.shape[2]
-    if rule == "noisy_or":
-        eps = torch.finfo(log_probs.dtype).eps
-        score = log_probs.exp().clamp_(max=1.0 - eps).neg_().log1p_().sum(dim=0).expm1_().neg_()
-        total = score.sum(dim=1, keepdim=True)
-        return torch.where(total > 0, score / total.clamp_min(torch.finfo(score.dtype).tiny), 1.0 / c)
-    if rule == "soft_mult":
-        out = torch.softmax(log_probs.sum(dim=0), dim=1)
-        return torch.where(torch.isfinite(out), out, 1.0 / c)
-    if rule == "soft_average":
-        return log_probs.exp().mean(dim=0)
-    raise ValueError(f"unknown fusion rule {rule!r}; known: {sorted(FUSION_RULES)}")
-
-
 FusionRule = Callable[..., torch.Tensor]
 FUSION_RULES: dict[str, FusionRule] = {
     "noisy_or": noisy_or,
