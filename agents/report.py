@@ -19,12 +19,13 @@ import json
 import logging
 import math
 import os
-import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from uno_gym.readme import markers, replace_block
 
 from . import stats
 
@@ -335,9 +336,9 @@ def _write(results: dict, out: Path, a: str, n_boot: int, seed: int) -> dict[str
 
 
 # ---------------------------------------------------------------------- README
-def readme_markers(env_name: str) -> tuple[str, str]:
-    """The start/end comment lines that fence a study's generated README block."""
-    return f"<!-- study:{env_name}:start -->", f"<!-- study:{env_name}:end -->"
+def readme_markers(env_name: str, block: str | None = None) -> tuple[str, str]:
+    """The start/end comment lines that fence a study's generated README block (``study:<env>`` by default)."""
+    return markers(block or f"study:{env_name}")
 
 
 def readme_section(report: dict, results_dir: Path, readme: Path) -> str:
@@ -358,15 +359,9 @@ def readme_section(report: dict, results_dir: Path, readme: Path) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def update_readme(readme: Path, env_name: str, section: str) -> None:
-    """Replace the text between the study markers of ``env_name`` in ``readme`` with ``section``."""
-    start, end = readme_markers(env_name)
-    text = Path(readme).read_text()
-    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
-    if not pattern.search(text):
-        raise ValueError(f"{readme} has no block for {env_name}: add the two lines {start!r} and {end!r} where the "
-                         "generated tables should go")
-    Path(readme).write_text(pattern.sub(lambda _: f"{start}\n{section}{end}", text, count=1))
+def update_readme(readme: Path, env_name: str, section: str, block: str | None = None) -> None:
+    """Replace the text between the markers of ``block`` (default ``study:<env_name>``) in ``readme``."""
+    replace_block(readme, block or f"study:{env_name}", section)
 
 
 # ---------------------------------------------------------------------- CLI
@@ -374,6 +369,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym report``."""
     p.add_argument("results_dir", type=Path, help="directory holding the study's results.json")
     p.add_argument("--readme", type=Path, default=None, help="also rewrite this README's generated study block")
+    p.add_argument("--block", default=None,
+                   help="README block to rewrite (default study:<Env-vN>; e.g. study:Drive-v0-clean for a second run)")
     p.add_argument("--a", default="uno++", help="front-end compared against every other one")
     p.add_argument("--n-boot", type=int, default=stats.N_BOOT, help="paired-bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
@@ -399,7 +396,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"no README at {args.readme}")
     report = _write(results, Path(args.results_dir), args.a, args.n_boot, args.seed)
     if args.readme is not None:
-        update_readme(args.readme, _env_name(report), readme_section(report, args.results_dir, args.readme))
+        update_readme(args.readme, _env_name(report), readme_section(report, args.results_dir, args.readme),
+                      block=args.block)
         print(f"updated {args.readme}")
     print(f"wrote {args.results_dir}/results.md")
     return 0
