@@ -47,6 +47,8 @@ def _scalar(rng: np.random.Generator, value: float, integer: bool = False) -> An
     """``value`` as a Python or NumPy scalar of a random type (the envs must accept all of them)."""
     types = (int, np.int64, np.int32, np.uint8) if integer else (float, np.float64, np.float32, int)
     t = types[int(rng.integers(len(types)))]
+    if t is np.uint8 and not 0 <= value <= 255:
+        t = np.int64
     if t is int and not integer:
         return int(round(value))
     return t(value)
