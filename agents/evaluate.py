@@ -32,7 +32,9 @@ from .video import VIDEO_CONDITION, record_video
 __all__ = ["EvalConfig", "VIDEO_CONDITION", "record_video", "run_study", "summarize", "validate"]
 
 STUDY_FRONT_ENDS: tuple[str, ...] = ("oracle", "uno++", "uno", "ssma", "fusenet", "softmult", "noisyor", "rgb", "depth")
-"""Front-ends of the study, in report order."""
+"""Front-ends of the default run, in report order."""
+ALL_FRONT_ENDS: tuple[str, ...] = (*STUDY_FRONT_ENDS, "softmult_t", "noisyor_t")
+"""``--front-ends all``: every shipped front-end and the oracle (the full study)."""
 STUDY_SCHEDULES: tuple[str, ...] = ("fog_rolling_in", "rgb_camera_failing")
 """Mid-episode schedules evaluated after the paper grid."""
 DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_100", "snow", "impulse_noise", "depth_shot_noise",
@@ -337,7 +339,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """EvalConfig from CLI arguments (validated)."""
     cfg = EvalConfig(env_id=args.env_id, episodes=args.episodes,
                      conditions=_csv(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
-                     front_ends=_csv(args.front_ends, STUDY_FRONT_ENDS), seed=args.seed, workers=args.workers,
+                     front_ends=_csv(args.front_ends, ALL_FRONT_ENDS), seed=args.seed, workers=args.workers,
                      video=not args.no_video, weights=args.weights)
     validate(cfg)
     return cfg

@@ -108,3 +108,16 @@ def test_shipped_policy_loads_and_acts():
     assert a1.shape == (2,) and np.all(np.abs(a1) <= 1.0 + 1e-6)
     np.testing.assert_array_equal(a1, a2)
     env.close()
+
+
+def test_front_ends_all_is_every_shipped_front_end_and_the_oracle():
+    import argparse
+
+    from uno_gym.agents.evaluate import add_arguments, config_from_args
+    from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    cfg = config_from_args(p.parse_args([ENV, "--front-ends", "all", "--episodes", "1"]))
+    assert set(cfg.front_ends) == {ORACLE, *FRONT_END_NAMES}
+    assert {"softmult_t", "noisyor_t"} <= set(cfg.front_ends)
