@@ -148,21 +148,6 @@ def run_episode(env: Any, policy: Any, task: Task) -> dict:
     return record
 
 
-def _skip_segmentation(env: Any) -> None:
-    """Stop the env's segmentation pass for front-ends that never read it (stopgap until envs offer a flag).
-
-    Shadows the renderer's ``segmentation`` with a constant background map on this instance only; a no-op
-    where the renderer does not look as expected (then the pass simply still runs).
-    """
-    base = env.unwrapped
-    r = getattr(base, "_renderer", None)
-    if r is None or getattr(r, "_study_blank_segmentation", False) or not callable(getattr(r, "segmentation", None)):
-        return
-    blank = np.full((base.height, base.width), base.background_class, np.int64)
-    r.segmentation = lambda *args, **kwargs: blank
-    r._study_blank_segmentation = True
-
-
 class EpisodeWorker:
     """Holds envs (one without RGB-D for the oracle), front-ends and the policy; runs one task at a time."""
 
@@ -201,6 +186,8 @@ class EpisodeWorker:
             kwargs = dict(self.spec.env_kwargs)
             if front_end == ORACLE:
                 kwargs["render_rgbd"] = False  # ground truth only: one segmentation pass, no RGB-D
+            else:
+                kwargs["render_segmentation"] = False  # learned perception never reads the ground truth
             base = gym.make(self.spec.env_id, **kwargs)
             size = (self.spec.semantic_size, self.spec.semantic_size)
             self._envs[front_end] = PerceptionObservation(
@@ -209,10 +196,7 @@ class EpisodeWorker:
 
     def run(self, task: Task) -> dict:
         """Run one episode."""
-        env = self.env(task.front_end)
-        if task.front_end != ORACLE:
-            _skip_segmentation(env)  # after the first reset the renderer exists
-        return run_episode(env, self.policy, task)
+        return run_episode(self.env(task.front_end), self.policy, task)
 
     def close(self) -> None:
         """Close the envs."""

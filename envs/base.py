@@ -103,7 +103,9 @@ class UnoMujocoEnv(gym.Env):
     metres (finite, positive; depth is clipped); ``observe_segmentation`` also puts the ground truth in the
     observation; ``render_mode="rgb_array"`` with ``render_size`` (an integer or a (width, height) pair,
     16..2048) gives a chase-camera view; ``render_rgbd=False`` renders segmentation only (rgb/depth are
-    zeros: for policies trained on ground-truth maps). ``reset(options=...)`` accepts ``condition``,
+    zeros: for policies trained on ground-truth maps); ``render_segmentation=False`` skips the ground-truth
+    pass (``info["segmentation"]`` is then all background: for perception that never reads it).
+    ``reset(options=...)`` accepts ``condition``,
     ``schedule``, ``severity`` and ``fog`` to change them from the next episode on.
 
     Fog rule: a pure fog condition (``fog_N``) sets its own fog level; ``fog`` is the level under every
@@ -138,6 +140,7 @@ class UnoMujocoEnv(gym.Env):
         render_mode: str | None = None,
         render_size: int | tuple[int, int] = 256,
         render_rgbd: bool = True,
+        render_segmentation: bool = True,
     ) -> None:
         self.width = _check_int_in("width", width, *FRAME_SIDE)
         self.height = _check_int_in("height", height, *FRAME_SIDE)
@@ -148,6 +151,10 @@ class UnoMujocoEnv(gym.Env):
         self.max_depth = _check_max_depth(max_depth)
         self.observe_segmentation = _check_bool("observe_segmentation", observe_segmentation)
         self.render_rgbd = _check_bool("render_rgbd", render_rgbd)
+        self.render_segmentation = _check_bool("render_segmentation", render_segmentation)
+        if not self.render_segmentation and (self.observe_segmentation or not self.render_rgbd):
+            raise ValueError("render_segmentation=False needs render_rgbd=True and observe_segmentation=False "
+                             "(otherwise nothing the observation holds would be rendered)")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -377,7 +384,11 @@ class UnoMujocoEnv(gym.Env):
     def _observe(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         c = self.active_condition()
         if self.render_rgbd:
-            rgb, depth, seg = self.render_sensors(self._effective_fog(c))
+            if self.render_segmentation:
+                rgb, depth, seg = self.render_sensors(self._effective_fog(c))
+            else:  # for perception that never reads the ground truth: skip its render pass
+                rgb, depth = self._render_rgbd(self._effective_fog(c))
+                seg = np.full((self.height, self.width), self.background_class, np.int64)
             rgb, depth = cond_lib.corrupt(c, rgb, depth, self._noise_rng, self.max_depth)
         else:  # segmentation-only mode for ground-truth (oracle) policies: one render pass
             r = self._bind_renderer()
@@ -397,11 +408,15 @@ class UnoMujocoEnv(gym.Env):
         """
         if self.data is None:
             raise RuntimeError("call reset() before render_sensors()")
-        fog = cond_lib.check_fog(fog)
+        rgb, depth = self._render_rgbd(cond_lib.check_fog(fog))
+        seg = self._bind_renderer().segmentation(self.data, self._ego_cam, self.geom_class, self.background_class)
+        return rgb, depth, seg
+
+    def _render_rgbd(self, fog: float) -> tuple[np.ndarray, np.ndarray]:
+        """Clean RGB and depth (H, W, 1), clipped to ``max_depth``, at in-sim ``fog`` (one GL pass)."""
         r = self._bind_renderer()
         rgb, depth = r.rgb_depth(self.data, self._ego_cam, fog_visibility(fog, self.fog_range) if fog > 0 else None)
-        seg = r.segmentation(self.data, self._ego_cam, self.geom_class, self.background_class)
-        return rgb, np.clip(depth, 0.0, self.max_depth)[..., None].astype(np.float32), seg
+        return rgb, np.clip(depth, 0.0, self.max_depth)[..., None].astype(np.float32)
 
     @property
     def _ego_cam(self) -> int:

@@ -102,11 +102,10 @@ def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(t
     task = engine.Task("snow", "uno", 11, 0)
     records = []
     for skip in (False, True):
-        env = PerceptionObservation(gym.make(ENV, **SMALL), fe, (16, 16))
+        env = PerceptionObservation(gym.make(ENV, **SMALL, render_segmentation=not skip), fe, (16, 16))
         env.reset(seed=0)
         if skip:
-            engine._skip_segmentation(env)
-            assert env.unwrapped._renderer._study_blank_segmentation
+            assert not env.unwrapped.render_segmentation
         records.append(engine.run_episode(env, policy, task))
         env.close()
     assert records[0] == records[1] and records[0]["steps"] > 1

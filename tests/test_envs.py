@@ -556,3 +556,20 @@ def test_render_sensors_and_active_condition_validate_input():
         with pytest.raises(ValueError, match="step must be a non-negative integer"):
             u.active_condition(step)
     env.close()
+
+
+def test_render_segmentation_false_skips_only_the_ground_truth():
+    a = gym.make("uno_gym/Drive-v0", condition="snow")
+    b = gym.make("uno_gym/Drive-v0", condition="snow", render_segmentation=False)
+    (oa, ia), (ob, ib) = a.reset(seed=3), b.reset(seed=3)
+    for _ in range(3):
+        np.testing.assert_array_equal(oa["rgb"], ob["rgb"])
+        np.testing.assert_array_equal(oa["depth"], ob["depth"])
+        assert (ib["segmentation"] == b.unwrapped.background_class).all()
+        assert len(np.unique(ia["segmentation"])) > 1
+        (oa, *_, ia), (ob, *_, ib) = a.step(np.zeros(2)), b.step(np.zeros(2))
+    for kwargs in ({"observe_segmentation": True}, {"render_rgbd": False}):
+        with pytest.raises(ValueError, match="render_segmentation=False needs"):
+            gym.make("uno_gym/Drive-v0", render_segmentation=False, **kwargs)
+    a.close()
+    b.close()
