@@ -109,10 +109,14 @@ def reuse_map(conditions: Sequence[str], front_ends: Sequence[str], base_fog: fl
 
 def plan(conditions: Sequence[str], front_ends: Sequence[str], episodes: int, seed: int,
          base_fog: float = 0.0) -> tuple[list[Task], dict[tuple[str, str], str]]:
-    """The episodes to run (reused pairs left out) and the reuse map."""
+    """The episodes to run (reused pairs left out) and the reuse map.
+
+    Seed-major: every pair's episode k is queued before any pair's episode k+1, so a run cut short at any
+    point holds a paired, balanced study of fewer seeds rather than a complete study of some conditions.
+    """
     reuse = reuse_map(conditions, front_ends, base_fog)
-    tasks = [Task(c, fe, seed + k, k) for c in conditions for fe in front_ends if (c, fe) not in reuse
-             for k in range(episodes)]
+    tasks = [Task(c, fe, seed + k, k) for k in range(episodes) for c in conditions for fe in front_ends
+             if (c, fe) not in reuse]
     return tasks, reuse
 
 

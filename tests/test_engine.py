@@ -51,6 +51,9 @@ def test_reuse_is_derived_from_the_condition_grid():
     assert {(t.condition, t.front_end) for t in tasks} == {("fog_0", "oracle"), ("fog_0", "depth"), ("fog_0", "rgb"),
                                                           ("snow", "rgb")}
     assert sorted(t.seed for t in tasks if t.front_end == "rgb" and t.condition == "snow") == [100, 101, 102, 103]
+    # seed-major: any prefix of the queue is a paired study over fewer seeds
+    assert [t.seed for t in tasks] == sorted(t.seed for t in tasks)
+    assert {(t.condition, t.front_end) for t in tasks[:4]} == {(t.condition, t.front_end) for t in tasks}
 
 
 def test_fog_leaves_depth_untouched_so_reuse_is_sound():
