@@ -270,6 +270,40 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+# ---------------------------------------------------------------------- one writer per output folder
+class OutputLock:
+    """An exclusive ``flock`` on ``DIR/.lock`` for a run's lifetime, so two runs never append to one log.
+
+    The kernel drops the lock when its process dies, so a killed run never leaves a stale lock behind.
+    """
+
+    def __init__(self, out_dir: str | Path) -> None:
+        self.path = Path(out_dir) / ".lock"
+        self._fd: int | None = None
+
+    def __enter__(self) -> OutputLock:
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ValueError(f"another run (pid {holder}) is writing to {self.path.parent}; "
+                             "wait for it to finish, or use another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing releases the flock
+            self._fd = None
+
+
 # ---------------------------------------------------------------------- the crash-safe log
 class EpisodeLog:
     """Append-only JSONL of finished episodes, one ``fsync``ed line each; tolerant of a torn last line."""

@@ -162,6 +162,13 @@ def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | No
         raise ValueError(f"no policy at {policy_file}; train one with `uno-gym train-policy` or pass --policy")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with engine.OutputLock(out):
+        return _run_study_locked(cfg, out, policy_file, progress, resume, backend, ray_address)
+
+
+def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: bool, resume: bool, backend: str,
+                      ray_address: str | None) -> dict:
+    """``run_study`` once it holds ``out``'s lock."""
     study = study_config(cfg, policy_file)
     digest = engine.config_hash(study)
     log, done = _open_log(out, study, digest, resume)

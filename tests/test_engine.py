@@ -188,3 +188,29 @@ def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):  
                           "--front-ends", "oracle", "--out", str(tmp_path), "--policy", str(tiny_policy), "--resume",
                           "--no-video"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "different config" in res.stderr
+
+
+def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+    """A second run into a folder another process is writing to is refused; a killed holder frees it."""
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.engine import OutputLock\n"
+                               f"with OutputLock({str(tmp_path)!r}):\n    print('held', flush=True)\n    time.sleep(600)\n"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ValueError, match=rf"another run \(pid {holder.pid}\) is writing to"):
+            with engine.OutputLock(tmp_path):
+                pass
+        root, _, _ = tiny_study
+        cfg = _cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",))
+        with pytest.raises(ValueError, match="another run"):
+            run_study(cfg, tmp_path, tiny_policy, progress=False)
+        assert not (tmp_path / "episodes.jsonl").exists()  # refused before touching the log
+    finally:
+        holder.kill()
+        holder.wait()
+    with engine.OutputLock(tmp_path):  # the kernel dropped the dead holder's lock
+        with pytest.raises(ValueError, match=rf"pid {os.getpid()}"):
+            with engine.OutputLock(tmp_path):  # a second lock in the same process is refused too
+                pass
+    with engine.OutputLock(tmp_path):  # released on exit
+        pass
