@@ -33,8 +33,8 @@ __all__ = ["EvalConfig", "VIDEO_CONDITION", "record_video", "run_study", "summar
 
 STUDY_FRONT_ENDS: tuple[str, ...] = ("oracle", "uno++", "uno", "ssma", "fusenet", "softmult", "noisyor", "rgb", "depth")
 """Front-ends of the default run, in report order."""
-ALL_FRONT_ENDS: tuple[str, ...] = (*STUDY_FRONT_ENDS, "softmult_t", "noisyor_t")
-"""``--front-ends all``: every shipped front-end and the oracle (the full study)."""
+ALL_FRONT_ENDS: tuple[str, ...] = (*STUDY_FRONT_ENDS, *(n for n in FRONT_END_NAMES if n not in STUDY_FRONT_ENDS))
+"""``--front-ends all``: every shipped front-end and the oracle (the full study), derived from the front-end table."""
 STUDY_SCHEDULES: tuple[str, ...] = ("fog_rolling_in", "rgb_camera_failing")
 """Mid-episode schedules evaluated after the paper grid."""
 DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_100", "snow", "impulse_noise", "depth_shot_noise",
