@@ -3,7 +3,8 @@
 Each iteration rolls out the current learner through ``PerceptionObservation`` with a front-end drawn per
 episode from a mix over front-ends (default: every learned one and the oracle, so none is favoured),
 under a training condition drawn per episode from ``uno_gym.conditions.TRAIN_CONDITIONS`` (never a test
-condition). Every visited state is labelled with the privileged autopilot; the executed action is the
+condition). Every visited state is labelled with the environment's policy expert (``policy_expert``:
+Navigate's route on the policy's own map, else the privileged autopilot); the executed action is the
 expert's with probability beta (beta0 * beta_decay^iteration, so iteration 0 is behaviour cloning) and
 the learner's otherwise. Samples are aggregated into a preallocated dataset and the SB3 policy's actor
 is refitted by supervised regression on all of it (``agents.pretrain.behavior_clone``).
@@ -265,8 +266,8 @@ def _policy_config(cfg: DaggerConfig) -> PolicyConfig:
 def collect_iteration(cfg: DaggerConfig, iteration: int, envs: Mapping[str, PerceptionObservation], model,
                       data: DaggerDataset, progress: bool = True) -> dict[str, Any]:
     """Roll out the beta-mixture of expert and learner for ``cfg.steps_per_iteration`` steps, labelling every
-    visited state with the autopilot; returns the iteration's rollout figures."""
-    from uno_gym.envs import autopilot
+    visited state with the policy expert; returns the iteration's rollout figures."""
+    from uno_gym.envs import policy_expert
 
     rng = np.random.default_rng([cfg.seed, iteration, 0xDA66E])  # per iteration: a resumed run draws the same
     beta = beta_at(cfg, iteration)
@@ -286,7 +287,7 @@ def collect_iteration(cfg: DaggerConfig, iteration: int, envs: Mapping[str, Perc
         active = env.unwrapped.active_condition().name
         if active not in cond_index:  # the guard that no test condition ever enters the dataset
             raise RuntimeError(f"environment is under {active!r}, not a training condition {list(cond_index)}")
-        label = np.asarray(autopilot(env), np.float32)
+        label = np.asarray(policy_expert(env), np.float32)
         data.add(obs, label, cond_index[active], fe_i, iteration)
         per_fe[fe_names[fe_i]] += 1
         if rng.random() < beta:
@@ -434,7 +435,7 @@ def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, 
         manifest = {
             "command": shlex.join(command) if command is not None else None,
             "python_executable": sys.executable,
-            "algorithm": "DAgger (beta-mixture of autopilot and learner, aggregated supervised regression)",
+            "algorithm": "DAgger (beta-mixture of the policy expert and the learner, aggregated supervised regression)",
             "env_id": cfg.env_id, "seed": cfg.seed, "config": cfg.to_dict(),
             "policy_architecture": _policy_config(cfg).to_dict(),
             "iterations_done": len(history), "iterations_this_run": cfg.iterations - done,

@@ -1,9 +1,9 @@
-"""Behaviour-cloning warm start for PPO: imitate the privileged autopilot on the policy's own inputs.
+"""Behaviour-cloning warm start for PPO: imitate the environment's policy expert on the policy's own inputs.
 
 PPO from scratch needs far more samples than a 2-core CPU affords, so the actor is first fitted to the
-autopilot (DART-style: the executed action is perturbed with noise, the label is the clean autopilot
-action, so demonstrations include recoveries from mistakes). PPO then fine-tunes the whole policy on
-the task reward. Demonstrations come from the same environment stack as PPO training.
+policy expert (``uno_gym.envs.policy_expert``; DART-style: the executed action is perturbed with noise,
+the label is the clean expert action, so demonstrations include recoveries from mistakes). PPO then
+fine-tunes the whole policy on the task reward. Demonstrations come from the same environment stack as PPO training.
 """
 
 from __future__ import annotations
@@ -14,10 +14,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from uno_gym.envs import policy_expert
+
 
 def collect_demonstrations(env, steps: int, noise: float, seed: int, progress: bool = True
                            ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """``steps`` (observation, clean autopilot action) pairs from ``env`` executing noisy autopilot actions.
+    """``steps`` (observation, clean expert action) pairs from ``env`` executing noisy expert actions.
 
     Returns ``({key: (steps, *shape)}, actions (steps, action_dim) float32)``; the arrays are allocated once
     up front (each observation key keeps its dtype), so the peak memory is the result itself.
@@ -32,7 +34,7 @@ def collect_demonstrations(env, steps: int, noise: float, seed: int, progress: b
     obs_buf = {k: np.empty((steps, *np.shape(v)), np.asarray(v).dtype) for k, v in obs.items()}
     actions: np.ndarray | None = None
     for t in tqdm(range(steps), desc="demonstrations", unit="step", disable=not progress):
-        clean = np.asarray(env.unwrapped.autopilot(), np.float32)
+        clean = np.asarray(policy_expert(env), np.float32)
         if actions is None:
             actions = np.empty((steps, *clean.shape), np.float32)
         for k, v in obs.items():

@@ -27,6 +27,14 @@ def autopilot(env: gym.Env):
     return env.unwrapped.autopilot()
 
 
+def policy_expert(env: gym.Env):
+    """The expert action the policy is trained to imitate: the environment's ``policy_expert`` where it has
+    one (Navigate: the route on the policy's own map), else the privileged ``autopilot``."""
+    base = env.unwrapped
+    return base.policy_expert() if hasattr(base, "policy_expert") else base.autopilot()
+
+
 ENV_IDS = tuple(_ENTRY_POINTS)
 
-__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "DriveEnv", "NavigateEnv", "UnoMujocoEnv", "autopilot", "register_envs"]
+__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "DriveEnv", "NavigateEnv", "UnoMujocoEnv", "autopilot", "policy_expert",
+           "register_envs"]

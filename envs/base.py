@@ -121,6 +121,11 @@ class UnoMujocoEnv(gym.Env):
     state_names: tuple[str, ...] = ()
     state_low: tuple[float, ...] = ()
     state_high: tuple[float, ...] = ()
+    uses_perceived_state: bool = False
+    """True where ``perceived_state(semantic)`` gives the policy's state (a map built from perception);
+    ``PerceptionObservation`` then calls it every frame, and the state space is ``perceived_state_low/high``."""
+    perceived_state_low: tuple[float, ...] = ()
+    perceived_state_high: tuple[float, ...] = ()
     control_dt: float = 0.1
     physics_dt: float = 0.02
     scene_extent: float = 10.0

@@ -2,7 +2,15 @@
 
 Each reset builds a walled arena, optionally split by a partition wall with a doorway, furnished
 with tables/shelves and small clutter. The state vector gives the goal's bearing and distance;
-obstacles are visible only to the camera. The autopilot follows a grid distance field to the goal.
+obstacles are visible only to the camera. The autopilot follows a grid distance field to the goal over
+everything (privileged: it collects the perception data).
+
+A policy sees more: ``PerceptionObservation`` hands each perceived semantic map to ``perceived_state``,
+which maps it into the robot's occupancy map (``envs.nav_map``: floor projection of the segmentation,
+remembered over the episode) and appends the bearing of the route planned on that map plus the floor
+plan's walls (a robot knows its building and its odometry, not where the furniture stands). The policy's
+expert, ``policy_expert``, steers along the route planned on that same map (the ground-truth one under the
+oracle), so what the expert decides is a function of what the policy sees.
 """
 
 from __future__ import annotations
@@ -10,8 +18,10 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+import mujoco
 import numpy as np
 
+from . import nav_map
 from .base import UnoMujocoEnv
 from .scene import EGO_CONTYPE, SceneBuilder
 
@@ -27,6 +37,20 @@ MAX_ITEMS = 500
 """Largest num_furniture / num_clutter accepted (keeps scenes within the renderer's geoms)."""
 MIN_START_GOAL = 5.0
 """Shortest path (m) from start to goal that a layout must allow."""
+CAMERA_FOVY = 80.0
+"""Vertical field of view (deg) of ``ego_cam`` (the one place for it: the scene XML and the map use it)."""
+MAP_SIZE = 32
+"""Side of the semantic map the ground-truth map (the expert's) is built from: the policy's default size."""
+ROUTE_LOOKAHEAD = 4
+"""Cells (of GRID m) the route waypoint lies ahead of the robot along the planned distance field."""
+INFLATION, INFLATION_COST = 1.0, 5.0
+"""Within INFLATION m of a padded obstacle a route cell costs up to 1 + INFLATION_COST: routes keep clear."""
+MAP_PAD = ROBOT_RADIUS + 0.1
+"""Mapped obstacle cells are padded by this (m): the robot radius and a margin, as the floor plan is."""
+MAP_SOURCES = ("truth", "perceived")
+"""The maps ``map_autopilot`` can plan on."""
+NEAR_GOAL = 1.0
+"""Closer than this (m), the route points at the goal itself."""
 
 
 class NavigateEnv(UnoMujocoEnv):
@@ -39,6 +63,11 @@ class NavigateEnv(UnoMujocoEnv):
     # speed/MAX_FORWARD (reverse is 0.3 of forward); sin, cos; goal distance in arena sides (at most the diagonal)
     state_low = (-0.3, -1.0, -1.0, 0.0)
     state_high = (1.0, 1.0, 1.0, 1.5)
+    uses_perceived_state = True
+    perceived_state_names = (*state_names, "sin_route_bearing", "cos_route_bearing")
+    # the state, then sin, cos of the bearing to the route waypoint planned on the perceived map
+    perceived_state_low = (*state_low, -1.0, -1.0)
+    perceived_state_high = (*state_high, 1.0, 1.0)
     control_dt = 0.1
     scene_extent = 5.0
     fog_range = 60.0
@@ -110,6 +139,8 @@ class NavigateEnv(UnoMujocoEnv):
                 raise RuntimeError("no start/goal pair even in the empty room")  # unreachable for arena >= 6 m
             n_f, n_c = n_f // 2, n_c // 2
         self.layout_items = (n_f, n_c)  # (furniture, clutter) kept: fewer than asked only when crowded
+        self._wall_occ = _rasterise(walls, self._centers, ROBOT_RADIUS + 0.1)  # the floor plan, padded
+        self._goal_cell = tuple(int(k) for k in np.argwhere(self._dist == 0)[0])
         for c, half, rgba, yaw in furniture[:n_f]:
             b.geom("furniture", solid=True, type="box", pos=(c[0], c[1], half[2]), size=half,
                    euler=(0, 0, yaw), rgba=rgba)
@@ -121,7 +152,7 @@ class NavigateEnv(UnoMujocoEnv):
         robot = b.body_xml("clutter", [
             dict(type="cylinder", size=(ROBOT_RADIUS, 0.15), pos=(0, 0, 0), rgba=(0.2, 0.2, 0.25, 1)),
         ], contype=EGO_CONTYPE)
-        cams = ('<camera name="ego_cam" pos="0.28 0 0.35" xyaxes="0 -1 0 0.1 0 1" fovy="80"/>'
+        cams = (f'<camera name="ego_cam" pos="0.28 0 0.35" xyaxes="0 -1 0 0.1 0 1" fovy="{CAMERA_FOVY:g}"/>'
                 '<camera name="chase_cam" pos="-3.5 0 2.8" xyaxes="0 -1 0 0.7 0 1" fovy="60"/>')
         return self.planar_ego_xml(robot, (0.0, 0.0, 0.17), cams)
 
@@ -133,14 +164,7 @@ class NavigateEnv(UnoMujocoEnv):
         h = self.arena_size / 2
         n = int(np.ceil(self.arena_size / GRID))
         centers = (np.arange(n) + 0.5) * GRID - h
-        X, Y = np.meshgrid(centers, centers, indexing="ij")
-        occ = np.zeros((n, n), bool)
-        pad = ROBOT_RADIUS + 0.1
-        for cx, cy, hx, hy, yaw in self._footprints:
-            dx, dy = X - cx, Y - cy
-            lx = np.abs(dx * np.cos(yaw) + dy * np.sin(yaw))
-            ly = np.abs(-dx * np.sin(yaw) + dy * np.cos(yaw))
-            occ |= (lx <= hx + pad) & (ly <= hy + pad)
+        occ = _rasterise(self._footprints, centers, ROBOT_RADIUS + 0.1)
         free = np.argwhere(~occ)
         if len(free) == 0:
             return False
@@ -164,6 +188,12 @@ class NavigateEnv(UnoMujocoEnv):
         self.data.qpos[:3] = (self.start[0], self.start[1], rng.uniform(-np.pi, np.pi))
         self.speed = 0.0
         self._last_dist = self._goal_distance()
+        self.perceived_map = nav_map.OccupancyMap(self.arena_size, GRID)
+        self._perceived_frames = 0  # frames perceived_state mapped this episode
+        self.truth_map = nav_map.OccupancyMap(self.arena_size, GRID)
+        self._rays: dict[tuple[int, int], np.ndarray] = {}
+        self._class_ids = ([self.class_names.index(c) for c in nav_map.FREE_CLASSES],
+                           [self.class_names.index(c) for c in nav_map.OBSTACLE_CLASSES])
 
     def _goal_distance(self) -> float:
         x, y, _ = self.ego_pose()
@@ -193,6 +223,127 @@ class NavigateEnv(UnoMujocoEnv):
         return np.array([self.speed / MAX_FORWARD, np.sin(bearing), np.cos(bearing),
                          self._goal_distance() / self.arena_size], np.float32)
 
+    # ------------------------------------------------------------------ the robot's map
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        self._map_truth(info["segmentation"])
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        self._map_truth(info["segmentation"])
+        return obs, reward, terminated, truncated, info
+
+    def _map_truth(self, seg: np.ndarray) -> None:
+        """Map the ground-truth segmentation (as the oracle front-end's MAP_SIZE map) for the expert."""
+        if not self.render_segmentation:
+            return
+        onehot = np.eye(len(self.class_names), dtype=np.float32)[seg].transpose(2, 0, 1)
+        h, w = onehot.shape[1:]
+        if h % MAP_SIZE or w % MAP_SIZE:
+            from uno_gym.wrappers import area_downsample
+
+            semantic = area_downsample(onehot[None], (MAP_SIZE, MAP_SIZE))[0]
+        else:
+            semantic = onehot.reshape(-1, MAP_SIZE, h // MAP_SIZE, MAP_SIZE, w // MAP_SIZE).mean(axis=(2, 4))
+        self._scan_into(self.truth_map, semantic)
+
+    def _scan_into(self, grid: nav_map.OccupancyMap, semantic: np.ndarray) -> None:
+        size = tuple(semantic.shape[1:])
+        if size not in self._rays:
+            self._rays[size] = nav_map.camera_rays(size, CAMERA_FOVY)
+        x, y, yaw = self.ego_pose()
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        body = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        cam = self._ego_cam
+        cam_rot = np.zeros(9)
+        mujoco.mju_quat2Mat(cam_rot, self.model.cam_quat[cam])
+        ego = self.model.body("ego")
+        cam_pos = np.array([x, y, ego.pos[2]]) + body @ self.model.cam_pos[cam]
+        pts, down = nav_map.ground_points(self._rays[size], cam_pos, body @ cam_rot.reshape(3, 3))
+        free, hit = nav_map.scan_cells(semantic, *self._class_ids, pts, down, np.array([x, y]))
+        grid.update(free, hit)
+
+    def _route_target(self, grid: nav_map.OccupancyMap) -> np.ndarray:
+        """The waypoint ROUTE_LOOKAHEAD cells ahead on the route planned over the walls and ``grid``'s
+        obstacles (padded and inflated), or the goal when near it or when the map leaves no way there."""
+        if self._goal_distance() < NEAR_GOAL:
+            return self.goal
+        x, y, _ = self.ego_pose()
+        mapped = nav_map.dilate(grid.occupied(), MAP_PAD / GRID)
+        gx, gy = self.goal
+        near_goal = np.hypot(*np.meshgrid(self._centers - gx, self._centers - gy, indexing="ij")) < GOAL_RADIUS
+        mapped &= ~near_goal  # the goal marker is known; never plan it shut
+        occ = self._wall_occ | mapped
+        key = np.packbits(occ).tobytes()
+        if grid.plan_key != key:  # replan only when the padded map changed (most steps it does not)
+            cost = nav_map.clearance_cost(occ, GRID, INFLATION, INFLATION_COST)
+            grid.plan_key, grid.plan = key, nav_map.route_field(occ, self._goal_cell, cost)
+        field = grid.plan
+        cell = self._cell(x, y)
+        i, j = nav_map.descend(field, cell, ROUTE_LOOKAHEAD)
+        if not np.isfinite(field[i, j]):  # the map closed every way: fall back to the floor plan
+            field = nav_map.route_field(self._wall_occ, self._goal_cell)
+            i, j = nav_map.descend(field, cell, ROUTE_LOOKAHEAD)
+        if field[i, j] == 0 or not np.isfinite(field[i, j]):
+            return self.goal
+        return np.array([self._centers[i], self._centers[j]])
+
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        n = len(self._centers)
+        cell = np.clip(np.floor((np.array([x, y]) + self.arena_size / 2) / GRID).astype(int), 0, n - 1)
+        return int(cell[0]), int(cell[1])
+
+    def _bearing(self, target: np.ndarray) -> float:
+        """Angle (rad, in [-pi, pi]) from the robot's heading to ``target``."""
+        x, y, yaw = self.ego_pose()
+        return float(np.angle(np.exp(1j * (np.arctan2(target[1] - y, target[0] - x) - yaw))))
+
+    def perceived_state(self, semantic: np.ndarray) -> np.ndarray:
+        """Map one perceived (C, h, w) semantic map of the current frame, and return the policy's state: the
+        environment's state plus sin, cos of the bearing to the route waypoint planned on the perceived map."""
+        if self.data is None:
+            raise RuntimeError("call reset() before perceived_state()")
+        semantic = np.asarray(semantic, np.float32)
+        if semantic.ndim != 3 or semantic.shape[0] != len(self.class_names):
+            raise ValueError(f"semantic must be ({len(self.class_names)}, h, w) class probabilities, "
+                             f"got shape {semantic.shape}")
+        self._scan_into(self.perceived_map, semantic)
+        self._perceived_frames += 1
+        route = self._bearing(self._route_target(self.perceived_map))
+        state = np.clip(self._state(), self._state_low, self._state_high)
+        return np.concatenate([state, [np.sin(route), np.cos(route)]]).astype(np.float32)
+
+    def map_autopilot(self, source: str = "truth") -> np.ndarray:
+        """Steer along the route planned on a map and the floor plan: ``"truth"``, the map built from the
+        ground-truth segmentation (needs ``render_segmentation=True``), or ``"perceived"``, the one built from
+        the front-end's maps that ``perceived_state`` received this episode."""
+        if self.data is None:
+            raise RuntimeError("call reset() before map_autopilot()")
+        if source not in MAP_SOURCES:
+            raise ValueError(f"source must be one of {', '.join(MAP_SOURCES)}, got {source!r}")
+        if source == "truth" and not self.render_segmentation:
+            raise RuntimeError("map_autopilot('truth') needs the ground-truth segmentation: make the env with "
+                               "render_segmentation=True")
+        if source == "perceived" and not self._perceived_frames:
+            raise RuntimeError("map_autopilot('perceived') needs perceived_state() to have mapped a frame "
+                               "this episode (wrap the env in PerceptionObservation)")
+        return self._steer(self._route_target(self.truth_map if source == "truth" else self.perceived_map))
+
+    def policy_expert(self) -> np.ndarray:
+        """The action the policy learns: ``map_autopilot`` on the policy's own (perceived) map when a
+        ``PerceptionObservation`` feeds one, else on the ground-truth map. Labels that follow the map the
+        policy sees are a function of its input; labels from a better map than it has are not (where the
+        two routes pass an obstacle on different sides, regression averages them to going straight)."""
+        return self.map_autopilot("perceived" if self._perceived_frames else "truth")
+
+    def _steer(self, target: np.ndarray) -> np.ndarray:
+        """Turn towards ``target``, slowing as the heading error grows (and near the goal)."""
+        err = self._bearing(target)
+        turn = np.clip(2.0 * err, -1, 1)
+        forward = np.clip(1.0 - abs(err) / 0.8, 0.0, 1.0) * (0.6 if self._goal_distance() < NEAR_GOAL else 0.9)
+        return np.array([turn, forward], np.float32)
+
     def autopilot(self) -> np.ndarray:
         """Descend the BFS distance field a few cells ahead and steer towards that point (privileged)."""
         if self.data is None:
@@ -214,6 +365,19 @@ class NavigateEnv(UnoMujocoEnv):
         turn = np.clip(2.0 * err, -1, 1)
         forward = np.clip(1.0 - abs(err) / 0.8, 0.0, 1.0) * (0.6 if self._goal_distance() < 1.0 else 0.9)
         return np.array([turn, forward], np.float32)
+
+
+def _rasterise(footprints: list[tuple[float, float, float, float, float]], centers: np.ndarray,
+               pad: float) -> np.ndarray:
+    """Grid cells (centres ``centers`` on both axes) within ``pad`` of any rotated-box footprint."""
+    X, Y = np.meshgrid(centers, centers, indexing="ij")
+    occ = np.zeros(X.shape, bool)
+    for cx, cy, hx, hy, yaw in footprints:
+        dx, dy = X - cx, Y - cy
+        lx = np.abs(dx * np.cos(yaw) + dy * np.sin(yaw))
+        ly = np.abs(-dx * np.sin(yaw) + dy * np.cos(yaw))
+        occ |= (lx <= hx + pad) & (ly <= hy + pad)
+    return occ
 
 
 def _bfs(occ: np.ndarray, goal: tuple[int, int]) -> np.ndarray:

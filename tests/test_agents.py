@@ -429,6 +429,22 @@ def test_shipped_policies_are_verified(env, tmp_path, monkeypatch):
         load_policy(fake / env / "policy.zip")
 
 
+@pytest.mark.parametrize("env_id", ["uno_gym/Drive-v0", "uno_gym/Navigate-v0"])
+def test_shipped_policy_fits_the_wrapped_environment(env_id):
+    """A shipped policy must take the observation ``PerceptionObservation`` gives today (a stale policy
+    trained before the state changed would fail the study deep inside SB3)."""
+    import uno_gym.agents.policy as policy_mod
+
+    model = load_policy(policy_mod.SHIPPED_POLICIES / env_id.split("/")[-1].split("-")[0].lower())
+    env = PerceptionObservation(gym.make(env_id, render_rgbd=False), "oracle")
+    for key in ("semantic", "state"):
+        assert model.observation_space[key].shape == env.observation_space[key].shape, key
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(np.asarray(action, np.float32))
+    env.close()
+
+
 def test_damaged_checkpoint_is_a_clear_error(trained, tmp_path):
     _, path = trained
     run = tmp_path / "run"

@@ -217,9 +217,14 @@ class PerceptionObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
                                            frame=tuple(frame))
         self.size = _resolve_size(size, frame)
         self._perceive = _Perceiver(self.front_end, self.size)
+        base = env.unwrapped
+        self._perceived_state = base.perceived_state if getattr(base, "uses_perceived_state", False) else None
+        state_space = (spaces.Box(np.array(base.perceived_state_low, np.float32),
+                                  np.array(base.perceived_state_high, np.float32), dtype=np.float32)
+                       if self._perceived_state is not None else space["state"])
         self.observation_space = spaces.Dict({
             "semantic": spaces.Box(0.0, 1.0, (c, *self.size), np.float32),
-            "state": space["state"],
+            "state": state_space,
         })
 
     def _transform(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -227,7 +232,8 @@ class PerceptionObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
         seg = info.get("segmentation")
         semantic, deltas = self._perceive(batch, None if seg is None else np.asarray(seg)[None])
         info["deviation"] = {k: float(v[0]) for k, v in deltas.items()}
-        return {"semantic": semantic[0], "state": obs["state"]}
+        state = obs["state"] if self._perceived_state is None else self._perceived_state(semantic[0])
+        return {"semantic": semantic[0], "state": state}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -268,6 +274,10 @@ class VectorPerceptionObservation(VectorWrapper):
         if not isinstance(single, spaces.Dict) or "state" not in single.spaces or "rgb" not in single.spaces:
             raise ValueError("VectorPerceptionObservation needs a Dict observation space with rgb, depth and state")
         class_names = tuple(env.get_attr("class_names")[0])
+        if env.get_attr("uses_perceived_state")[0]:
+            raise ValueError("this environment builds its policy state from each sub-environment's own map "
+                             "(perceived_state): wrap every environment in PerceptionObservation before "
+                             "vectorising instead")
         spec = env.get_attr("spec")[0]
         max_depth = _space_max_depth(single)  # the depth box's bound (asking async workers for a missing attribute
         if max_depth is None:                  # would kill them), else the attribute
