@@ -1,7 +1,8 @@
 """Success rate of each environment's scripted experts on clean episodes (the reference policies).
 
 Rows: the privileged ``autopilot`` (perception data collection, Drive's policy expert) and, for Navigate,
-``policy_expert`` on the ground-truth map (what the shipped policy imitates under the oracle).
+``policy_expert`` on the map built from ground-truth segmentation (``PerceptionObservation`` with the oracle:
+what the shipped policy imitates under the oracle).
 Run: ``python benchmarks/autopilot_success.py [--episodes 20] [--seed 10000]``
 """
 
@@ -13,6 +14,7 @@ import gymnasium as gym
 
 import uno_gym
 from uno_gym.agents.stats import wilson_interval
+from uno_gym.wrappers import PerceptionObservation
 
 
 def main() -> None:
@@ -24,15 +26,16 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for env_id in uno_gym.envs.ENV_IDS:
         env = gym.make(env_id, render_rgbd=False)
-        experts = {"autopilot": uno_gym.envs.autopilot}
+        experts = {"autopilot": (env, uno_gym.envs.autopilot)}
         if hasattr(env.unwrapped, "policy_expert"):
-            experts["policy_expert (ground-truth map)"] = uno_gym.envs.policy_expert
-        for name, expert in experts.items():
+            oracle_env = PerceptionObservation(env, "oracle")  # the expert's map is the one the wrapper builds
+            experts["policy_expert (ground-truth map)"] = (oracle_env, uno_gym.envs.policy_expert)
+        for name, (run_env, expert) in experts.items():
             succ = coll = 0
             for ep in range(args.episodes):
-                env.reset(seed=args.seed + ep)
+                run_env.reset(seed=args.seed + ep)
                 while True:
-                    _, _, term, trunc, info = env.step(expert(env))
+                    _, _, term, trunc, info = run_env.step(expert(run_env))
                     if term or trunc:
                         succ += bool(info["is_success"])
                         coll += bool(info["collision"])

@@ -39,16 +39,12 @@ MIN_START_GOAL = 5.0
 """Shortest path (m) from start to goal that a layout must allow."""
 CAMERA_FOVY = 80.0
 """Vertical field of view (deg) of ``ego_cam`` (the one place for it: the scene XML and the map use it)."""
-MAP_SIZE = 32
-"""Side of the semantic map the ground-truth map (the expert's) is built from: the policy's default size."""
 ROUTE_LOOKAHEAD = 4
 """Cells (of GRID m) the route waypoint lies ahead of the robot along the planned distance field."""
 INFLATION, INFLATION_COST = 1.0, 5.0
 """Within INFLATION m of a padded obstacle a route cell costs up to 1 + INFLATION_COST: routes keep clear."""
 MAP_PAD = ROBOT_RADIUS + 0.1
 """Mapped obstacle cells are padded by this (m): the robot radius and a margin, as the floor plan is."""
-MAP_SOURCES = ("truth", "perceived")
-"""The maps ``map_autopilot`` can plan on."""
 NEAR_GOAL = 1.0
 """Closer than this (m), the route points at the goal itself."""
 
@@ -141,6 +137,9 @@ class NavigateEnv(UnoMujocoEnv):
         self.layout_items = (n_f, n_c)  # (furniture, clutter) kept: fewer than asked only when crowded
         self._wall_occ = _rasterise(walls, self._centers, ROBOT_RADIUS + 0.1)  # the floor plan, padded
         self._goal_cell = tuple(int(k) for k in np.argwhere(self._dist == 0)[0])
+        gx, gy = self.goal  # the goal marker is known: mapped obstacles never close it
+        self._near_goal = np.hypot(*np.meshgrid(self._centers - gx, self._centers - gy, indexing="ij")) < GOAL_RADIUS
+        self._wall_route: np.ndarray | None = None  # floor-plan-only route field, planned on first need
         for c, half, rgba, yaw in furniture[:n_f]:
             b.geom("furniture", solid=True, type="box", pos=(c[0], c[1], half[2]), size=half,
                    euler=(0, 0, yaw), rgba=rgba)
@@ -190,8 +189,12 @@ class NavigateEnv(UnoMujocoEnv):
         self._last_dist = self._goal_distance()
         self.perceived_map = nav_map.OccupancyMap(self.arena_size, GRID)
         self._perceived_frames = 0  # frames perceived_state mapped this episode
-        self.truth_map = nav_map.OccupancyMap(self.arena_size, GRID)
         self._rays: dict[tuple[int, int], np.ndarray] = {}
+        cam = self._ego_cam  # the camera's pose in the ego body, fixed for the episode
+        cam_rot = np.zeros(9)
+        mujoco.mju_quat2Mat(cam_rot, self.model.cam_quat[cam])
+        self._cam_in_body = (self.model.cam_pos[cam] + (0.0, 0.0, self.model.body("ego").pos[2]),
+                             cam_rot.reshape(3, 3))
         self._class_ids = ([self.class_names.index(c) for c in nav_map.FREE_CLASSES],
                            [self.class_names.index(c) for c in nav_map.OBSTACLE_CLASSES])
 
@@ -224,30 +227,6 @@ class NavigateEnv(UnoMujocoEnv):
                          self._goal_distance() / self.arena_size], np.float32)
 
     # ------------------------------------------------------------------ the robot's map
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        self._map_truth(info["segmentation"])
-        return obs, info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        self._map_truth(info["segmentation"])
-        return obs, reward, terminated, truncated, info
-
-    def _map_truth(self, seg: np.ndarray) -> None:
-        """Map the ground-truth segmentation (as the oracle front-end's MAP_SIZE map) for the expert."""
-        if not self.render_segmentation:
-            return
-        onehot = np.eye(len(self.class_names), dtype=np.float32)[seg].transpose(2, 0, 1)
-        h, w = onehot.shape[1:]
-        if h % MAP_SIZE or w % MAP_SIZE:
-            from uno_gym.wrappers import area_downsample
-
-            semantic = area_downsample(onehot[None], (MAP_SIZE, MAP_SIZE))[0]
-        else:
-            semantic = onehot.reshape(-1, MAP_SIZE, h // MAP_SIZE, MAP_SIZE, w // MAP_SIZE).mean(axis=(2, 4))
-        self._scan_into(self.truth_map, semantic)
-
     def _scan_into(self, grid: nav_map.OccupancyMap, semantic: np.ndarray) -> None:
         size = tuple(semantic.shape[1:])
         if size not in self._rays:
@@ -255,12 +234,8 @@ class NavigateEnv(UnoMujocoEnv):
         x, y, yaw = self.ego_pose()
         c, s_ = np.cos(yaw), np.sin(yaw)
         body = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-        cam = self._ego_cam
-        cam_rot = np.zeros(9)
-        mujoco.mju_quat2Mat(cam_rot, self.model.cam_quat[cam])
-        ego = self.model.body("ego")
-        cam_pos = np.array([x, y, ego.pos[2]]) + body @ self.model.cam_pos[cam]
-        pts, down = nav_map.ground_points(self._rays[size], cam_pos, body @ cam_rot.reshape(3, 3))
+        cam_pos, cam_rot = self._cam_in_body
+        pts, down = nav_map.ground_points(self._rays[size], np.array([x, y, 0.0]) + body @ cam_pos, body @ cam_rot)
         free, hit = nav_map.scan_cells(semantic, *self._class_ids, pts, down, np.array([x, y]))
         grid.update(free, hit)
 
@@ -270,11 +245,7 @@ class NavigateEnv(UnoMujocoEnv):
         if self._goal_distance() < NEAR_GOAL:
             return self.goal
         x, y, _ = self.ego_pose()
-        mapped = nav_map.dilate(grid.occupied(), MAP_PAD / GRID)
-        gx, gy = self.goal
-        near_goal = np.hypot(*np.meshgrid(self._centers - gx, self._centers - gy, indexing="ij")) < GOAL_RADIUS
-        mapped &= ~near_goal  # the goal marker is known; never plan it shut
-        occ = self._wall_occ | mapped
+        occ = self._wall_occ | (nav_map.dilate(grid.occupied(), MAP_PAD / GRID) & ~self._near_goal)
         key = np.packbits(occ).tobytes()
         if grid.plan_key != key:  # replan only when the padded map changed (most steps it does not)
             cost = nav_map.clearance_cost(occ, GRID, INFLATION, INFLATION_COST)
@@ -283,16 +254,17 @@ class NavigateEnv(UnoMujocoEnv):
         cell = self._cell(x, y)
         i, j = nav_map.descend(field, cell, ROUTE_LOOKAHEAD)
         if not np.isfinite(field[i, j]):  # the map closed every way: fall back to the floor plan
-            field = nav_map.route_field(self._wall_occ, self._goal_cell)
+            if self._wall_route is None:
+                self._wall_route = nav_map.route_field(self._wall_occ, self._goal_cell)
+            field = self._wall_route
             i, j = nav_map.descend(field, cell, ROUTE_LOOKAHEAD)
         if field[i, j] == 0 or not np.isfinite(field[i, j]):
             return self.goal
         return np.array([self._centers[i], self._centers[j]])
 
     def _cell(self, x: float, y: float) -> tuple[int, int]:
-        n = len(self._centers)
-        cell = np.clip(np.floor((np.array([x, y]) + self.arena_size / 2) / GRID).astype(int), 0, n - 1)
-        return int(cell[0]), int(cell[1])
+        i, j = self.perceived_map.cells(np.array([x, y]))
+        return int(i), int(j)
 
     def _bearing(self, target: np.ndarray) -> float:
         """Angle (rad, in [-pi, pi]) from the robot's heading to ``target``."""
@@ -314,28 +286,17 @@ class NavigateEnv(UnoMujocoEnv):
         state = np.clip(self._state(), self._state_low, self._state_high)
         return np.concatenate([state, [np.sin(route), np.cos(route)]]).astype(np.float32)
 
-    def map_autopilot(self, source: str = "truth") -> np.ndarray:
-        """Steer along the route planned on a map and the floor plan: ``"truth"``, the map built from the
-        ground-truth segmentation (needs ``render_segmentation=True``), or ``"perceived"``, the one built from
-        the front-end's maps that ``perceived_state`` received this episode."""
-        if self.data is None:
-            raise RuntimeError("call reset() before map_autopilot()")
-        if source not in MAP_SOURCES:
-            raise ValueError(f"source must be one of {', '.join(MAP_SOURCES)}, got {source!r}")
-        if source == "truth" and not self.render_segmentation:
-            raise RuntimeError("map_autopilot('truth') needs the ground-truth segmentation: make the env with "
-                               "render_segmentation=True")
-        if source == "perceived" and not self._perceived_frames:
-            raise RuntimeError("map_autopilot('perceived') needs perceived_state() to have mapped a frame "
-                               "this episode (wrap the env in PerceptionObservation)")
-        return self._steer(self._route_target(self.truth_map if source == "truth" else self.perceived_map))
-
     def policy_expert(self) -> np.ndarray:
-        """The action the policy learns: ``map_autopilot`` on the policy's own (perceived) map when a
-        ``PerceptionObservation`` feeds one, else on the ground-truth map. Labels that follow the map the
-        policy sees are a function of its input; labels from a better map than it has are not (where the
-        two routes pass an obstacle on different sides, regression averages them to going straight)."""
-        return self.map_autopilot("perceived" if self._perceived_frames else "truth")
+        """The action the policy learns: steer along the route planned on the policy's own map (the one
+        ``perceived_state`` built this episode; under the oracle front-end, the ground truth's). Labels that
+        follow the map the policy sees are a function of its input; labels from a better map than it has are
+        not (where two maps route an obstacle on different sides, regression averages the turns to zero)."""
+        if self.data is None:
+            raise RuntimeError("call reset() before policy_expert()")
+        if not self._perceived_frames:
+            raise RuntimeError("policy_expert needs the map perceived_state() builds: wrap the env in "
+                               "PerceptionObservation (front_end='oracle' for the ground-truth map)")
+        return self._steer(self._route_target(self.perceived_map))
 
     def _steer(self, target: np.ndarray) -> np.ndarray:
         """Turn towards ``target``, slowing as the heading error grows (and near the goal)."""

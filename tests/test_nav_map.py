@@ -107,17 +107,21 @@ def _nav(**kw):
     return gym.make("uno_gym/Navigate-v0", width=32, height=32, **kw)
 
 
-def test_truth_map_marks_real_obstacles():
-    env = _nav(render_rgbd=False)
+def _oracle_nav():
+    return PerceptionObservation(_nav(render_rgbd=False), "oracle")
+
+
+def test_oracle_map_marks_real_obstacles():
+    env = _oracle_nav()
     u = env.unwrapped
     precision = []
     for seed in range(3):
         env.reset(seed=seed)
         for _ in range(40):
-            *_, term, trunc, _ = env.step(u.map_autopilot())
+            *_, term, trunc, _ = env.step(policy_expert(env))
             if term or trunc:
                 break
-        occ = u.truth_map.occupied()
+        occ = u.perceived_map.occupied()
         near_real = _rasterise(u._footprints, u._centers, GRID)
         assert occ.sum() > 10
         precision.append((occ & near_real).sum() / occ.sum())
@@ -140,16 +144,6 @@ def test_perceived_state_extends_the_state_and_fits_the_space():
     env.close()
 
 
-def test_oracle_perceived_map_is_the_truth_map():
-    env = PerceptionObservation(_nav(), "oracle")
-    env.reset(seed=5)
-    for _ in range(10):
-        env.step(np.array([0.3, 0.6], np.float32))
-    u = env.unwrapped
-    np.testing.assert_array_equal(u.perceived_map.log_odds, u.truth_map.log_odds)
-    env.close()
-
-
 def test_same_seed_same_perceived_states():
     runs = []
     for _ in range(2):
@@ -164,41 +158,34 @@ def test_same_seed_same_perceived_states():
     np.testing.assert_array_equal(*runs)
 
 
-def test_map_autopilot_checks_its_map():
-    env = _nav(render_segmentation=False)
+def test_policy_expert_needs_the_perceived_map():
+    env = _nav(render_rgbd=False)
     env.reset(seed=0)
-    with pytest.raises(RuntimeError, match="render_segmentation=True"):
-        env.unwrapped.map_autopilot("truth")
     with pytest.raises(RuntimeError, match="PerceptionObservation"):
-        env.unwrapped.map_autopilot("perceived")
-    with pytest.raises(ValueError, match="truth, perceived"):
-        env.unwrapped.map_autopilot("lidar")
+        policy_expert(env)
     env.close()
 
 
 def test_policy_expert_follows_the_map_the_policy_sees():
-    raw = _nav(render_rgbd=False)
-    raw.reset(seed=7)  # no perceived map yet: the ground-truth one
-    np.testing.assert_array_equal(policy_expert(raw), raw.unwrapped.map_autopilot("truth"))
-    env = PerceptionObservation(raw, "oracle")
+    env = _oracle_nav()
     env.reset(seed=7)
     for _ in range(3):
         obs, *_ = env.step(np.array([0.5, 0.5], np.float32))
     action = policy_expert(env)
-    np.testing.assert_array_equal(action, env.unwrapped.map_autopilot("perceived"))
+    np.testing.assert_array_equal(action, env.unwrapped.policy_expert())
     # it steers towards the route bearing in the policy's state: the label is a function of the input
     route = np.arctan2(obs["state"][4], obs["state"][5])
     np.testing.assert_allclose(action[0], np.clip(2 * route, -1, 1), atol=1e-5)
     env.close()
 
 
-def test_map_autopilot_reaches_the_goal():
-    env = _nav(render_rgbd=False)
+def test_policy_expert_reaches_the_goal():
+    env = _oracle_nav()
     wins = 0
     for seed in (10000, 10001, 10002):
         env.reset(seed=seed)
         while True:
-            *_, term, trunc, info = env.step(env.unwrapped.map_autopilot())
+            *_, term, trunc, info = env.step(policy_expert(env))
             if term or trunc:
                 break
         wins += info["is_success"]
