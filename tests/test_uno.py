@@ -236,16 +236,38 @@ def test_leak_alone_has_no_delta_to_inherit(parts, data, stats):
 
 
 @torch.no_grad()
-def test_tempnet_stride_runs_tempnets_on_pooled_inputs(varied):
+def test_one_network_runner_for_forward_collection_and_calibration(varied, monkeypatch):
+    """forward, collect and fit_calibration all run the networks through run_networks, with the same values."""
     parts, (rgb, depth) = varied
-    experts, tempnets, _ = parts
+    experts, tempnets, leak = parts
     stats = _median_stats(parts, rgb, depth)
-    half = UNOFusion(experts, INPUTS, tempnets, stats, metrics=("temperature",), tempnet_stride=2)
-    _, deltas = half(rgb, depth)
-    t = image_mean(tempnets["rgb"](torch.nn.functional.avg_pool2d(rgb, 2)))
-    torch.testing.assert_close(deltas["rgb"], stats.ratio("rgb", "temperature", t), atol=1e-6, rtol=1e-6)
-    with pytest.raises(ValueError, match="tempnet_stride"):
-        UNOFusion(experts, INPUTS, tempnets, stats, tempnet_stride=0)
+    uno = UNOFusion(experts, INPUTS, tempnets, stats, leak=leak)
+    calls = []
+    original = UNOFusion.run_networks
+
+    def spy(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        calls.append(out)
+        return out
+
+    monkeypatch.setattr(UNOFusion, "run_networks", spy)
+    uno(rgb, depth)
+    logits, values, _ = uno.collect(rgb, depth)
+    fitted = fit_calibration(uno, [(rgb, depth)], metrics=("temperature", "entropy"))
+    assert len(calls) == 3
+    assert calls[0].leak is not None and set(calls[0].values["rgb"]) == {"temperature"}
+    for name in INPUTS:  # the TempNet runs on the full-resolution input everywhere, calibration included
+        t = image_mean(tempnets[name](rgb if name == "rgb" else depth))
+        torch.testing.assert_close(calls[0].values[name]["temperature"], t)
+        torch.testing.assert_close(values[name]["temperature"], t)
+        assert fitted.mean[name]["temperature"] == pytest.approx(float(t.double().mean()), rel=1e-6)
+        assert fitted.mean[name]["entropy"] == pytest.approx(float(entropy(logits[name]).mean()), rel=1e-5)
+
+
+def test_tempnet_stride_is_gone(varied):
+    (experts, tempnets, _), _ = varied
+    with pytest.raises(TypeError, match="tempnet_stride"):
+        UNOFusion(experts, INPUTS, tempnets, tempnet_stride=2)
 
 
 @torch.no_grad()

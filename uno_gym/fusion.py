@@ -15,7 +15,7 @@ Two temperature conventions live here, kept explicit:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import torch
 
@@ -103,30 +103,73 @@ def _normalise_or_uniform(score: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, score / torch.where(ok, total, torch.ones_like(total)), uniform)
 
 
+LINEAR_NOISY_OR_MAX = 5
+"""Up to this many Noisy-Or factors (each >= float32 eps) the product is taken directly: eps**5 > 1e-35."""
+
+
+def combine_noisy_or(ps: Sequence[torch.Tensor], safe: bool = True) -> torch.Tensor:
+    """Noisy-Or of per-expert probabilities ``(B, C, ...)``: ``I = 1 − Π(1 − p)``, normalised over dim 1.
+
+    The one implementation of the rule (``noisy_or`` and UNO's ``uno_fuse`` both call it). Each factor
+    ``1 − p`` is clamped into ``[eps, 1]``: with at most ``LINEAR_NOISY_OR_MAX`` factors the product cannot
+    underflow and is taken directly; with more it is ``−expm1(Σ log1p(−p))``. ``safe``: an all-zero or
+    non-finite ``Σ_c I`` gives uniform (one host sync); softmax inputs never need it (``Σ_c I ≥ 1``).
+    Inputs are not modified.
+    """
+    if not ps:
+        raise ValueError("fusion needs at least one expert; got none")
+    eps = torch.finfo(ps[0].dtype).eps
+    if len(ps) <= LINEAR_NOISY_OR_MAX:
+        prod = None
+        for p in ps:
+            q = torch.rsub(p, 1.0).clamp_(eps, 1.0)
+            prod = q if prod is None else prod.mul_(q)
+        score = prod.neg_().add_(1.0)
+    else:
+        log_not = None
+        for p in ps:
+            term = p.clamp(0.0, 1.0 - eps).neg_().log1p_()
+            log_not = term if log_not is None else log_not.add_(term)
+        score = log_not.expm1_().neg_()
+    if safe:
+        return _normalise_or_uniform(score)
+    return score.div_(score.sum(dim=1, keepdim=True))
+
+
+def combine_soft_mult(log_ps: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Normalised product from per-expert log-probabilities ``(B, C, ...)``: ``softmax(Σ_i log p_i)`` over dim 1."""
+    if not log_ps:
+        raise ValueError("fusion needs at least one expert; got none")
+    log_prod = None
+    for lp in log_ps:
+        log_prod = lp.clone() if log_prod is None else log_prod.add_(lp)
+    return torch.softmax(log_prod, dim=1)
+
+
+def combine_average(ps: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Average of per-expert probabilities ``(B, C, ...)``."""
+    if not ps:
+        raise ValueError("fusion needs at least one expert; got none")
+    total = None
+    for p in ps:
+        total = p.clone() if total is None else total.add_(p)
+    return total.div_(len(ps))
+
+
 def noisy_or(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None, validate: bool = True) -> torch.Tensor:
     """Noisy-Or fusion: ``I_c = 1 − Π_i (1 − p_i,c)`` (leak = one more factor), ``p_c = I_c / Σ_j I_j``.
 
-    The product is a sum of ``log1p(−p)`` with ``p`` clamped to ``[0, 1 − eps]``, so neither many
-    experts nor saturated probabilities underflow or give 0/0; an all-zero ``I`` gives uniform.
-    ``validate=False`` skips the input checks (for callers that produced the softmax themselves).
+    ``combine_noisy_or`` on the experts' (then the leak's) probabilities: with ``1 − p`` clamped to
+    ``[eps, 1]`` neither many experts nor saturated probabilities underflow or give 0/0; an all-zero ``I``
+    gives uniform. ``validate=False`` skips the input checks (for callers that produced the softmax themselves).
     """
-    ps = _inputs(experts, leak, validate)
-    eps = torch.finfo(ps[0].dtype).eps
-    log_not = None
-    for p in ps:
-        term = p.clamp(0.0, 1.0 - eps).neg_().log1p_()
-        log_not = term if log_not is None else log_not.add_(term)
-    return _normalise_or_uniform(log_not.expm1_().neg_())
+    return combine_noisy_or(_inputs(experts, leak, validate), safe=True)
 
 
 def soft_mult(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None, validate: bool = True) -> torch.Tensor:
-    """Normalised product ``Π_i p_i,c / Σ_j Π_i p_i,j``, in log space; uniform where every class is 0."""
-    ps = _inputs(experts, leak, validate)
-    log_prod = None
-    for p in ps:
-        term = p.clamp_min(0.0).log_()
-        log_prod = term if log_prod is None else log_prod.add_(term)
-    out = torch.softmax(log_prod, dim=1)
+    """Normalised product ``Π_i p_i,c / Σ_j Π_i p_i,j``, in log space (``combine_soft_mult``); uniform where
+    every class is 0."""
+    out = combine_soft_mult([p.clamp_min(0.0).log_() for p in _inputs(experts, leak, validate)])
     if bool(torch.isfinite(out).all()):
         return out
     return torch.where(torch.isfinite(out), out, torch.full_like(out, 1.0 / out.shape[1]))
@@ -135,8 +178,8 @@ def soft_mult(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = N
 def soft_average(
     experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None, validate: bool = True
 ) -> torch.Tensor:
-    """Average of the experts' (and leak's) probabilities."""
-    return torch.stack(_inputs(experts, leak, validate), dim=0).mean(dim=0)
+    """Average of the experts' (and leak's) probabilities (``combine_average``)."""
+    return combine_average(_inputs(experts, leak, validate))
 
 
 FusionRule = Callable[..., torch.Tensor]

@@ -12,12 +12,12 @@ classic scaling ``softmax(logits / T)``. Call ``.eval()`` first: experts should 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from .fusion import get_fusion_rule
+from .fusion import combine_average, combine_noisy_or, combine_soft_mult, get_fusion_rule
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
     MC_METRICS,
@@ -32,8 +32,6 @@ from .uncertainty import (
 )
 
 MODALITIES = ("rgb", "depth")
-LINEAR_NOISY_OR_MAX = 5
-"""Up to this many Noisy-Or factors (each >= float32 eps) the product is taken directly: eps**5 > 1e-35."""
 LEAK = "leak"
 """Name of the multimodal leak expert in ``deltas``, ``temperatures`` and ``drop``."""
 
@@ -82,29 +80,6 @@ def _scaled_softmax(logits: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     return torch.softmax(logits * scale[..., None, None, None], dim=-3)
 
 
-def _noisy_or(groups: list[tuple[torch.Tensor, torch.Tensor]], factors: int, dtype: torch.dtype) -> torch.Tensor:
-    """``I = 1 − Π(1 − p)``, normalised over classes; each factor clamped to ``[eps, 1]``.
-
-    With at most ``LINEAR_NOISY_OR_MAX`` factors the product of clamped factors cannot underflow, so it is
-    taken directly (no log/exp per element); with more it is a sum of ``log1p(−p)``. ``Σ_c I ≥ 1`` for
-    softmax inputs, so the normalisation never divides by zero.
-    """
-    eps = torch.finfo(dtype).eps
-    if factors <= LINEAR_NOISY_OR_MAX:
-        prod = None
-        for z, s in groups:
-            for q in _scaled_softmax(z, s).neg_().add_(1.0).clamp_(min=eps).unbind(0):
-                prod = q if prod is None else prod.mul_(q)
-        score = prod.neg_().add_(1.0)
-    else:
-        log_not = None
-        for z, s in groups:
-            term = _scaled_softmax(z, s).clamp_(max=1.0 - eps).neg_().log1p_().sum(dim=0)
-            log_not = term if log_not is None else log_not.add_(term)
-        score = log_not.expm1_().neg_()
-    return score.div_(score.sum(dim=1, keepdim=True))
-
-
 def uno_fuse(
     logits: torch.Tensor,
     metric_values: Mapping[str, torch.Tensor],
@@ -120,9 +95,9 @@ def uno_fuse(
     ``calibrator``: δ from cached float32 statistics (None: δ = 1); ``leak_logits`` ``(B, C, H, W)``: the
     leak expert, scaled by the min of the experts' δ; ``inv_temperature``: ``(E[+1],)`` classic 1/T per
     expert (leak last). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
-    data-dependent Python branches and no host syncs: every frame takes the same path. Noisy-Or is
-    ``I = 1 − Π(1 − p)`` = ``−expm1(Σ log1p(−p))`` with ``p ≤ 1 − eps``; ``Σ_c I ≥ 1`` for softmax inputs,
-    so the normalisation never divides by zero.
+    data-dependent Python branches and no host syncs: every frame takes the same path. The rules are
+    ``uno_gym.fusion``'s ``combine_*`` functions, the same ones ``noisy_or`` / ``soft_mult`` / ``soft_average``
+    run on probabilities (SoftMult gets ``log_softmax`` directly, for stability).
     """
     e, b = logits.shape[:2]
     if calibrator is not None:
@@ -146,19 +121,29 @@ def uno_fuse(
         if leak_delta is not None:
             leak_scale = leak_delta * inv_t[e]
     groups = ([(logits, scale)] if e else []) + ([(leak_logits[None], leak_scale[None])] if leak_logits is not None else [])
-    if rule == "noisy_or":
-        fused = _noisy_or(groups, e + (leak_logits is not None), logits.dtype)
-    elif rule == "soft_mult":
-        log_prod = None
-        for z, s in groups:
-            term = torch.log_softmax(z * s[..., None, None, None], dim=-3).sum(dim=0)
-            log_prod = term if log_prod is None else log_prod.add_(term)
-        fused = torch.softmax(log_prod, dim=1)
-    elif rule == "soft_average":
-        fused = sum(_scaled_softmax(z, s).sum(dim=0) for z, s in groups).div_(e + (leak_logits is not None))
+    if rule == "soft_mult":
+        fused = combine_soft_mult([lp for z, s in groups
+                                   for lp in torch.log_softmax(z * s[..., None, None, None], dim=-3).unbind(0)])
+    elif rule in ("noisy_or", "soft_average"):
+        ps = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
+        fused = combine_noisy_or(ps, safe=False) if rule == "noisy_or" else combine_average(ps)
     else:
         raise ValueError(f"unknown fusion rule {rule!r}; known: noisy_or, soft_mult, soft_average")
     return fused, delta if leak_delta is None else torch.cat([delta, leak_delta[None]])
+
+
+@dataclass
+class NetworkOutputs:
+    """What one run of UNOFusion's networks produced (``UNOFusion.run_networks``)."""
+
+    logits: dict[str, torch.Tensor]
+    """Expert name -> logits ``(B, C, H, W)``, in the module's expert order."""
+    values: dict[str, dict[str, torch.Tensor]]
+    """Expert name -> metric -> per-image values ``(B,)``."""
+    probs: dict[str, torch.Tensor]
+    """Expert name -> ``softmax(logits)``, where the entropy metric produced it."""
+    leak: torch.Tensor | None = None
+    """The leak expert's logits, if it was run."""
 
 
 class UNOFusion(nn.Module):
@@ -168,11 +153,11 @@ class UNOFusion(nn.Module):
     ``tempnets``: name -> TempNet (needed for metric ``"temperature"``); ``stats``: in-distribution
     statistics for the deviation ratio (None: δ = 1); ``leak``: a model ``(rgb, depth) -> logits``;
     ``metrics``: those whose ratios are min-combined; ``fusion``: ``"noisy_or"``, ``"soft_mult"`` or
-    ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``;
-    ``tempnet_stride``: run the TempNets on inputs average-pooled by this factor (1: full resolution; only
-    their image mean is used, see ``benchmarks/fusion_speed.py`` for what 2 changes).
+    ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
+    TempNets always run on the expert's full-resolution input (paper §III-B), in calibration as in fusion.
 
-    This module only runs the networks; δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
+    The networks run in one place, ``run_networks`` (used by ``forward``, ``collect`` and
+    ``fit_calibration``); δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
     """
 
     def __init__(
@@ -186,7 +171,6 @@ class UNOFusion(nn.Module):
         fusion: str = "noisy_or",
         mc_samples: int = 8,
         temperatures: Mapping[str, float] | None = None,
-        tempnet_stride: int = 1,
     ) -> None:
         super().__init__()
         if not experts and leak is None:
@@ -196,8 +180,6 @@ class UNOFusion(nn.Module):
         for name in experts:
             if inputs.get(name) not in MODALITIES:
                 raise ValueError(f"expert {name!r} needs an input in {MODALITIES}, got {inputs.get(name)!r}")
-        if int(tempnet_stride) < 1:
-            raise ValueError(f"tempnet_stride must be a positive integer, got {tempnet_stride!r}")
         self.experts = nn.ModuleDict(dict(experts))
         self.inputs = {name: inputs[name] for name in experts}
         self.tempnets = nn.ModuleDict(dict(tempnets or {}))
@@ -206,7 +188,6 @@ class UNOFusion(nn.Module):
         self.fusion = fusion
         self._rule = get_fusion_rule(fusion)
         self.mc_samples = int(mc_samples)
-        self.tempnet_stride = int(tempnet_stride)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
         bad_t = {k: v for k, v in self.temperatures.items() if not v > 0}
@@ -228,6 +209,11 @@ class UNOFusion(nn.Module):
     def uses_deviation(self) -> bool:
         """Whether δ comes from uncertainty (stats and metrics given) rather than being 1."""
         return self.stats is not None and bool(self.metrics)
+
+    @property
+    def network_metrics(self) -> tuple[str, ...]:
+        """The metrics ``forward`` needs from the networks (entropy is ``uno_fuse``'s, from the logits)."""
+        return tuple(m for m in self.metrics if m != "entropy") if self.uses_deviation else ()
 
     def _check_stats(self, stats: CalibrationStats) -> None:
         for name in self.experts:
@@ -271,10 +257,48 @@ class UNOFusion(nn.Module):
                                 if self.temperatures else None)
         return self._inv_t[key]
 
-    def _tempnet_mean(self, name: str, x: torch.Tensor) -> torch.Tensor:
-        if self.tempnet_stride > 1:
-            x = F.avg_pool2d(x, self.tempnet_stride)
-        return image_mean(self.tempnets[name](x))
+    def run_networks(
+        self,
+        rgb: torch.Tensor | None,
+        depth: torch.Tensor | None,
+        names: Sequence[str],
+        metrics: Sequence[str] = (),
+        leak: bool = False,
+        require_tempnets: bool = True,
+    ) -> NetworkOutputs:
+        """Run the experts ``names`` once each, with what ``metrics`` need (TempNets, MC passes), and the leak.
+
+        The one place UNOFusion runs networks (``forward``, ``collect``, ``fit_calibration``). Per expert, in
+        order: logits, then ``"entropy"`` (with its softmax kept in ``probs``), ``"temperature"`` (the
+        TempNet's image mean on the expert's input), then the MC-dropout metrics (``mc_samples`` passes).
+        ``require_tempnets=False`` skips ``"temperature"`` for experts without a TempNet (calibration);
+        otherwise such an expert is a ValueError.
+        """
+        metrics = _check_metrics(metrics)
+        mc = tuple(m for m in metrics if m in MC_METRICS)
+        leak_logits = None
+        if leak:
+            if self.leak is None:
+                raise ValueError("this UNOFusion has no leak expert")
+            if rgb is None or depth is None:
+                raise ValueError("the leak expert needs both rgb and depth inputs; drop 'leak' otherwise")
+            leak_logits = self.leak(rgb, depth)
+        out = NetworkOutputs({}, {}, {}, leak_logits)
+        for name in names:
+            x = self._input(name, rgb, depth)
+            z = self.experts[name](x)
+            values = {}
+            out.logits[name], out.values[name] = z, values
+            if "entropy" in metrics:
+                values["entropy"], out.probs[name] = mean_entropy_with_probs(z)
+            if "temperature" in metrics:
+                if name in self.tempnets:
+                    values["temperature"] = image_mean(self.tempnets[name](x))
+                elif require_tempnets:
+                    raise ValueError(f"metric 'temperature' needs a TempNet for expert {name!r}; none was given")
+            if mc:
+                values.update(per_image_metrics(self.experts[name], None, x, mc, self.mc_samples))
+        return out
 
     def collect(
         self,
@@ -291,22 +315,8 @@ class UNOFusion(nn.Module):
         names, _ = self._present(drop)
         if metrics is None:
             metrics = self.metrics if self.uses_deviation else ()
-        metrics = _check_metrics(metrics)
-        others = tuple(m for m in metrics if m not in ("entropy", "temperature"))
-        logits, values, probs = {}, {}, {}
-        for name in names:
-            x = self._input(name, rgb, depth)
-            z = self.experts[name](x)
-            logits[name], values[name] = z, {}
-            if "entropy" in metrics:
-                values[name]["entropy"], probs[name] = mean_entropy_with_probs(z)
-            if "temperature" in metrics:
-                if name not in self.tempnets:
-                    raise ValueError(f"metric 'temperature' needs a TempNet for expert {name!r}; none was given")
-                values[name]["temperature"] = self._tempnet_mean(name, x)
-            if others:
-                values[name].update(per_image_metrics(self.experts[name], None, x, others, self.mc_samples))
-        return logits, values, probs
+        out = self.run_networks(rgb, depth, names, metrics)
+        return out.logits, out.values, out.probs
 
     def deltas(self, metric_values: Mapping[str, Mapping[str, torch.Tensor]], batch: int) -> dict:
         """δ_min per expert ``(B,)`` from its per-image metrics (ones when δ is not in use)."""
@@ -316,6 +326,25 @@ class UNOFusion(nn.Module):
             return {name: torch.ones(batch) for name in names}
         v = torch.stack([torch.stack([metric_values[n][m] for m in cal.metrics]) for n in names])
         return dict(zip(names, cal(v).unbind(0)))
+
+    def fuse_stacked(
+        self,
+        names: Sequence[str],
+        stacked: torch.Tensor,
+        stacked_values: Mapping[str, torch.Tensor],
+        leak_logits: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``uno_fuse`` with this module's calibrator, temperatures and rule, on stacked outputs.
+
+        ``stacked``: the experts ``names``' logits ``(E, B, C, H, W)``; ``stacked_values``: metric ->
+        ``(E, B)`` (entropy may be left out: ``uno_fuse`` computes it). Returns fused probabilities and δ per
+        expert (and ``"leak"``). The fast inference path (``uno_gym.models.inference``) calls this too.
+        """
+        names = list(names)
+        fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
+                                self._inv_temperature(names, leak_logits is not None), self.fusion)
+        keys = [*names, *((LEAK,) if leak_logits is not None else ())]
+        return fused, dict(zip(keys, delta.unbind(0)))
 
     def fuse_logits(
         self,
@@ -352,10 +381,7 @@ class UNOFusion(nn.Module):
             stacked_values = {m: torch.stack([metric_values[n][m] for n in names]) for m in cal.metrics
                               if all(m in metric_values.get(n, {}) for n in names)}
         stacked = torch.stack([logits[n] for n in names]) if names else ref.new_zeros((0, *ref.shape))
-        fused, delta = uno_fuse(stacked, stacked_values, cal, leak_logits,
-                                self._inv_temperature(names, leak_logits is not None), self.fusion)
-        keys = [*names, *((LEAK,) if leak_logits is not None else ())]
-        return fused, dict(zip(keys, delta.unbind(0)))
+        return self.fuse_stacked(names, stacked, stacked_values, leak_logits)
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()
@@ -365,22 +391,8 @@ class UNOFusion(nn.Module):
         ``drop`` names experts (or ``"leak"``) missing at run time; the rest are fused.
         """
         names, use_leak = self._present(tuple(drop))
-        leak_logits = None
-        if use_leak:
-            if rgb is None or depth is None:
-                raise ValueError("the leak expert needs both rgb and depth inputs; drop 'leak' otherwise")
-            leak_logits = self.leak(rgb, depth)
-        logits, values = {}, {}
-        metrics = self.metrics if self.uses_deviation else ()
-        mc = tuple(m for m in metrics if m in MC_METRICS)
-        for name in names:
-            x = self._input(name, rgb, depth)
-            logits[name], values[name] = self.experts[name](x), {}
-            if "temperature" in metrics:
-                values[name]["temperature"] = self._tempnet_mean(name, x)
-            if mc:
-                values[name].update(per_image_metrics(self.experts[name], None, x, mc, self.mc_samples))
-        return self.fuse_logits(logits, values, leak_logits)
+        out = self.run_networks(rgb, depth, names, self.network_metrics, leak=use_leak)
+        return self.fuse_logits(out.logits, out.values, out.leak)
 
 
 def fit_calibration(
@@ -392,22 +404,17 @@ def fit_calibration(
     """In-distribution statistics of every expert's per-image ``metrics`` over ``(rgb, depth)`` batches.
 
     ``metrics`` defaults to ``uno.metrics``; ``"temperature"`` is measured only for experts with a
-    TempNet. The class count is read from the experts' logits unless given.
+    TempNet. The networks run through ``uno.run_networks``, exactly as in fusion. The class count is read
+    from the experts' logits unless given.
     """
     metrics = _check_metrics(uno.metrics if metrics is None else metrics)
     seen_classes: list[int] = []
 
     def values():
         for rgb, depth in batches:
-            out = {}
-            for name, expert in uno.experts.items():
-                x = uno._input(name, rgb, depth)
-                tempnet = uno.tempnets[name] if name in uno.tempnets else None
-                ms = [m for m in metrics if m != "temperature" or tempnet is not None]
-                logits = expert(x)
-                seen_classes.append(logits.shape[1])
-                out[name] = per_image_metrics(expert, tempnet, x, ms, uno.mc_samples, logits=logits)
-            yield out
+            out = uno.run_networks(rgb, depth, list(uno.experts), metrics, require_tempnets=False)
+            seen_classes.extend(z.shape[1] for z in out.logits.values())
+            yield out.values
 
     with torch.no_grad():
         collected = list(values())
