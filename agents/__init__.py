@@ -1,1 +1,1 @@
-"""Policies and the robustness study (SB3) on top of the perception wrapper."""
+"""Policies (``uno_gym.agents.policy``) and the robustness study (``uno_gym.agents.study``) on the perception wrapper."""

@@ -13,7 +13,7 @@ import argparse
 import gymnasium as gym
 
 import uno_gym
-from uno_gym.agents.stats import wilson_interval
+from uno_gym.agents.study.stats import wilson_interval
 from uno_gym.wrappers import PerceptionObservation
 
 

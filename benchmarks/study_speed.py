@@ -33,8 +33,8 @@ def naive(env_id: str, episodes: int, seed: int, env_kwargs: dict) -> int:
     import torch
 
     import uno_gym  # noqa: F401
-    from uno_gym.agents.evaluate import policy_path
-    from uno_gym.agents.policy import load_policy
+    from uno_gym.agents.policy.load import load_policy
+    from uno_gym.agents.study.run import policy_path
     from uno_gym.wrappers import PerceptionObservation
 
     torch.set_num_threads(1)
@@ -58,14 +58,14 @@ def naive(env_id: str, episodes: int, seed: int, env_kwargs: dict) -> int:
 def old_engine(commit: str, env_id: str, episodes: int, workers: int, env_kwargs: dict, out: Path) -> int:
     """The previous ``agents/evaluate.py`` (from git), loaded as a module; returns episodes simulated."""
     src = subprocess.run(["git", "show", f"{commit}:agents/evaluate.py"], capture_output=True, text=True, check=True).stdout
-    src = src.replace("from .stats import", "from uno_gym.agents.stats import").replace(
-        "from .policy import", "from uno_gym.agents.policy import")
+    src = src.replace("from .stats import", "from uno_gym.agents.study.stats import").replace(
+        "from .policy import", "from uno_gym.agents.policy.load import")
     (out / "old_evaluate.py").write_text(src)
     sys.path.insert(0, str(out))  # importable by name, also in the forkserver workers (they get sys.path)
     mod = importlib.import_module("old_evaluate")
     cfg = mod.EvalConfig(env_id=env_id, episodes=episodes, conditions=CONDITIONS, front_ends=FRONT_ENDS, n_envs=workers,
                          env_kwargs=env_kwargs, video=False)
-    from uno_gym.agents.evaluate import policy_path
+    from uno_gym.agents.study.run import policy_path
 
     res = mod.run_study(cfg, out / "old", policy_path(env_id), progress=False)
     return sum(p["episodes"] for p in res["pairs"].values())
@@ -73,7 +73,7 @@ def old_engine(commit: str, env_id: str, episodes: int, workers: int, env_kwargs
 
 def new_engine(env_id: str, episodes: int, workers: int, env_kwargs: dict, out: Path) -> tuple[int, int]:
     """The engine; returns (episodes delivered, episodes simulated)."""
-    from uno_gym.agents.evaluate import EvalConfig, run_study
+    from uno_gym.agents.study.run import EvalConfig, run_study
 
     cfg = EvalConfig(env_id=env_id, episodes=episodes, conditions=CONDITIONS, front_ends=FRONT_ENDS, workers=workers,
                      env_kwargs=env_kwargs, video=False)
@@ -89,7 +89,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0, help="engine workers (0: all cores)")
     ap.add_argument("--old-commit", default=None, help="git commit of the previous engine to compare (optional)")
     args = ap.parse_args()
-    from uno_gym.agents.engine import default_workers
+    from uno_gym.agents.study.engine import default_workers
 
     workers = args.workers or default_workers()
     kw = {"max_episode_steps": args.max_steps} if args.max_steps else {}

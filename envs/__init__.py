@@ -4,22 +4,21 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from uno_gym.catalog import ENV_IDS, ENVS
+
 from .base import UnoMujocoEnv
 from .drive import DriveEnv
 from .navigate import NavigateEnv
 
-MAX_EPISODE_STEPS = {"uno_gym/Drive-v0": 300, "uno_gym/Navigate-v0": 300}
-"""Step limits (TimeLimit truncation) per environment id; the one place for them."""
-
-_ENTRY_POINTS = {"uno_gym/Drive-v0": DriveEnv, "uno_gym/Navigate-v0": NavigateEnv}
+MAX_EPISODE_STEPS = {e.id: e.max_episode_steps for e in ENVS}
+"""Step limits (TimeLimit truncation) per environment id, from the catalogue."""
 
 
 def register_envs() -> None:
-    """Register every uno-gym id with Gymnasium (idempotent)."""
-    for env_id, cls in _ENTRY_POINTS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=f"{cls.__module__}:{cls.__name__}",
-                         max_episode_steps=MAX_EPISODE_STEPS[env_id])
+    """Register every uno-gym id of the catalogue with Gymnasium (idempotent)."""
+    for e in ENVS:
+        if e.id not in gym.registry:
+            gym.register(id=e.id, entry_point=e.entry_point, max_episode_steps=e.max_episode_steps)
 
 
 def autopilot(env: gym.Env):
@@ -33,8 +32,6 @@ def policy_expert(env: gym.Env):
     base = env.unwrapped
     return base.policy_expert() if hasattr(base, "policy_expert") else base.autopilot()
 
-
-ENV_IDS = tuple(_ENTRY_POINTS)
 
 __all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "DriveEnv", "NavigateEnv", "UnoMujocoEnv", "autopilot", "policy_expert",
            "register_envs"]

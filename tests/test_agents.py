@@ -16,10 +16,11 @@ import torch
 from gymnasium import spaces
 
 import uno_gym  # noqa: F401
-from uno_gym.agents.augment import PerceptionNoise, augment_semantic
-from uno_gym.agents.config import ENV_DEFAULTS, PolicyConfig, config_for, merged
-from uno_gym.agents.features import SemanticStateExtractor
-from uno_gym.agents.train import FogChoice, latest_checkpoint, load_policy, train_policy
+from uno_gym import catalog
+from uno_gym.agents.policy.augment import PerceptionNoise, augment_semantic
+from uno_gym.agents.policy.config import ENV_DEFAULTS, PolicyConfig, config_for, merged
+from uno_gym.agents.policy.features import SemanticStateExtractor
+from uno_gym.agents.policy.ppo import FogChoice, latest_checkpoint, load_policy, train_policy
 from uno_gym.cli import build_parser, main
 from uno_gym.wrappers import PerceptionObservation
 
@@ -198,9 +199,9 @@ def test_behavior_cloning_imitates_the_autopilot():
     """After cloning, the policy's deterministic actions are closer to the autopilot's than before."""
     from stable_baselines3 import PPO
 
-    from uno_gym.agents.features import SemanticStateExtractor
-    from uno_gym.agents.pretrain import behavior_clone, collect_demonstrations
-    from uno_gym.agents.train import make_env_fn
+    from uno_gym.agents.policy.bc import behavior_clone, collect_demonstrations
+    from uno_gym.agents.policy.features import SemanticStateExtractor
+    from uno_gym.agents.policy.ppo import make_env_fn
 
     cfg = config_for(ENV_ID, seed=1, **TINY)
     env = make_env_fn(cfg, "oracle", 0)()
@@ -225,7 +226,7 @@ def test_subprocess_workers_use_one_torch_thread(monkeypatch):
     """SubprocVecEnv workers get factories that set torch to one thread before building the env."""
     import stable_baselines3.common.vec_env as vec_env_mod
 
-    from uno_gym.agents.train import _make_vec_env
+    from uno_gym.agents.policy.ppo import _make_vec_env
 
     captured = []
 
@@ -255,7 +256,7 @@ def test_crash_after_behaviour_cloning_resumes_from_it(tmp_path, monkeypatch):
     """A crash before the first PPO checkpoint keeps the warm start: the rerun loads bc_policy.zip, no cloning."""
     import stable_baselines3
 
-    import uno_gym.agents.pretrain as pretrain_mod
+    import uno_gym.agents.policy.bc as pretrain_mod
 
     cfg = config_for(ENV_ID, timesteps=32, seed=2, **TINY)
     real_learn = stable_baselines3.PPO.learn
@@ -312,8 +313,8 @@ def _list_demonstrations(env, steps, noise, seed):
 
 
 def test_demonstrations_are_preallocated_and_unchanged():
-    from uno_gym.agents.pretrain import collect_demonstrations
-    from uno_gym.agents.train import make_env_fn
+    from uno_gym.agents.policy.bc import collect_demonstrations
+    from uno_gym.agents.policy.ppo import make_env_fn
 
     cfg = config_for(ENV_ID, seed=3, **{**TINY, "env_kwargs": {"width": 32, "height": 32, "max_episode_steps": 20}})
     env = make_env_fn(cfg, "oracle", 0)()
@@ -411,7 +412,7 @@ def test_policy_sha256_is_recorded_and_checked(trained, tmp_path):
 
 @pytest.mark.parametrize("env", ["drive", "navigate"])
 def test_shipped_policies_are_verified(env, tmp_path, monkeypatch):
-    import uno_gym.agents.policy as policy_mod
+    import uno_gym.agents.policy.load as policy_mod
     from uno_gym.perception.weights import sha256_file
 
     shipped = Path(policy_mod.__file__).parent / "weights" / env
@@ -433,9 +434,8 @@ def test_shipped_policies_are_verified(env, tmp_path, monkeypatch):
 def test_shipped_policy_fits_the_wrapped_environment(env_id):
     """A shipped policy must take the observation ``PerceptionObservation`` gives today (a stale policy
     trained before the state changed would fail the study deep inside SB3)."""
-    import uno_gym.agents.policy as policy_mod
 
-    model = load_policy(policy_mod.SHIPPED_POLICIES / env_id.split("/")[-1].split("-")[0].lower())
+    model = load_policy(catalog.env_entry(env_id).policy_file.parent)
     env = PerceptionObservation(gym.make(env_id, render_rgbd=False), "oracle")
     for key in ("semantic", "state"):
         assert model.observation_space[key].shape == env.observation_space[key].shape, key

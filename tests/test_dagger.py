@@ -12,8 +12,8 @@ import torch
 
 import uno_gym  # noqa: F401
 from uno_gym import cli
-from uno_gym.agents import dagger
-from uno_gym.agents.policy import load_policy
+from uno_gym.agents.policy import dagger
+from uno_gym.agents.policy.load import load_policy
 from uno_gym.envs import NavigateEnv
 from uno_gym.wrappers import PerceptionObservation
 

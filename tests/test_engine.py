@@ -16,8 +16,8 @@ from conftest import ENV
 from test_evaluate import tiny_policy  # noqa: F401  (module fixture)
 
 from uno_gym import conditions as cond_lib
-from uno_gym.agents import engine
-from uno_gym.agents.evaluate import STUDY_SCHEDULES, EvalConfig, run_study
+from uno_gym.agents.study import plan, store, worker
+from uno_gym.agents.study.run import STUDY_SCHEDULES, EvalConfig, run_study
 
 SMALL = {"width": 32, "height": 32, "max_episode_steps": 25}  # gym.make caps episodes: fast tests
 
@@ -35,7 +35,7 @@ def _pairs(results: dict) -> dict:
 def test_reuse_is_derived_from_the_condition_grid():
     conds = (*cond_lib.names(), *STUDY_SCHEDULES, "depth_sensor_failing")
     fes = ("oracle", "rgb", "depth", "uno++")
-    reuse = engine.reuse_map(conds, fes)
+    reuse = plan.reuse_map(conds, fes)
     first = conds[0]
     assert all(reuse[(c, "oracle")] == first for c in conds[1:])
     assert not any((c, "uno++") in reuse for c in conds)
@@ -46,8 +46,8 @@ def test_reuse_is_derived_from_the_condition_grid():
         assert ((c, "depth") in reuse) == (c != first and not touches_depth), c
         assert ((c, "rgb") in reuse) == (c != first and not touches_rgb), c
     # the same depth corruption under two names would be one measurement; a different severity would not
-    assert engine.input_signature("depth_shot_noise", "depth") != engine.input_signature("depth_gaussian_noise", "depth")
-    tasks, reuse = engine.plan(("fog_0", "snow"), ("oracle", "depth", "rgb"), 4, 100)
+    assert plan.input_signature("depth_shot_noise", "depth") != plan.input_signature("depth_gaussian_noise", "depth")
+    tasks, reuse = plan.plan(("fog_0", "snow"), ("oracle", "depth", "rgb"), 4, 100)
     assert {(t.condition, t.front_end) for t in tasks} == {("fog_0", "oracle"), ("fog_0", "depth"), ("fog_0", "rgb"),
                                                           ("snow", "rgb")}
     assert sorted(t.seed for t in tasks if t.front_end == "rgb" and t.condition == "snow") == [100, 101, 102, 103]
@@ -78,7 +78,7 @@ def test_same_seed_same_scene_and_noise_whatever_the_actions():
     for actions in (np.zeros(2), np.array([1.0, -1.0])):
         env = gym.make(ENV, condition="impulse_noise", **SMALL)
         obs, _ = env.reset(seed=7)
-        record = [engine.scene_hash(env), obs["rgb"].copy()]
+        record = [worker.scene_hash(env), obs["rgb"].copy()]
         for _ in range(5):
             env.step(actions)
             record.append(env.unwrapped._noise_rng.bit_generator.state["state"]["state"])
@@ -90,32 +90,32 @@ def test_same_seed_same_scene_and_noise_whatever_the_actions():
     assert n1 == n2 and len(set(n1)) == 5  # the noise stream advances identically, step by step
     env = gym.make(ENV, **SMALL)
     env.reset(seed=8)
-    assert engine.scene_hash(env) != h1
+    assert worker.scene_hash(env) != h1
     env.close()
 
 
 def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(tiny_study, tiny_policy):  # noqa: F811
-    from uno_gym.agents.policy import load_policy
+    from uno_gym.agents.policy.load import load_policy
     from uno_gym.perception import load_front_end
     from uno_gym.wrappers import PerceptionObservation
 
     root, _, _ = tiny_study
     policy = load_policy(tiny_policy)
     fe = load_front_end("uno", env="Navigate", weights=root / "weights")
-    task = engine.Task("snow", "uno", 11, 0)
+    task = plan.Task("snow", "uno", 11, 0)
     records = []
     for skip in (False, True):
         env = PerceptionObservation(gym.make(ENV, **SMALL, render_segmentation=not skip), fe, (16, 16))
         env.reset(seed=0)
         if skip:
             assert not env.unwrapped.render_segmentation
-        records.append(engine.run_episode(env, policy, task))
+        records.append(worker.run_episode(env, policy, task))
         env.close()
     assert records[0] == records[1] and records[0]["steps"] > 1
 
 
 def test_log_survives_a_torn_line(tmp_path):
-    log = engine.EpisodeLog(tmp_path / "e.jsonl")
+    log = store.EpisodeLog(tmp_path / "e.jsonl")
     log.reset()
     recs = [{"condition": "fog_0", "front_end": "rgb", "seed": s, "success": True} for s in (1, 2)]
     for r in recs:
@@ -155,7 +155,7 @@ def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, t
     ref = run_study(cfg, tmp_path / "ref", tiny_policy, progress=False)
     out = tmp_path / "killed"
     payload = json.dumps({**cfg.__dict__, "workers": 2})
-    code = ("import json\nfrom uno_gym.agents.evaluate import EvalConfig, run_study\n"
+    code = ("import json\nfrom uno_gym.agents.study.run import EvalConfig, run_study\n"
             f"run_study(EvalConfig(**json.loads({payload!r})), {str(out)!r}, {str(tiny_policy)!r}, progress=False)\n")
     proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -192,13 +192,13 @@ def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):  
 
 def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):  # noqa: F811
     """A second run into a folder another process is writing to is refused; a killed holder frees it."""
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.engine import OutputLock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.study.store import OutputLock\n"
                                f"with OutputLock({str(tmp_path)!r}):\n    print('held', flush=True)\n    time.sleep(600)\n"],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
         with pytest.raises(ValueError, match=rf"another run \(pid {holder.pid}\) is writing to"):
-            with engine.OutputLock(tmp_path):
+            with store.OutputLock(tmp_path):
                 pass
         root, _, _ = tiny_study
         cfg = _cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",))
@@ -208,9 +208,9 @@ def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):  # noqa: 
     finally:
         holder.kill()
         holder.wait()
-    with engine.OutputLock(tmp_path):  # the kernel dropped the dead holder's lock
+    with store.OutputLock(tmp_path):  # the kernel dropped the dead holder's lock
         with pytest.raises(ValueError, match=rf"pid {os.getpid()}"):
-            with engine.OutputLock(tmp_path):  # a second lock in the same process is refused too
+            with store.OutputLock(tmp_path):  # a second lock in the same process is refused too
                 pass
-    with engine.OutputLock(tmp_path):  # released on exit
+    with store.OutputLock(tmp_path):  # released on exit
         pass

@@ -10,10 +10,10 @@ import sys
 import pytest
 from conftest import ENV
 
-from uno_gym.agents.config import config_for
-from uno_gym.agents.evaluate import EvalConfig, run_study, validate
-from uno_gym.agents.stats import wilson_interval
-from uno_gym.agents.train import train_policy
+from uno_gym.agents.policy.config import config_for
+from uno_gym.agents.policy.ppo import train_policy
+from uno_gym.agents.study.run import EvalConfig, run_study, validate
+from uno_gym.agents.study.stats import wilson_interval
 
 TINY_POLICY = {"n_envs": 1, "vec_env": "dummy", "n_steps": 64, "batch_size": 32, "n_epochs": 1, "checkpoint_freq": 64,
                "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (16,), "cnn_dim": 16,
@@ -94,8 +94,8 @@ def test_shipped_policy_loads_and_acts():
     import gymnasium as gym
     import numpy as np
 
-    from uno_gym.agents.evaluate import policy_path
-    from uno_gym.agents.policy import load_policy
+    from uno_gym.agents.policy.load import load_policy
+    from uno_gym.agents.study.run import policy_path
     from uno_gym.wrappers import PerceptionObservation
 
     path = policy_path("uno_gym/Drive-v0")
@@ -113,11 +113,11 @@ def test_shipped_policy_loads_and_acts():
 def test_front_ends_all_is_every_shipped_front_end_and_the_oracle():
     import argparse
 
-    from uno_gym.agents.evaluate import add_arguments, config_from_args
-    from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE
+    from uno_gym import catalog
+    from uno_gym.agents.study.run import add_arguments, config_from_args
 
     p = argparse.ArgumentParser()
     add_arguments(p)
     cfg = config_from_args(p.parse_args([ENV, "--front-ends", "all", "--episodes", "1"]))
-    assert set(cfg.front_ends) == {ORACLE, *FRONT_END_NAMES}
+    assert set(cfg.front_ends) == set(catalog.front_ends())
     assert {"softmult_t", "noisyor_t"} <= set(cfg.front_ends)

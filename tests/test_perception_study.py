@@ -10,9 +10,9 @@ import pytest
 import torch
 from conftest import ENV, TINY_MODEL
 
-from uno_gym import conditions
+from uno_gym import catalog, conditions
 from uno_gym.models.config import ModelConfig
-from uno_gym.perception import FRONT_END_NAMES, load_front_end
+from uno_gym.perception import load_front_end
 from uno_gym.perception.collect import collect
 from uno_gym.perception.dataset import completed_chunks, load_split
 from uno_gym.perception.evaluate import ABLATION, COMPARISON, SENSITIVITY_METRICS, condition_frames
@@ -21,6 +21,8 @@ from uno_gym.perception.train import TrainConfig, train_perception
 from uno_gym.perception.weights import shipped_dir
 from uno_gym.preprocess import to_tensors
 from uno_gym.uno import per_image_metrics
+
+FRONT_END_NAMES = catalog.perceiving_front_ends()
 
 
 def _load_tiny(root):

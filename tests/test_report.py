@@ -10,7 +10,7 @@ import pytest
 from test_stats import make_results  # tests/ is on sys.path (no package)
 
 from uno_gym import cli, plots
-from uno_gym.agents import report
+from uno_gym.agents.study import report
 
 OUTCOMES = {
     ("fog_0", "oracle"): [1, 1, 1, 1], ("fog_0", "uno++"): [1, 1, 1, 0], ("fog_0", "ssma"): [1, 1, 0, 0],
@@ -56,7 +56,7 @@ def test_failing_plot_does_not_fail_the_report(tmp_path, monkeypatch, caplog):
         raise RuntimeError("plotting broke")
 
     monkeypatch.setattr(plots, "heatmap", boom)
-    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.report"):
+    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.study.report"):
         report.write_report(make_results(OUTCOMES), tmp_path, n_boot=50)
     assert not (tmp_path / "success_heatmap.png").exists()
     for name in ("results.json", "results.csv", "results.md", "forest.png"):

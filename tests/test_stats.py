@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from uno_gym import conditions as cond_lib
-from uno_gym.agents import stats
+from uno_gym.agents.study import stats
 
 
 def make_results(outcomes: dict[tuple[str, str], list[int]], seeds: list[int] | None = None,

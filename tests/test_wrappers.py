@@ -11,8 +11,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import uno_gym  # noqa: F401
-from uno_gym.perception.frontend import FRONT_END_NAMES
-from uno_gym.wrappers import VALID_FRONT_ENDS, PerceptionObservation, VectorPerceptionObservation, area_downsample
+from uno_gym import catalog
+from uno_gym.wrappers import PerceptionObservation, VectorPerceptionObservation, area_downsample
 
 ENV_ID = "uno_gym/Drive-v0"
 
@@ -90,9 +90,10 @@ def test_area_downsample_matches_torch_on_random_maps():
 def test_unknown_front_end_raises_before_any_work():
     with pytest.raises(ValueError) as err:
         PerceptionObservation(object(), "no-such-net")  # not even an environment: the name is checked first
-    for name in ("oracle", *FRONT_END_NAMES):
+    for name in catalog.front_ends():
         assert name in str(err.value)
-    assert set(VALID_FRONT_ENDS) == {"oracle", *FRONT_END_NAMES}
+    assert set(catalog.front_ends()) == {"oracle", "rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t",
+                                         "fusenet", "ssma", "uno", "uno++"}
     with pytest.raises(ValueError, match="valid"):
         VectorPerceptionObservation(object(), "no-such-net")
 

@@ -17,7 +17,9 @@ os.environ.setdefault("LP_NUM_THREADS", "0")
 __version__ = "0.1.0"
 
 from uno_gym.envs import register_envs  # noqa: E402
+from uno_gym.plugins import load_entry_point_plugins, load_plugins, register_degradation, register_front_end  # noqa: E402
 
 register_envs()
+load_entry_point_plugins()
 
-__all__ = ["__version__", "register_envs"]
+__all__ = ["__version__", "load_plugins", "register_degradation", "register_envs", "register_front_end"]

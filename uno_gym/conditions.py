@@ -15,8 +15,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from uno_gym.catalog import MODALITIES, TRAIN_FOGS
+
 DEFAULT_SEVERITY = 3
-MODALITIES = ("rgb", "depth")
 FOG_RANGE = (0.0, 100.0)
 """Valid in-simulation fog levels, inclusive."""
 
@@ -119,7 +120,7 @@ def fog_condition(fog: float) -> Condition:
     name = f"fog_{level:g}"
     if name in _BY_NAME and _BY_NAME[name].fog == level:
         return _BY_NAME[name]
-    return Condition(name=name, fog=level, in_distribution=level in (0.0, 50.0))
+    return Condition(name=name, fog=level, in_distribution=level in TRAIN_FOGS)
 
 
 def names() -> tuple[str, ...]:
@@ -147,7 +148,9 @@ def resolve(name: str | Condition, severity: int | None = None) -> Condition:
         level = float(m.group(1))
         if not 0 <= level <= 100:
             raise ValueError(f"fog level must be within 0..100, got {level:g} in {name!r}")
-        cond = Condition(name=name, fog=level, in_distribution=level in (0.0, 50.0))
+        cond = Condition(name=name, fog=level, in_distribution=level in TRAIN_FOGS)
+    elif (plugin := degrade.registry.plugin_modality(name)) is not None:  # a registered degradation: its own name
+        cond = Condition(name=name, modality=plugin, corruption=name)
     elif name.startswith("depth_") and name[len("depth_") :] in degrade.names("depth"):
         cond = _depth(name[len("depth_") :])
     elif name in degrade.names("rgb"):
@@ -213,6 +216,43 @@ def resolve_schedule(
 def is_schedule_name(name: str) -> bool:
     """True if ``name`` names a mid-episode schedule rather than a single condition."""
     return name in SCHEDULES
+
+
+def stages(name: str | Condition, severity: int | None = None) -> tuple[tuple[int, Condition], ...]:
+    """Any condition or schedule name as its (step, Condition) stages: the one place that tells them apart."""
+    if isinstance(name, str) and is_schedule_name(name):
+        return resolve_schedule(name, severity)
+    return ((0, resolve(name, severity)),)
+
+
+def check_name(name: str) -> str:
+    """``name`` if it is a condition or a schedule, else ValueError naming the valid choices."""
+    if isinstance(name, str) and is_schedule_name(name):
+        return name
+    try:
+        resolve(name)
+    except ValueError as err:
+        raise ValueError(f"{err}; or a schedule {list(SCHEDULES)}") from None
+    return name
+
+
+def effective_fog(cond: Condition, base_fog: float) -> float:
+    """The fog rule: a pure fog condition sets its own level; a corruption keeps the environment's ``base_fog``."""
+    return cond.fog if cond.corruption is None else float(base_fog)
+
+
+def stream_view(cond: Condition, modality: str, base_fog: float = 0.0) -> tuple:
+    """What one condition does to one sensor stream, as a comparable value (fog is an RGB effect: depth is the
+    z-buffer, fog-free). Equal views give bit-identical inputs for the same seed."""
+    corrupted = (cond.corruption, cond.severity) if cond.modality == modality else None
+    if modality == "rgb":
+        return (round(effective_fog(cond, base_fog), 6), corrupted)
+    return (corrupted,)
+
+
+def is_out_of_distribution(name: str) -> bool:
+    """A condition or schedule is OOD when any of its stages is not a training condition."""
+    return any(not c.in_distribution for _, c in stages(name))
 
 
 def corrupt(

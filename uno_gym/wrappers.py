@@ -25,13 +25,11 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
-from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE, FrontEnd, OracleFrontEnd, check_device
-
-VALID_FRONT_ENDS: tuple[str, ...] = (ORACLE, *FRONT_END_NAMES)
-"""Names ``PerceptionObservation`` accepts for ``front_end``."""
+from uno_gym import catalog
+from uno_gym.perception.frontend import ORACLE, FrontEnd, OracleFrontEnd, check_device
 
 __all__ = [
-    "VALID_FRONT_ENDS", "PerceptionObservation", "VectorPerceptionObservation", "area_downsample", "check_front_end_fits",
+    "PerceptionObservation", "VectorPerceptionObservation", "area_downsample", "check_front_end_fits",
     "check_front_end_name", "env_family", "resolve_front_end",
 ]
 
@@ -39,22 +37,22 @@ __all__ = [
 # ---------------------------------------------------------------------- front-end resolution
 def check_front_end_name(name: str) -> str:
     """Return ``name`` if it is a known front-end, else raise ``ValueError`` listing the valid ones (cheap, no loading)."""
-    if not isinstance(name, str) or name not in VALID_FRONT_ENDS:
-        raise ValueError(f"unknown front-end {name!r}; valid: {', '.join(VALID_FRONT_ENDS)}")
+    catalog.front_end(name)  # ValueError naming the valid ones (built-ins and registered plugins)
     return name
 
 
 def _family(spec_id: str | None, class_name: str, class_names: tuple[str, ...]) -> str:
     for text in (spec_id.split("/")[-1] if spec_id else "", class_name):
-        for family in ("Drive", "Navigate"):
+        for family in catalog.FAMILIES:
             if text.startswith(family):
                 return family
-    from uno_gym.envs import DriveEnv, NavigateEnv
+    import gymnasium as gym
 
-    for cls in (DriveEnv, NavigateEnv):
+    for e in catalog.ENVS:
+        cls = gym.envs.registration.load_env_creator(e.entry_point)
         if tuple(class_names) == tuple(cls.class_names):
-            return cls.__name__.removesuffix("Env")
-    raise ValueError(f"cannot tell which front-ends fit {class_name}: expected a Drive or Navigate environment")
+            return e.family
+    raise ValueError(f"cannot tell which front-ends fit {class_name}: expected one of {list(catalog.FAMILIES)}")
 
 
 def env_family(env: gym.Env) -> str:
@@ -97,7 +95,8 @@ def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Calla
 
         front_end = load_front_end(front_end, env=family(), device=device)
     if not (_uses_segmentation(front_end) or callable(getattr(front_end, "predict", None))):
-        raise ValueError(f"front_end must be one of {', '.join(VALID_FRONT_ENDS)} or an object with predict(rgb, depth), "
+        raise ValueError(f"front_end must be one of {', '.join(catalog.front_ends())} or an object with "
+                         "predict(rgb, depth), "
                          f"got {type(front_end).__name__}")
     n = getattr(front_end, "num_classes", num_classes)
     if int(n) != num_classes:

@@ -47,17 +47,47 @@ _BY_MODALITY: Mapping[str, Mapping[str, Callable[..., np.ndarray]]] = MappingPro
     {"rgb": RGB_CORRUPTIONS, "depth": DEPTH_CORRUPTIONS}
 )
 MODALITIES: tuple[str, ...] = tuple(_BY_MODALITY)
+_PLUGINS: dict[str, dict[str, Callable[..., np.ndarray]]] = {m: {} for m in MODALITIES}
+"""Degradations registered at run time (``uno_gym.register_degradation``), per modality."""
 
 
 def _table(modality: str) -> Mapping[str, Callable[..., np.ndarray]]:
     if not isinstance(modality, str) or modality not in _BY_MODALITY:
         raise ValueError(f"unknown modality {modality!r}; valid modalities: {list(MODALITIES)}")
-    return _BY_MODALITY[modality]
+    return {**_BY_MODALITY[modality], **_PLUGINS[modality]}
 
 
 def names(modality: str = "rgb") -> tuple[str, ...]:
-    """Corruption names for ``"rgb"`` or ``"depth"``."""
+    """Corruption names for ``"rgb"`` or ``"depth"`` (built-ins, then registered plugins)."""
     return tuple(_table(modality))
+
+
+def builtin_names(modality: str = "rgb") -> tuple[str, ...]:
+    """The shipped corruption names of one modality."""
+    _table(modality)
+    return tuple(_BY_MODALITY[modality])
+
+
+def plugin_modality(name: str) -> str | None:
+    """The modality of a registered plugin degradation ``name`` (None: not a plugin)."""
+    for m, table in _PLUGINS.items():
+        if name in table:
+            return m
+    return None
+
+
+def add_plugin(name: str, fn: Callable[..., np.ndarray], modality: str) -> None:
+    """Put a (checked) plugin function in the table of ``modality`` (``uno_gym.register_degradation`` validates)."""
+    _table(modality)
+    for table in _PLUGINS.values():
+        table.pop(name, None)
+    _PLUGINS[modality][name] = fn
+
+
+def remove_plugin(name: str) -> None:
+    """Drop a plugin degradation (tests)."""
+    for table in _PLUGINS.values():
+        table.pop(name, None)
 
 
 def apply(

@@ -12,9 +12,11 @@ import argparse
 import numpy as np
 from tqdm import tqdm
 
+from uno_gym.catalog import TRAIN_FOGS
+
 from .dataset import SPLITS, DatasetMeta, completed_chunks, write_chunk, write_meta
 
-SPLIT_FOGS = {"train": (0.0, 50.0), "val": (0.0, 50.0), "test": (0.0, 50.0, 100.0)}
+SPLIT_FOGS = {"train": TRAIN_FOGS, "val": TRAIN_FOGS, "test": (*TRAIN_FOGS, 100.0)}
 SPLIT_SALT = {"train": 0, "val": 1, "test": 2}
 FRAME_STRIDE = 3  # control steps between recorded frames (decorrelates consecutive frames)
 

@@ -18,12 +18,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
 from .dataset import load_split
+from .frames import condition_frames
 from .loader import EXPERT_INPUTS, SPECS, compose
 from .metrics import confusion, iou_per_class, mean_iou
 from .weights import load_models, shipped_dir
@@ -37,39 +39,24 @@ ABLATION: dict[str, tuple[str, ...]] = {
     "min(Temp,PreEn,MI)": ("temperature", "predictive_entropy", "mutual_information"),
 }
 """Table I rows: Noisy-Or (no leak) with δ from these metric subsets."""
-COMPARISON = ("rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t", "fusenet", "ssma", "uno", "uno++")
-"""Table II rows."""
+COMPARISON: tuple[str, ...] = tuple(n for n in catalog.perceiving_front_ends() if catalog.front_end(n).builtin)
+"""Table II rows of the built-in front-ends (registered plugins are evaluated and tabled after them)."""
 SENSITIVITY_METRICS = ("temperature", "entropy", "predictive_entropy", "mutual_information")
 """Table III rows."""
-LEARNED_FUSIONS = ("fusenet", "ssma")
+LEARNED_FUSIONS: tuple[str, ...] = catalog.learned_fusions()
 """The learned RGB-D fusions; UNO++ is reported against the best of them, never a chosen one."""
 COST_FRAMES = 30
 """Frames timed per front-end (batch 1, one thread) for the per-frame cost column."""
 
 
-def condition_frames(test: dict[str, np.ndarray], cond: cond_lib.Condition, max_depth: float,
-                     seed: int, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The test frames of one condition: fog conditions select the frames rendered at that fog; a corruption
-    degrades the fog-0 frames (deterministically in ``seed`` and the condition name)."""
-    fog = cond.fog if cond.corruption is None else 0.0
-    sel = np.flatnonzero(test["fog"] == fog)
-    if not len(sel):
-        raise ValueError(f"the test split has no frames at fog {fog:g} (has {sorted(set(test['fog'].tolist()))})")
-    sel = sel[:max_frames]
-    rgb, depth, seg = test["rgb"][sel], test["depth"][sel], test["segmentation"][sel]
-    if cond.corruption is not None:
-        rng = np.random.default_rng([seed, *cond.name.encode()])
-        rgb, depth = rgb.copy(), depth.copy()
-        for i in range(len(sel)):
-            rgb[i], depth[i] = cond_lib.corrupt(cond, rgb[i], depth[i], rng, max_depth)
-    return rgb, depth, seg
-
-
 class _Evaluator:
     """Runs every network once per batch and derives all methods from the cached outputs."""
 
-    def __init__(self, models, stats: CalibrationStats, temperatures: dict, num_classes: int, mc_samples: int = 8):
+    def __init__(self, models, stats: CalibrationStats, temperatures: dict, num_classes: int, mc_samples: int = 8,
+                 plugins: dict | None = None):
         self.models, self.stats, self.num_classes = models, stats, num_classes
+        self.plugins = dict(plugins or {})
+        """Registered front-ends (name -> object with ``predict(rgb uint8, depth metres)``), run on the raw frames."""
         self.collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
                                    tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]},
                                    metrics=(), mc_samples=mc_samples).eval()
@@ -77,8 +64,10 @@ class _Evaluator:
         self.ablation = {n: compose("uno", models, stats, temperatures, metrics=m) for n, m in ABLATION.items()}
 
     @torch.no_grad()
-    def batch(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict]:
-        """Predicted class maps for every method and δ per (metric, modality)."""
+    def batch(self, rgb: torch.Tensor, depth: torch.Tensor, raw: tuple[np.ndarray, np.ndarray] | None = None,
+              ) -> tuple[dict[str, torch.Tensor], dict]:
+        """Predicted class maps for every method and δ per (metric, modality); ``raw`` (uint8 RGB, metric depth)
+        feeds the registered plugins."""
         logits, values, probs = self.collector.collect(rgb, depth, metrics=SENSITIVITY_METRICS)
         leak = self.models["ssma"](rgb, depth)
         preds = {}
@@ -91,6 +80,10 @@ class _Evaluator:
             else:
                 p, _ = module.fuse_logits(logits, values, leak if spec.leak else None, probs)
                 preds[name] = p.argmax(1)
+        for name, fe in self.plugins.items():
+            if raw is None:
+                raise ValueError(f"plugin front-end {name!r} needs the raw frames (batch(..., raw=(rgb, depth)))")
+            preds[name] = torch.from_numpy(np.asarray(fe.predict(*raw)[0]).argmax(1))
         for name, module in self.ablation.items():
             p, _ = module.fuse_logits(logits, values, None, probs)
             preds[f"ablation:{name}"] = p.argmax(1)
@@ -113,7 +106,10 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
     test, meta = load_split(data_dir, "test")
     if tuple(manifest["class_names"]) != tuple(meta.class_names):
         raise ValueError(f"the weights ({manifest['env_id']}) and the test data ({meta.env_id}) have different classes")
-    ev = _Evaluator(models, stats, manifest["temperatures"], num_classes)
+    from .loader import load_front_end
+
+    plugins = {n: load_front_end(n, env=meta.env_id) for n in catalog.front_ends("plugin")}
+    ev = _Evaluator(models, stats, manifest["temperatures"], num_classes, plugins=plugins)
     results: dict = {"miou": {}, "class_iou": {}, "sensitivity": {}, "conditions": [c.name for c in conds],
                      "env_id": meta.env_id, "class_names": list(meta.class_names)}
     for cond in tqdm(conds, desc="perception-eval", unit="condition", disable=not progress):
@@ -124,7 +120,7 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
             r = rgb_to_tensor(rgb_np[i : i + batch_size])
             d = depth_to_tensor(depth_np[i : i + batch_size], meta.max_depth)
             s = torch.from_numpy(seg_np[i : i + batch_size])
-            preds, ratios = ev.batch(r, d)
+            preds, ratios = ev.batch(r, d, raw=(rgb_np[i : i + batch_size], depth_np[i : i + batch_size]))
             for name, p in preds.items():
                 confs[name] = confs.get(name, 0) + confusion(p, s, num_classes)
             for key, v in ratios.items():
@@ -134,6 +130,8 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
                                            for name, c in confs.items() if not name.startswith("ablation:")}
         results["sensitivity"][cond.name] = {f"{m}/{e}": ratio_sum[(m, e)] / len(seg_np) for (m, e) in ratio_sum}
     results["cost"] = front_end_costs(ev, test, meta.max_depth)
+    if plugins:
+        results["plugins"] = list(plugins)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_tables(results, out)
@@ -155,14 +153,29 @@ def front_end_costs(ev: _Evaluator, test: dict[str, np.ndarray], max_depth: floa
 
     sel = np.flatnonzero(test["fog"] == 0.0)[:frames]
     rgb, depth = rgb_to_tensor(test["rgb"][sel]), depth_to_tensor(test["depth"][sel], max_depth)
-    seconds = dict.fromkeys(ev.comparison, 0.0)
+    seconds = dict.fromkeys([*ev.comparison, *ev.plugins], 0.0)
     for i in range(len(sel)):
         for name, module in ev.comparison.items():  # interleaved: machine noise hits every front-end alike
             t0 = time.perf_counter()
             module(rgb[i : i + 1], depth[i : i + 1])
             seconds[name] += time.perf_counter() - t0
-    return {name: {"params": count_parameters(module), "ms_per_frame": 1000.0 * seconds[name] / max(len(sel), 1)}
-            for name, module in ev.comparison.items()}
+        for name, fe in ev.plugins.items():
+            t0 = time.perf_counter()
+            fe.predict(test["rgb"][sel[i] : sel[i] + 1], test["depth"][sel[i] : sel[i] + 1])
+            seconds[name] += time.perf_counter() - t0
+    out = {name: {"params": count_parameters(module), "ms_per_frame": 1000.0 * seconds[name] / max(len(sel), 1)}
+           for name, module in ev.comparison.items()}
+    for name, fe in ev.plugins.items():
+        module = getattr(fe, "module", None)
+        out[name] = {"params": count_parameters(module) if isinstance(module, torch.nn.Module) else 0,
+                     "ms_per_frame": 1000.0 * seconds[name] / max(len(sel), 1)}
+    return out
+
+
+def methods(results: dict) -> list[str]:
+    """Table II rows present in ``results``: the built-ins in table order, then any plugin it holds."""
+    first = results["miou"][results["conditions"][0]]
+    return [*[n for n in COMPARISON if n in first], *[n for n in first if n not in COMPARISON and ":" not in n]]
 
 
 def best_learned(results: dict, conds: list[str]) -> str:
@@ -180,7 +193,8 @@ def table_rows(results: dict) -> dict[str, list[list]]:
     ood = [c for c in conds if not cond_lib.resolve(c).in_distribution]
     header = ["method", *conds, "average", "ood_average"]
     tables = {}
-    for table, names in (("ablation", [f"ablation:{n}" for n in ABLATION]), ("comparison", list(COMPARISON))):
+    comparison = methods(results)
+    for table, names in (("ablation", [f"ablation:{n}" for n in ABLATION]), ("comparison", comparison)):
         rows = [header]
         for n in names:
             vals = [results["miou"][c][n] for c in conds]
@@ -198,21 +212,21 @@ def table_rows(results: dict) -> dict[str, list[list]]:
     rows.append(["uno++ / best learned", *[results["miou"][c]["uno++"] / max(results["miou"][c][n] for n in LEARNED_FUSIONS)
                                           for c in conds],
                  _avg([results["miou"][c]["uno++"] for c in ood]) / _avg([results["miou"][c][best_ood] for c in ood])])
-    best_model = {c: max(COMPARISON, key=lambda n, c=c: results["miou"][c][n]) for c in conds}
+    best_model = {c: max(comparison, key=lambda n, c=c: results["miou"][c][n]) for c in conds}
     rows.append(["best model", *[best_model[c] for c in conds], ""])
     rows.append(["uno++ - best model (points)", *[results["miou"][c]["uno++"] - results["miou"][c][best_model[c]]
                                                   for c in conds], ""])
     tables["versus_best"] = rows
     if "class_iou" in results:
         for key, scope in (("class_iou_ind", ind), ("class_iou_ood", ood)):
-            rows = [["class", *COMPARISON]]
+            rows = [["class", *comparison]]
             for k, cls in enumerate(results["class_names"]):
                 rows.append([cls, *[_avg([results["class_iou"][c][n][k] for c in scope
-                                         if results["class_iou"][c][n][k] is not None]) for n in COMPARISON]])
+                                         if results["class_iou"][c][n][k] is not None]) for n in comparison]])
             tables[key] = rows
     if "cost" in results:
         rows = [["method", "parameters", "ms_per_frame", "in_dist_miou", "ood_miou"]]
-        for n in COMPARISON:
+        for n in comparison:
             rows.append([n, results["cost"][n]["params"], results["cost"][n]["ms_per_frame"],
                          _avg([results["miou"][c][n] for c in ind]), _avg([results["miou"][c][n] for c in ood])])
         tables["cost"] = rows
@@ -246,8 +260,10 @@ def write_tables(results: dict, out: Path) -> None:
     (out / "tables.md").write_text("\n".join(md) + "\n")
 
 
-README_METHODS = ("rgb", "depth", "softmult", "noisyor", "noisyor_t", "fusenet", "ssma", "uno", "uno++")
-"""Rows of the README's perception table (the full Table II is in tables.md)."""
+def readme_methods(results: dict) -> list[str]:
+    """Rows of the README's perception table: the catalogue's summary front-ends, then plugins (all of Table II
+    is in tables.md)."""
+    return [n for n in methods(results) if n not in catalog.front_ends() or catalog.front_end(n).summary]
 
 
 def readme_section(results: dict, results_dir: str | Path, readme: str | Path) -> str:
@@ -260,12 +276,13 @@ def readme_section(results: dict, results_dir: str | Path, readme: str | Path) -
     tables = table_rows(results)
     comparison = {r[0]: r[1:] for r in tables["comparison"][1:]}
     cols = len(conds) + 1  # conditions and the OOD average
-    vals = {m: [*comparison[m][: len(conds)], comparison[m][-1]] for m in README_METHODS}
-    best = [max(vals[m][i] for m in README_METHODS) for i in range(cols)]
+    shown = readme_methods(results)
+    vals = {m: [*comparison[m][: len(conds)], comparison[m][-1]] for m in shown}
+    best = [max(vals[m][i] for m in shown) for i in range(cols)]
     lines = [f"<!-- generated by `uno-gym perception-report {rel} --readme {Path(readme).name}`; do not edit by hand -->",
              f"**{results['env_id']}**, test split, mIoU % ([all tables]({rel}/tables.md)):", "",
              "| method | " + " | ".join(conds) + " | OOD avg |", "|---|" + "---|" * cols]
-    for m in README_METHODS:
+    for m in shown:
         cells = [f"**{v:.1f}**" if v == best[i] else f"{v:.1f}" for i, v in enumerate(vals[m])]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     vs = {r[0]: r[1:] for r in tables["versus_best"][1:]}
@@ -291,7 +308,7 @@ def write_readme(results_dir: str | Path, readme: str | Path) -> None:
     results = json.loads(path.read_text())
     if "miou" not in results:
         raise ValueError(f"{path} is not a perception study's results (no 'miou')")
-    env = results["env_id"].split("/")[-1]
+    env = catalog.env_entry(results["env_id"]).id.split("/")[-1]
     replace_block(readme, f"perception:{env}", readme_section(results, results_dir, readme))
 
 

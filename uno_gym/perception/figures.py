@@ -11,24 +11,25 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from uno_gym import catalog  # noqa: E402
 from uno_gym import conditions as cond_lib  # noqa: E402
 from uno_gym.plots import grouped_bars  # noqa: E402
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor  # noqa: E402
 
-BAR_METHODS = ("rgb", "depth", "noisyor", "fusenet", "ssma", "uno", "uno++")
 QUALITATIVE_CONDITIONS = ("fog_100", "snow", "impulse_noise", "brightness", "depth_shot_noise")
 
 
 def bar_chart(results: dict, path: Path) -> None:
     """Grouped bars: mIoU per condition for the main methods."""
     conds = results["conditions"]
-    grouped_bars(conds, {m: [results["miou"][c][m] for c in conds] for m in BAR_METHODS}, path, "mean IoU (%)",
+    shown = [m for m in catalog.summary_front_ends() if m in results["miou"][conds[0]]]
+    grouped_bars(conds, {m: [results["miou"][c][m] for c in conds] for m in shown}, path, "mean IoU (%)",
                  f"{results['env_id']}: segmentation under the paper grid")
 
 
 def qualitative_grid(ev, test: dict, meta, path: Path, seed: int = 0, index: int = 7) -> None:
     """Rows of conditions: degraded RGB, degraded depth, ground truth, SSMA, UNO++ (like the paper's Fig. 1)."""
-    from .evaluate import condition_frames
+    from .frames import condition_frames
 
     colors = np.asarray(meta.class_colors, np.uint8)
     conds = [c for c in QUALITATIVE_CONDITIONS if c in cond_lib.names()]

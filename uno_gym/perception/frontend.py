@@ -13,11 +13,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-FRONT_END_NAMES: tuple[str, ...] = (
-    "rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t", "fusenet", "ssma", "uno", "uno++",
-)
-"""Learned front-ends shipped per environment (``load_front_end``); ``"oracle"`` is the ground truth."""
-ORACLE = "oracle"
+from uno_gym.catalog import ORACLE
+
 DEVICE_CHOICES = "'cpu', 'cuda', 'cuda:N', 'mps', 'meta', 'auto' (cuda if available, else cpu) or a torch.device"
 """The devices ``check_device`` accepts, as listed in its error messages."""
 

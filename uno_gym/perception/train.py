@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from uno_gym.catalog import TRAIN_FOGS
 from uno_gym.models.config import ModelConfig, build
 from uno_gym.models.tempnet import tempnet_loss
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
@@ -220,7 +221,7 @@ def train_perception(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig
     val_np, vmeta = load_split(data_dir, "val")
     if meta.env_id != vmeta.env_id or meta.class_names != vmeta.class_names:
         raise ValueError(f"train ({meta.env_id}) and val ({vmeta.env_id}) splits come from different environments")
-    bad = sorted(set(np.unique(train_np["fog"]).tolist()) - {0.0, 50.0})
+    bad = sorted(set(np.unique(train_np["fog"]).tolist()) - set(TRAIN_FOGS))
     if bad:
         raise ValueError(f"training frames must be fog 0 or 50 (in distribution); found fog {bad}")
     if cfg.max_train_frames is not None:

@@ -13,7 +13,6 @@ policies, which are Stable-Baselines3 zips and therefore unpickle code when load
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Iterable
 from dataclasses import fields
@@ -21,20 +20,18 @@ from pathlib import Path
 
 import torch
 
+from uno_gym.catalog import env_entry
 from uno_gym.models.config import KINDS, ModelConfig, build
+from uno_gym.provenance import sha256_file
 
 SHIPPED = Path(__file__).resolve().parent.parent / "weights"
-ENV_NAMES = {"Drive": "uno_gym/Drive-v0", "Navigate": "uno_gym/Navigate-v0"}
 MANIFEST_KEYS = ("class_names", "max_depth", "model_config", "temperatures")
 """Keys every weights manifest must have."""
 
 
 def shipped_dir(env: str) -> Path:
     """Directory of the weights shipped for ``env`` ("Drive", "Navigate" or a full env id)."""
-    short = {v: k for k, v in ENV_NAMES.items()}.get(env, env) if isinstance(env, str) else None
-    if short not in ENV_NAMES:
-        raise ValueError(f"unknown environment {env!r}; valid: {list(ENV_NAMES)} or {list(ENV_NAMES.values())}")
-    return SHIPPED / short.lower()
+    return env_entry(env).weights_dir
 
 
 def is_shipped(path: str | Path) -> bool:
@@ -44,15 +41,6 @@ def is_shipped(path: str | Path) -> bool:
     except ValueError:
         return False
     return True
-
-
-def sha256_file(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def file_hashes(directory: str | Path, names: Iterable[str]) -> dict[str, str]:

@@ -13,7 +13,6 @@ Full study: ``uno-gym evaluate uno_gym/Drive-v0 --episodes 30 --conditions all -
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -22,25 +21,27 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from uno_gym import catalog
 from uno_gym import conditions as cond_lib
-from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE
+from uno_gym.catalog import ORACLE
+from uno_gym.cli import comma_list
+from uno_gym.intervals import wilson_interval
+from uno_gym.plugins import loaded_modules
+from uno_gym.provenance import config_hash, short_file_hash, write_json_atomic
 
-from . import engine
-from .stats import wilson_interval
+from .backends import BACKENDS, default_workers, run_tasks
+from .plan import plan
+from .store import EpisodeLog, OutputLock, assemble
 from .video import VIDEO_CONDITION, record_video
+from .worker import WorkerSpec
 
 __all__ = ["EvalConfig", "VIDEO_CONDITION", "record_video", "run_study", "summarize", "validate"]
 
-STUDY_FRONT_ENDS: tuple[str, ...] = ("oracle", "uno++", "uno", "ssma", "fusenet", "softmult", "noisyor", "rgb", "depth")
-"""Front-ends of the default run, in report order."""
-ALL_FRONT_ENDS: tuple[str, ...] = (*STUDY_FRONT_ENDS, *(n for n in FRONT_END_NAMES if n not in STUDY_FRONT_ENDS))
-"""``--front-ends all``: every shipped front-end and the oracle (the full study), derived from the front-end table."""
 STUDY_SCHEDULES: tuple[str, ...] = ("fog_rolling_in", "rgb_camera_failing")
 """Mid-episode schedules evaluated after the paper grid."""
 DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_100", "snow", "impulse_noise", "depth_shot_noise",
                                        "fog_rolling_in", "rgb_camera_failing")
 """The quick default subset (about 10 minutes on 2 cores); ``--conditions all`` runs the whole grid."""
-WEIGHTS = Path(__file__).resolve().parent / "weights"
 
 
 @dataclass
@@ -53,9 +54,9 @@ class EvalConfig:
     """Episodes per (condition, front-end); the full study uses at least 30."""
     conditions: tuple[str, ...] = DEFAULT_CONDITIONS
     """Condition or schedule names."""
-    front_ends: tuple[str, ...] = STUDY_FRONT_ENDS
+    front_ends: tuple[str, ...] = field(default_factory=catalog.study_front_ends)
     """Perception front-ends (each drives the same policy)."""
-    seed: int = 1000
+    seed: int = catalog.seed_block("development_study").start
     """Base episode seed, shared by every front-end: episode k has seed + k."""
     workers: int = 0
     """Worker processes (0: all cores); results do not depend on it."""
@@ -73,26 +74,18 @@ class EvalConfig:
 
 def policy_path(env_id: str) -> Path:
     """Where the shipped policy for ``env_id`` lives."""
-    return WEIGHTS / env_id.split("/")[-1].split("-")[0].lower() / "policy.zip"
+    return catalog.env_entry(env_id).policy_file
 
 
 def validate(cfg: EvalConfig) -> None:
     """Fail fast, before any episode runs, on unknown environments, front-ends or conditions."""
-    import uno_gym
-
-    if cfg.env_id not in uno_gym.envs.ENV_IDS:
-        raise ValueError(f"unknown environment {cfg.env_id!r}; valid: {list(uno_gym.envs.ENV_IDS)}")
-    valid_fe = (ORACLE, *FRONT_END_NAMES)
-    bad = [f for f in cfg.front_ends if f not in valid_fe]
+    if cfg.env_id not in catalog.ENV_IDS:
+        raise ValueError(f"unknown environment {cfg.env_id!r}; valid: {list(catalog.ENV_IDS)}")
+    bad = [f for f in cfg.front_ends if f not in catalog.front_ends()]
     if bad:
-        raise ValueError(f"unknown front-end(s) {bad}; valid: {list(valid_fe)}")
+        raise ValueError(f"unknown front-end(s) {bad}; valid: {list(catalog.front_ends())}")
     for name in cfg.conditions:
-        if cond_lib.is_schedule_name(name):
-            continue
-        try:
-            cond_lib.resolve(name)
-        except ValueError as err:
-            raise ValueError(f"{err}; or a schedule {list(cond_lib.SCHEDULES)}") from None
+        cond_lib.check_name(name)
     if cfg.episodes < 1 or cfg.workers < 0:
         raise ValueError(f"episodes must be positive and workers non-negative, got {cfg.episodes}, {cfg.workers}")
 
@@ -105,7 +98,7 @@ def study_config(cfg: EvalConfig, policy_file: Path) -> dict:
     """What decides the results (hashed for ``--resume``): the config less run-only fields, plus the policy's hash."""
     out = {k: v for k, v in asdict(cfg).items() if k not in RUN_ONLY_FIELDS}
     out["conditions"], out["front_ends"] = list(cfg.conditions), list(cfg.front_ends)
-    out["policy_sha256"] = engine.file_hash(policy_file)
+    out["policy_sha256"] = short_file_hash(policy_file)
     return out
 
 
@@ -128,9 +121,9 @@ def summarize(episodes: list[dict]) -> dict:
     }
 
 
-def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[engine.EpisodeLog, dict]:
+def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[EpisodeLog, dict]:
     """The run's episode log and its finished episodes; refuses to resume under a different config."""
-    log, meta_path = engine.EpisodeLog(out / "episodes.jsonl"), out / "run.json"
+    log, meta_path = EpisodeLog(out / "episodes.jsonl"), out / "run.json"
     if resume and meta_path.exists():
         meta = json.loads(meta_path.read_text())
         if meta.get("config_hash") != digest:
@@ -140,12 +133,12 @@ def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[engine
                              "use another --out, or rerun without --resume to start over")
         return log, log.load()
     log.reset()
-    engine.write_json_atomic(meta_path, {"config_hash": digest, "config": study})
+    write_json_atomic(meta_path, {"config_hash": digest, "config": study})
     return log, {}
 
 
 def _results(cfg: EvalConfig, study: dict, digest: str, policy_file: Path, records, reuse) -> dict:
-    pairs = engine.assemble(records, cfg.conditions, cfg.front_ends, reuse, summarize)
+    pairs = assemble(records, cfg.conditions, cfg.front_ends, reuse, summarize)
     return {"config": {**asdict(cfg), "conditions": list(cfg.conditions), "front_ends": list(cfg.front_ends)},
             "config_hash": digest, "policy": str(policy_file), "policy_sha256": study["policy_sha256"],
             "reused": {f"{c}|{fe}": src for (c, fe), src in reuse.items()}, "pairs": pairs}
@@ -155,14 +148,14 @@ def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | No
               resume: bool = False, backend: str = "local", ray_address: str | None = None) -> dict:
     """The whole study: every episode (resumable), then tables, plot and video in ``out_dir``; returns the results."""
     validate(cfg)
-    if backend not in engine.BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid: {list(engine.BACKENDS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid: {list(BACKENDS)}")
     policy_file = Path(policy_file) if policy_file else policy_path(cfg.env_id)
     if not policy_file.exists():
         raise ValueError(f"no policy at {policy_file}; train one with `uno-gym train-policy` or pass --policy")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with engine.OutputLock(out):
+    with OutputLock(out):
         return _run_study_locked(cfg, out, policy_file, progress, resume, backend, ray_address)
 
 
@@ -170,26 +163,27 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                       ray_address: str | None) -> dict:
     """``run_study`` once it holds ``out``'s lock."""
     study = study_config(cfg, policy_file)
-    digest = engine.config_hash(study)
+    digest = config_hash(study)
     log, done = _open_log(out, study, digest, resume)
     base_fog = float(cfg.env_kwargs.get("fog", 0.0))
-    tasks, reuse = engine.plan(cfg.conditions, cfg.front_ends, cfg.episodes, cfg.seed, base_fog)
+    tasks, reuse = plan(cfg.conditions, cfg.front_ends, cfg.episodes, cfg.seed, base_fog)
     wanted = {t.key for t in tasks}
     records = {k: r for k, r in done.items() if k in wanted}
     todo = [t for t in tasks if t.key not in records]
-    spec = engine.WorkerSpec(cfg.env_id, str(policy_file), dict(cfg.env_kwargs), cfg.semantic_size, cfg.weights)
-    workers = cfg.workers or engine.default_workers()
+    spec = WorkerSpec(cfg.env_id, str(policy_file), dict(cfg.env_kwargs), cfg.semantic_size, cfg.weights,
+                      plugins=loaded_modules())
+    workers = cfg.workers or default_workers()
     t0 = last_write = time.time()
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode", desc="evaluate",
                disable=not progress)
     try:
-        for rec in engine.run_tasks(spec, todo, workers, backend, ray_address):
+        for rec in run_tasks(spec, todo, workers, backend, ray_address):
             log.append(rec)
             records[(rec["condition"], rec["front_end"], rec["seed"])] = rec
             bar.update(1)
             bar.set_postfix(condition=rec["condition"], front_end=rec["front_end"])
             if time.time() - last_write > 30:  # a readable partial results.json (the log is the durable record)
-                engine.write_json_atomic(out / "results.json",
+                write_json_atomic(out / "results.json",
                                          _results(cfg, study, digest, policy_file, records.values(), reuse))
                 last_write = time.time()
     finally:
@@ -199,22 +193,15 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                       "episodes_run": len(todo), "episodes_resumed": len(tasks) - len(todo),
                       "episodes_reused": sum(p["n_episodes"] for p in results["pairs"].values() if p["reused_from"])}
     results["seconds"] = results["run"]["seconds"]
-    results["targets"] = targets(results, cfg)
-    engine.write_json_atomic(out / "results.json", results)
-    _report(results, cfg, out)
+    if spec.plugins:
+        results["plugins"] = list(spec.plugins)
+    write_json_atomic(out / "results.json", results)
+    from .report import write_report
+
+    write_report(results, out)
     if cfg.video:
         _video(cfg, policy_file, out / "episode.gif")
     return results
-
-
-def _report(results: dict, cfg: EvalConfig, out: Path) -> None:
-    """The reporting module's ``write_report`` where it exists, else the built-in tables and plot."""
-    try:
-        from .report import write_report
-    except ImportError:
-        write_reports(results, cfg, out)
-        return
-    write_report(results, out)
 
 
 def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
@@ -222,13 +209,12 @@ def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
     import gymnasium as gym
     import torch
 
+    from uno_gym.agents.policy.load import load_policy
     from uno_gym.perception import load_front_end
     from uno_gym.perception.frontend import OracleFrontEnd
 
-    from .policy import load_policy
-
     torch.set_num_threads(1)
-    env_short = cfg.env_id.split("/")[-1].split("-")[0]
+    env_short = catalog.env_family(cfg.env_id)
     probe = gym.make(cfg.env_id)
     num_classes = len(probe.unwrapped.class_names)
     probe.close()
@@ -237,102 +223,17 @@ def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
     record_video(cfg, load_policy(policy_file), front_ends, path)
 
 
-def _ood(names) -> list[str]:
-    return [c for c in names if cond_lib.is_schedule_name(c) or not cond_lib.resolve(c).in_distribution]
-
-
-def targets(results: dict, cfg: EvalConfig) -> dict:
-    """The issue's targets: OOD success uno++/ssma and clean success uno++/oracle (where both ran)."""
-    pairs = results["pairs"]
-
-    def mean_success(fe, conds):
-        vals = [pairs[f"{c}|{fe}"]["success_rate"] for c in conds if f"{c}|{fe}" in pairs]
-        return float(np.mean(vals)) if vals else float("nan")
-
-    ood = _ood(cfg.conditions)
-    out = {}
-    for fe in cfg.front_ends:
-        out[f"ood_success:{fe}"] = mean_success(fe, ood)
-        out[f"clean_success:{fe}"] = mean_success(fe, ["fog_0"])
-    a, b = out.get("ood_success:uno++"), out.get("ood_success:ssma")
-    if a is not None and b:
-        out["ood_uno++_over_ssma"] = a / b
-    a, b = out.get("clean_success:uno++"), out.get("clean_success:oracle")
-    if a is not None and b:
-        out["clean_uno++_over_oracle"] = a / b
-    return out
-
-
-def write_reports(results: dict, cfg: EvalConfig, out: Path) -> None:
-    """results.csv, results.md and success.png (built-in reporting, until ``agents/report.py`` exists)."""
-    fields = ["condition", "front_end", "episodes", "success_rate", "success_ci95_low", "success_ci95_high",
-              "collision_rate", "mean_return", "mean_steps", "mean_deviation", "reused_from"]
-    rows = []
-    for p in results["pairs"].values():
-        rows.append([p["condition"], p["front_end"], p["n_episodes"], p["success_rate"], p["success_ci95"][0],
-                     p["success_ci95"][1], p["collision_rate"], p["mean_return"], p["mean_steps"],
-                     ";".join(f"{k}={v:.3f}" for k, v in p["mean_deviation"].items()), p.get("reused_from") or ""])
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(fields)
-        w.writerows(rows)
-    md = [f"# Robustness episodes: {cfg.env_id}\n",
-          f"{cfg.episodes} episodes per pair, seeds {cfg.seed}+, policy `{Path(results['policy']).name}`, "
-          f"{results.get('seconds', 0):.0f} s.\n",
-          "\n## Success rate (95% Wilson interval)\n",
-          "| condition | " + " | ".join(cfg.front_ends) + " |", "|---|" + "---|" * len(cfg.front_ends)]
-    for c in cfg.conditions:
-        cells = []
-        for fe in cfg.front_ends:
-            p = results["pairs"].get(f"{c}|{fe}")
-            mark = "*" if p and p.get("reused_from") else ""
-            cells.append(f"{p['success_rate']:.2f}{mark} [{p['success_ci95'][0]:.2f}, {p['success_ci95'][1]:.2f}]"
-                         if p else "-")
-        md.append(f"| {c} | " + " | ".join(cells) + " |")
-    md.append("\n\\* reused: this front-end's input does not depend on the condition, so these are the episodes "
-              "of the condition named in results.json (`reused_from`), not a new measurement.")
-    md += ["\n## Collision rate / mean return / mean deviation ratio (min over experts)\n",
-           "| condition | front-end | collision | return | deviation |", "|---|---|---|---|---|"]
-    for p in results["pairs"].values():
-        dev = f"{min(p['mean_deviation'].values()):.2f}" if p["mean_deviation"] else "-"
-        md.append(f"| {p['condition']} | {p['front_end']} | {p['collision_rate']:.2f} | {p['mean_return']:.2f} | "
-                  f"{dev} |")
-    md += ["\n## Targets\n"] + [f"- {k}: {v:.3f}" for k, v in results.get("targets", {}).items()]
-    (out / "results.md").write_text("\n".join(md) + "\n")
-    plot_success(results, cfg, out / "success.png")
-
-
-def plot_success(results: dict, cfg: EvalConfig, path: Path) -> None:
-    """Grouped bars of success per condition per front-end, with Wilson intervals."""
-    from uno_gym.plots import grouped_bars
-
-    def column(fe: str, key, default=np.nan) -> list[float]:
-        return [key(results["pairs"][f"{c}|{fe}"]) if f"{c}|{fe}" in results["pairs"] else default
-                for c in cfg.conditions]
-
-    series = {fe: column(fe, lambda p: p["success_rate"]) for fe in cfg.front_ends}
-    intervals = {fe: (column(fe, lambda p: p["success_ci95"][0]), column(fe, lambda p: p["success_ci95"][1]))
-                 for fe in cfg.front_ends}
-    grouped_bars(list(cfg.conditions), series, path, "success rate",
-                 f"{cfg.env_id}: task success per condition and perception front-end", intervals, ylim=(0, 1.05))
-
-
-def _csv(value: str, all_values: tuple[str, ...]) -> tuple[str, ...]:
-    if value == "all":
-        return all_values
-    return tuple(v.strip() for v in value.split(",") if v.strip())
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
     p.add_argument("--episodes", type=int, default=EvalConfig.episodes, help="episodes per (condition, front-end)")
     p.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS),
                    help="comma-separated conditions/schedules, or 'all' (paper grid + schedules)")
-    p.add_argument("--front-ends", default=",".join(STUDY_FRONT_ENDS), help="comma-separated front-ends, or 'all'")
+    p.add_argument("--front-ends", default=",".join(catalog.study_front_ends()),
+                   help="comma-separated front-ends (plugins included), or 'all'")
     p.add_argument("--seed", type=int, default=EvalConfig.seed, help="base episode seed")
     p.add_argument("--workers", type=int, default=EvalConfig.workers, help="worker processes (0: all cores)")
     p.add_argument("--n-envs", dest="workers", type=int, help=argparse.SUPPRESS)  # the old name
-    p.add_argument("--backend", choices=engine.BACKENDS, default="local",
+    p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local multiprocessing, or ray (pip install 'uno-gym[ray]')")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--resume", action="store_true", help="skip episodes already logged in --out (same config only)")
@@ -345,8 +246,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """EvalConfig from CLI arguments (validated)."""
     cfg = EvalConfig(env_id=args.env_id, episodes=args.episodes,
-                     conditions=_csv(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
-                     front_ends=_csv(args.front_ends, ALL_FRONT_ENDS), seed=args.seed, workers=args.workers,
+                     conditions=comma_list(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
+                     front_ends=comma_list(args.front_ends, catalog.all_study_front_ends()), seed=args.seed,
+                     workers=args.workers,
                      video=not args.no_video, weights=args.weights)
     validate(cfg)
     return cfg

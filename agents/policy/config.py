@@ -6,6 +6,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from uno_gym import catalog
+
 
 @dataclass
 class PolicyConfig:
@@ -55,7 +57,7 @@ class PolicyConfig:
     """Side of the square semantic map the policy sees (area-averaged from the camera frame)."""
     augment_strength: float = 0.5
     """Perception-noise augmentation on oracle maps (0 off, ~1 heavy); only used with the oracle front-end."""
-    train_fogs: tuple[float, ...] = (0.0, 50.0)
+    train_fogs: tuple[float, ...] = catalog.TRAIN_FOGS
     """Fog levels drawn uniformly per training episode (the in-distribution conditions)."""
     bc_steps: int = 0
     """Autopilot demonstration steps for the behaviour-cloning warm start before PPO (0: PPO from scratch)."""
@@ -78,11 +80,8 @@ class PolicyConfig:
         return merged(cls(), data)
 
 
-ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    "uno_gym/Drive-v0": {"timesteps": 60_000, "bc_steps": 30_000, "learning_rate": 1e-4, "ent_coef": 0.0},
-    "uno_gym/Navigate-v0": {"timesteps": 40_000, "bc_steps": 20_000, "learning_rate": 1e-4, "ent_coef": 0.0},
-}
-"""Per-environment overrides of the ``PolicyConfig`` defaults, keyed by env id."""
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {e.id: dict(e.policy_overrides) for e in catalog.ENVS}
+"""Per-environment overrides of the ``PolicyConfig`` defaults, keyed by env id (from the catalogue)."""
 
 _TUPLE_FIELDS = {"net_arch", "train_fogs"}
 

@@ -23,9 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from uno_gym import catalog
 from uno_gym import conditions as cond_lib
+from uno_gym.intervals import wilson_interval
 
-LEARNED_BASELINES: tuple[str, ...] = ("ssma", "fusenet")
 """The learned fusions ``best_learned`` chooses from (the better on the OOD mean; ties go to the first)."""
 BEST_LEARNED = "best_learned"
 N_BOOT = 10_000
@@ -35,30 +36,6 @@ COMPARISON_KEYS: tuple[str, ...] = ("a", "b", "scope", "ratio", "ratio_ci95", "d
 
 
 # ---------------------------------------------------------------------- intervals and tests
-def wilson_interval(successes: float, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% (by default) Wilson score interval, clamped to [0, 1] and always containing ``successes / n``.
-
-    ``successes`` may be fractional (a rate times an effective sample size); ``(0, 1)`` when ``n == 0``.
-    """
-    if isinstance(successes, bool) or isinstance(n, bool):
-        raise ValueError(f"successes and n must be numbers, got successes={successes!r}, n={n!r}")
-    successes, n = float(successes), float(n)
-    if not (math.isfinite(successes) and math.isfinite(n)) or n < 0 or not 0 <= successes <= n:
-        raise ValueError(f"need 0 <= successes <= n (finite), got successes={successes}, n={n}")
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    lo, hi = max(0.0, centre - half), min(1.0, centre + half)
-    if successes == n:  # rounding gives 0.9999999999999999 for k == n; the bound is exactly 1
-        hi = 1.0
-    if successes == 0:
-        lo = 0.0
-    return min(lo, p), max(hi, p)
-
-
 def mcnemar_p(b: int, c: int) -> float:
     """Exact two-sided McNemar p-value from the discordant counts (``binomtest(b, b + c)``); 1 when ``b + c == 0``."""
     if min(b, c) < 0 or int(b) != b or int(c) != c:
@@ -149,10 +126,7 @@ def condition_kind(name: str) -> str:
     (it is also in distribution).
     """
     try:
-        if cond_lib.is_schedule_name(name):
-            stages = [c for _, c in cond_lib.resolve_schedule(name)]
-        else:
-            stages = [cond_lib.resolve(name)]
+        stages = [c for _, c in cond_lib.stages(name)]
     except ValueError:
         return "unknown"
     if any(not c.in_distribution for c in stages):
@@ -300,8 +274,9 @@ def compare(results: dict, a: str, b: str, conds: Sequence[str], n_boot: int = N
             "mean_a": boot["mean_a"], "mean_b": boot["mean_b"], "discordant": [disc_b, disc_c]}
 
 
-def best_learned(results: dict, candidates: Sequence[str] = LEARNED_BASELINES) -> str | None:
+def best_learned(results: dict, candidates: Sequence[str] | None = None) -> str | None:
     """The better of ``candidates`` on pooled OOD success (all conditions if none is OOD); None if none ran."""
+    candidates = catalog.learned_fusions() if candidates is None else candidates
     conds, fes, _ = study_grid(results)
     pool = scope_conditions(conds)["ood"] or conds
     best, best_rate = None, -1.0
@@ -313,7 +288,7 @@ def best_learned(results: dict, candidates: Sequence[str] = LEARNED_BASELINES) -
     return best
 
 
-def comparisons(results: dict, a: str = "uno++", n_boot: int = N_BOOT, seed: int = 0,
+def comparisons(results: dict, a: str = catalog.HEADLINE, n_boot: int = N_BOOT, seed: int = 0,
                 extra: bool = False) -> list[dict[str, Any]]:
     """Paired comparisons of ``a`` against every other front-end and ``"best_learned"``, pooled OOD, clean and
     per condition: a list of dicts with ``COMPARISON_KEYS`` (``extra`` adds means and discordant counts)."""

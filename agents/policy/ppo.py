@@ -4,7 +4,7 @@ Writes OUT/policy.zip, OUT/manifest.json (with the policy's sha256), checkpoints
 (``bc_policy.zip`` after the behaviour-cloning warm start, ``ppo_<steps>_steps.zip`` during PPO) and
 TensorBoard logs in OUT/tb. A rerun resumes from the latest PPO checkpoint, else from the warm start.
 Training episodes draw their fog from the in-distribution levels (0 and 50); the same policy is later
-evaluated with every perception front-end (see ``uno_gym.agents.augment`` for why).
+evaluated with every perception front-end (see ``uno_gym.agents.policy.augment`` for why).
 
 Checkpoints are Stable-Baselines3 zips, which unpickle code when loaded: resume only from run
 directories you trust.
@@ -16,8 +16,6 @@ import argparse
 import inspect
 import json
 import math
-import os
-import platform
 import re
 import shlex
 import sys
@@ -29,13 +27,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from uno_gym.perception.frontend import ORACLE, check_device
-from uno_gym.perception.weights import sha256_file
+from uno_gym.catalog import ORACLE, TRAIN_FOGS
+from uno_gym.perception.frontend import check_device
+from uno_gym.provenance import replace_atomic, sha256_file, versions
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
 from .augment import PerceptionNoise
 from .config import PolicyConfig, config_for
-from .policy import load_policy
+from .load import load_policy
 
 __all__ = ["FogChoice", "add_arguments", "latest_checkpoint", "load_policy", "make_env_fn", "run", "train_policy"]
 
@@ -51,7 +50,7 @@ class FogChoice(gym.Wrapper, gym.utils.RecordConstructorArgs):
     An explicit ``options["fog"]`` wins.
     """
 
-    def __init__(self, env: gym.Env, fogs: Sequence[float] = (0.0, 50.0)) -> None:
+    def __init__(self, env: gym.Env, fogs: Sequence[float] = TRAIN_FOGS) -> None:
         if len(fogs) == 0:
             raise ValueError("fogs must not be empty")
         gym.utils.RecordConstructorArgs.__init__(self, fogs=tuple(fogs))
@@ -222,18 +221,6 @@ def _stats(model) -> dict[str, Any]:
     }
 
 
-def _versions() -> dict[str, str]:
-    import gymnasium
-    import stable_baselines3
-    import torch
-
-    import uno_gym
-
-    return {"python": platform.python_version(), "uno_gym": uno_gym.__version__,
-            "stable_baselines3": stable_baselines3.__version__,
-            "torch": torch.__version__, "gymnasium": gymnasium.__version__, "numpy": np.__version__}
-
-
 def _load_checkpoint(path: Path, venv, cfg: PolicyConfig, tb_dir: Path):
     """``PPO.load`` of a checkpoint (an SB3 zip: loading unpickles code, so only trusted run directories).
 
@@ -252,14 +239,12 @@ def _load_checkpoint(path: Path, venv, cfg: PolicyConfig, tb_dir: Path):
 
 def _save_atomic(model, path: Path) -> None:
     """Save ``model`` to ``path`` through a temporary file, so a crash never leaves a half-written zip."""
-    tmp = path.with_name(path.stem + ".partial.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
+    replace_atomic(model.save, path)
 
 
 def _warm_start(model, cfg: PolicyConfig, progress: bool) -> dict[str, Any]:
     """Behaviour-clone the autopilot into ``model`` on oracle maps (+ perception noise) before PPO."""
-    from .pretrain import behavior_clone, collect_demonstrations
+    from .bc import behavior_clone, collect_demonstrations
 
     env = make_env_fn(cfg, ORACLE, 0)()
     try:
@@ -284,11 +269,10 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out_dir {out} is a file; pass a directory (created if missing)")
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.utils import set_random_seed
 
-    from .features import SemanticStateExtractor
+    from .model import new_ppo
 
     ckpt_dir, tb_dir = out / "checkpoints", out / "tb"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -309,18 +293,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
             model._last_obs = None
             venv.seed(cfg.seed)
         else:
-            model = PPO(
-                "MultiInputPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
-                learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
-                vf_coef=cfg.vf_coef, clip_range=cfg.clip_range, max_grad_norm=cfg.max_grad_norm,
-                tensorboard_log=str(tb_dir), seed=cfg.seed, device=cfg.device, verbose=0,
-                policy_kwargs={
-                    "features_extractor_class": SemanticStateExtractor,
-                    "features_extractor_kwargs": {"cnn_dim": cfg.cnn_dim, "state_dim": cfg.state_dim,
-                                                  "features_dim": cfg.features_dim},
-                    "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-                },
-            )
+            model = new_ppo(venv, cfg, tensorboard_log=str(tb_dir))
         if ckpt is None and not bc_resume and cfg.bc_steps > 0:
             bc_stats = _warm_start(model, cfg, progress)
             _save_atomic(model, bc_file)
@@ -352,7 +325,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
             "wall_time_s": round(time.time() - start, 2),
             "final_stats_last_100_episodes": _stats(model),
             "behaviour_cloning": bc_stats,
-            "versions": _versions(),
+            "versions": versions(),
             "sha256": {policy_path.name: sha256_file(policy_path)},
         }
         (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 
-from .engine import EpisodeWorker, Task, WorkerSpec
+from .plan import Task
+from .worker import EpisodeWorker, WorkerSpec
 
 
 def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str | None = None) -> Iterator[dict]:

@@ -9,16 +9,22 @@ run arbitrary code**: load only files you trust. Before loading, ``load_policy``
 from __future__ import annotations
 
 import json
+import sys
 import zipfile
+from importlib import resources
 from pathlib import Path
 
 from stable_baselines3 import PPO
 
 from uno_gym.perception.weights import verify_sha256
 
-from .features import SemanticStateExtractor  # noqa: F401  (the saved policy refers to it)
+from . import features
 
-SHIPPED_POLICIES = Path(__file__).resolve().parent / "weights"
+# Policy zips pickle the features extractor by module path; the shipped ones were saved when it lived in
+# ``uno_gym.agents.features``, so that name stays an alias of its new home.
+sys.modules.setdefault("uno_gym.agents.features", features)
+
+SHIPPED_POLICIES = Path(str(resources.files("uno_gym.agents") / "weights")).resolve()
 """Directory of the shipped policies (one folder per environment, each with policy.zip and manifest.json)."""
 
 

@@ -7,7 +7,7 @@ condition). Every visited state is labelled with the environment's policy expert
 Navigate's route on the policy's own map, else the privileged autopilot); the executed action is the
 expert's with probability beta (beta0 * beta_decay^iteration, so iteration 0 is behaviour cloning) and
 the learner's otherwise. Samples are aggregated into a preallocated dataset and the SB3 policy's actor
-is refitted by supervised regression on all of it (``agents.pretrain.behavior_clone``).
+is refitted by supervised regression on all of it (``uno_gym.agents.policy.bc.behavior_clone``).
 
 Writes OUT/policy.zip and OUT/manifest.json (command, seed, config, per-iteration figures, validation
 success per front-end on held-out seeds 500+ that the study never uses); per-iteration checkpoints in
@@ -19,10 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
-import os
-import platform
 import shlex
 import sys
 import time
@@ -35,22 +32,23 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from uno_gym import catalog
 from uno_gym import conditions as cond_lib
-from uno_gym.perception.frontend import FRONT_END_NAMES, ORACLE
+from uno_gym.catalog import ORACLE
+from uno_gym.intervals import wilson_interval
+from uno_gym.provenance import sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
 from .config import PolicyConfig, config_for
-from .policy import load_policy
-from .stats import wilson_interval
+from .load import load_policy
 
 __all__ = ["DaggerConfig", "DaggerDataset", "add_arguments", "beta_at", "collect_iteration", "run", "train_dagger",
            "validate_policy"]
 
-STUDY_SEEDS = range(1000, 2000)
-"""Episode seeds reserved for the robustness study (``uno-gym evaluate`` starts at 1000); validation avoids them."""
-TRAIN_SEED_MIN = 1_000_000
-"""Training episodes draw their seeds from [TRAIN_SEED_MIN, 2^31): disjoint from validation and study seeds."""
-DEFAULT_FRONT_ENDS: tuple[str, ...] = (ORACLE, *FRONT_END_NAMES)
+TRAIN_SEEDS = catalog.seed_block("policy_training")
+"""Training episodes draw their seeds from this block: disjoint from validation and study seeds."""
+DEFAULT_FRONT_ENDS: tuple[str, ...] = tuple(n for n in catalog.front_ends() if catalog.front_end(n).builtin)
+"""The training mix: the oracle and every built-in learned front-end."""
 STORE_DTYPES = ("float16", "float32")
 
 
@@ -95,7 +93,7 @@ class DaggerConfig:
     val_episodes: int = 30
     """Validation episodes per front-end at the end (clean condition, seeds ``val_seed``+)."""
     val_seed: int = 500
-    """First validation seed; validation seeds must avoid the study's (``STUDY_SEEDS``)."""
+    """First validation seed; validation seeds must avoid every other seed block (``uno_gym.catalog.SEED_BLOCKS``)."""
     val_condition: str = "fog_0"
     """Condition of the validation episodes (a training condition: validation is in distribution)."""
     val_front_ends: tuple[str, ...] | None = None
@@ -138,10 +136,11 @@ def _check(cfg: DaggerConfig) -> None:
     if cfg.val_episodes < 0:
         raise ValueError(f"val_episodes must be >= 0, got {cfg.val_episodes}")
     val = range(cfg.val_seed, cfg.val_seed + cfg.val_episodes)
-    if cfg.val_seed < 0 or (val and max(val.start, STUDY_SEEDS.start) < min(val.stop, STUDY_SEEDS.stop)) \
-            or (val and val.stop > TRAIN_SEED_MIN):
-        raise ValueError(f"validation seeds {val.start}..{val.stop - 1} must avoid the study's seeds "
-                         f"{STUDY_SEEDS.start}..{STUDY_SEEDS.stop - 1} and the training seeds >= {TRAIN_SEED_MIN}")
+    reserved = [b for name, b in catalog.SEED_BLOCKS.items() if name != "policy_validation"]
+    clash = [b.name for b in reserved if val and max(val.start, b.start) < min(val.stop, b.stop)]
+    if cfg.val_seed < 0 or clash:
+        raise ValueError(f"validation seeds {val.start}..{val.stop - 1} must avoid the seed blocks "
+                         f"{', '.join(f'{b.name} {b.start}..{b.stop - 1}' for b in reserved)} (clash: {clash})")
     if not (0 <= cfg.beta0 <= 1 and 0 <= cfg.beta_decay <= 1):
         raise ValueError(f"beta0 and beta_decay must lie in [0, 1], got {cfg.beta0}, {cfg.beta_decay}")
     if cfg.action_noise < 0:
@@ -223,7 +222,7 @@ def _make_envs(cfg: DaggerConfig, overrides: Mapping[str, Any] | None) -> tuple[
     if all(f == ORACLE for f in cfg.front_ends):
         kwargs.setdefault("render_rgbd", False)  # the oracle reads segmentation only
     raw = gym.make(cfg.env_id, **kwargs)
-    family = cfg.env_id.split("/")[-1].split("-")[0]
+    family = catalog.env_family(cfg.env_id)
     wrapped = {}
     for name in dict.fromkeys(cfg.front_ends):
         fe: Any = name
@@ -239,23 +238,14 @@ def _make_envs(cfg: DaggerConfig, overrides: Mapping[str, Any] | None) -> tuple[
 
 def _new_model(cfg: DaggerConfig, env: gym.Env):
     """A PPO model (the shipped policy format) with ``PolicyConfig``'s architecture, or ``init_policy``."""
-    from stable_baselines3 import PPO
     from stable_baselines3.common.utils import set_random_seed
 
-    from .features import SemanticStateExtractor
+    from .model import new_ppo
 
     if cfg.init_policy:
         return load_policy(cfg.init_policy)  # SB3 zips unpickle code: load only policies you trust
-    pc = _policy_config(cfg)
     set_random_seed(cfg.seed)
-    return PPO("MultiInputPolicy", _SpacesEnv(env.observation_space, env.action_space), n_steps=pc.n_steps,
-               batch_size=pc.batch_size, n_epochs=pc.n_epochs, learning_rate=pc.learning_rate, gamma=pc.gamma,
-               gae_lambda=pc.gae_lambda, ent_coef=pc.ent_coef, vf_coef=pc.vf_coef, clip_range=pc.clip_range,
-               max_grad_norm=pc.max_grad_norm, seed=cfg.seed, device="cpu", verbose=0,
-               policy_kwargs={"features_extractor_class": SemanticStateExtractor,
-                              "features_extractor_kwargs": {"cnn_dim": pc.cnn_dim, "state_dim": pc.state_dim,
-                                                            "features_dim": pc.features_dim},
-                              "net_arch": {"pi": list(pc.net_arch), "vf": list(pc.net_arch)}})
+    return new_ppo(_SpacesEnv(env.observation_space, env.action_space), _policy_config(cfg), device="cpu")
 
 
 def _policy_config(cfg: DaggerConfig) -> PolicyConfig:
@@ -283,7 +273,7 @@ def collect_iteration(cfg: DaggerConfig, iteration: int, envs: Mapping[str, Perc
             fe_i = int(rng.integers(len(fe_names)))
             env = envs[fe_names[fe_i]]
             condition = cfg.conditions[int(rng.integers(len(cfg.conditions)))]
-            obs, _ = env.reset(seed=int(rng.integers(TRAIN_SEED_MIN, 2**31)), options={"condition": condition})
+            obs, _ = env.reset(seed=int(rng.integers(TRAIN_SEEDS.start, TRAIN_SEEDS.stop)), options={"condition": condition})
         active = env.unwrapped.active_condition().name
         if active not in cond_index:  # the guard that no test condition ever enters the dataset
             raise RuntimeError(f"environment is under {active!r}, not a training condition {list(cond_index)}")
@@ -357,26 +347,6 @@ def _check_resumable(cfg: DaggerConfig, out: Path) -> None:
                          "use another --out or --no-resume")
 
 
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)  # atomic: a half-written file never marks an iteration done
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _versions() -> dict[str, str]:
-    import stable_baselines3
-    import torch
-
-    import uno_gym
-
-    return {"python": platform.python_version(), "uno_gym": uno_gym.__version__, "torch": torch.__version__,
-            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gym.__version__, "numpy": np.__version__}
-
-
 def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, resume: bool = True,
                  command: Sequence[str] | None = None, front_end_overrides: Mapping[str, Any] | None = None) -> Path:
     """Run (or resume) DAgger with ``cfg``; return the path of ``OUT/policy.zip``.
@@ -386,7 +356,7 @@ def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, 
     import torch
     from stable_baselines3 import PPO
 
-    from .pretrain import behavior_clone
+    from .bc import behavior_clone
 
     _check(cfg)
     torch.set_num_threads(cfg.torch_threads)
@@ -398,7 +368,7 @@ def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, 
         for stale in (out / "checkpoints").glob("iter_*/stats.json"):
             stale.unlink()
     done = min(_completed(out), cfg.iterations)
-    _write_json(out / "checkpoints" / "config.json", cfg.to_dict())
+    write_json_atomic(out / "checkpoints" / "config.json", cfg.to_dict())
     raw, envs = _make_envs(cfg, front_end_overrides)
     start = time.time()
     try:
@@ -427,7 +397,7 @@ def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, 
             model.save(d / "policy.zip")
             figures.update(fit, dataset_size=data.size, rollout_s=round(t1 - t0, 2),
                            fit_s=round(time.time() - t1, 2), iteration_s=round(time.time() - t0, 2))
-            _write_json(d / "stats.json", figures)
+            write_json_atomic(d / "stats.json", figures)
             history.append(figures)
         validation = validate_policy(cfg, envs, model, progress) if cfg.val_episodes else None
         policy_path = out / "policy.zip"
@@ -441,9 +411,9 @@ def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, 
             "iterations_done": len(history), "iterations_this_run": cfg.iterations - done,
             "resumed_from_iteration": done if done else None, "dataset_size": int(data.size),
             "history": history, "validation": validation, "wall_time_s_this_run": round(time.time() - start, 2),
-            "policy_sha256": _sha256(policy_path), "versions": _versions(),
+            "policy_sha256": sha256_file(policy_path), "versions": versions(),
         }
-        _write_json(out / "manifest.json", manifest)
+        write_json_atomic(out / "manifest.json", manifest)
     finally:
         raw.close()
     return policy_path

@@ -1,0 +1,1 @@
+"""The policy: features, configs, behaviour cloning, PPO, DAgger, perception-noise augmentation, loading."""
