@@ -7,6 +7,7 @@ imported only when asked for.
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Iterator, Sequence
 
 from .plan import Task
@@ -20,6 +21,9 @@ _WORKER_ERROR: BaseException | None = None
 
 def _init_worker(spec: WorkerSpec) -> None:
     global _WORKER, _WORKER_ERROR
+    # Ctrl-C reaches the whole process group: the parent alone handles it (terminating the pool), so workers
+    # neither print a KeyboardInterrupt each nor die one by one while the parent still hands out episodes
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         _WORKER = EpisodeWorker(spec)
     except Exception as err:  # noqa: BLE001 - re-raised with the first task (a failing initializer makes Pool respawn forever)
@@ -33,7 +37,11 @@ def _run_task(task: Task) -> dict:
 
 
 def run_local(spec: WorkerSpec, tasks: Sequence[Task], workers: int) -> Iterator[dict]:
-    """Episode records as they finish, from ``workers`` processes (forkserver) or in-process for one worker."""
+    """Episode records as they finish, from ``workers`` processes (forkserver) or in-process for one worker.
+
+    Interrupted (KeyboardInterrupt) or closed early, it stops at once: the pool is terminated (its workers are
+    killed mid-episode; those episodes were never logged, so ``--resume`` runs them again).
+    """
     if not tasks:
         return
     if workers <= 1:
@@ -50,7 +58,7 @@ def run_local(spec: WorkerSpec, tasks: Sequence[Task], workers: int) -> Iterator
     # imported once in the fork server, so each worker starts without re-importing torch, SB3, the envs
     ctx.set_forkserver_preload(["torch", "stable_baselines3", "uno_gym.agents.policy.load", "uno_gym.perception.loader",
                                 "uno_gym.wrappers", "uno_gym.agents.study.worker"])
-    with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker, initargs=(spec,)) as pool:
+    with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker, initargs=(spec,)) as pool:  # exit: terminate
         yield from pool.imap_unordered(_run_task, tasks, chunksize=1)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -176,8 +177,9 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
     t0 = last_write = time.time()
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode", desc="evaluate",
                disable=not progress)
+    episodes = run_tasks(spec, todo, workers, backend, ray_address)
     try:
-        for rec in run_tasks(spec, todo, workers, backend, ray_address):
+        for rec in episodes:
             log.append(rec)
             records[(rec["condition"], rec["front_end"], rec["seed"])] = rec
             bar.update(1)
@@ -186,7 +188,15 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                 write_json_atomic(out / "results.json",
                                          _results(cfg, study, digest, policy_file, records.values(), reuse))
                 last_write = time.time()
+    except KeyboardInterrupt:  # Ctrl-C / SIGINT: stop the workers now; the log holds every finished episode
+        caught = time.time()
+        episodes.close()
+        bar.close()
+        print(f"\ninterrupted: {len(records)} of {len(tasks)} episodes logged in {log.path} (stopped in "
+              f"{time.time() - caught:.2f} s); rerun with --resume to finish", file=sys.stderr, flush=True)
+        raise
     finally:
+        episodes.close()  # closed early (an error): the backend stops its workers
         bar.close()
     results = _results(cfg, study, digest, policy_file, records.values(), reuse)
     results["run"] = {"seconds": round(time.time() - t0, 1), "workers": workers, "backend": backend,
@@ -257,7 +267,14 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     out = Path(args.out or f"results/evaluate/{cfg.env_id.split('/')[-1]}")
-    results = run_study(cfg, out, args.policy, resume=args.resume, backend=args.backend, ray_address=args.ray_address)
+    try:
+        results = run_study(cfg, out, args.policy, resume=args.resume, backend=args.backend,
+                            ray_address=args.ray_address)
+    except KeyboardInterrupt:  # already reported by the run loop; no traceback
+        import gc
+
+        gc.freeze()  # exit within 2 s: spares the interpreter's final collections over torch's/SB3's objects (~1 s)
+        return 130
     if (out / "results.md").exists():
         print((out / "results.md").read_text())
     return 0 if results["pairs"] else 1
