@@ -202,12 +202,10 @@ class UnoMujocoEnv(gym.Env):
                        ) -> tuple[tuple[int, cond_lib.Condition], ...]:
         if schedule is not None:
             return cond_lib.resolve_schedule(schedule, severity)
-        if isinstance(condition, str) and cond_lib.is_schedule_name(condition):
-            return cond_lib.resolve_schedule(condition, severity)
         if condition is None:  # follow the fog level: the pure fog condition at that level
             c = cond_lib.fog_condition(self.fog if fog is None else fog)
             return ((0, c if severity is None else c.with_severity(severity)),)
-        return ((0, cond_lib.resolve(condition, severity)),)
+        return cond_lib.stages(condition, severity)
 
     def _check_fog_used(self, fog_given: bool, follows_fog: bool | None = None,
                         schedule: tuple[tuple[int, cond_lib.Condition], ...] | None = None) -> None:
@@ -235,7 +233,7 @@ class UnoMujocoEnv(gym.Env):
         return active
 
     def _effective_fog(self, c: cond_lib.Condition) -> float:
-        return c.fog if c.corruption is None else self.fog
+        return cond_lib.effective_fog(c, self.fog)
 
     def _condition_label(self, c: cond_lib.Condition) -> str:
         fog = self._effective_fog(c)

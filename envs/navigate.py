@@ -15,7 +15,6 @@ oracle), so what the expert decides is a function of what the policy sees.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import mujoco
@@ -156,7 +155,7 @@ class NavigateEnv(UnoMujocoEnv):
         return self.planar_ego_xml(robot, (0.0, 0.0, 0.17), cams)
 
     def _plan_layout(self, rng: np.random.Generator, tries: int = 200) -> bool:
-        """Rasterise footprints, pick a reachable start/goal pair and the BFS distance field to the goal.
+        """Rasterise footprints, pick a reachable start/goal pair and the distance field to the goal.
 
         Returns False (and sets nothing) if ``tries`` goal cells give no start at least MIN_START_GOAL away.
         """
@@ -169,7 +168,7 @@ class NavigateEnv(UnoMujocoEnv):
             return False
         for _ in range(tries):
             gi = free[rng.integers(len(free))]
-            dist = _bfs(occ, tuple(gi))
+            dist = nav_map.route_field(occ, (int(gi[0]), int(gi[1])))
             d_free = dist[free[:, 0], free[:, 1]]
             cand = free[(d_free * GRID >= MIN_START_GOAL) & np.isfinite(d_free)]
             if len(cand):
@@ -306,21 +305,13 @@ class NavigateEnv(UnoMujocoEnv):
         return np.array([turn, forward], np.float32)
 
     def autopilot(self) -> np.ndarray:
-        """Descend the BFS distance field a few cells ahead and steer towards that point (privileged)."""
+        """Descend the distance field (``nav_map.route_field``) 4 cells ahead, steer towards that point (privileged)."""
         if self.data is None:
             raise RuntimeError("call reset() before autopilot()")
         x, y, yaw = self.ego_pose()
         n = len(self._centers)
         cell = np.clip(np.round((np.array([x, y]) + self.arena_size / 2) / GRID - 0.5).astype(int), 0, n - 1)
-        i, j = int(cell[0]), int(cell[1])
-        for _ in range(4):
-            best = (self._dist[i, j], i, j)
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    a, b = i + di, j + dj
-                    if 0 <= a < n and 0 <= b < n and self._dist[a, b] < best[0]:
-                        best = (self._dist[a, b], a, b)
-            _, i, j = best
+        i, j = nav_map.descend(self._dist, (int(cell[0]), int(cell[1])), 4)
         target = self.goal if self._goal_distance() < 1.0 else np.array([self._centers[i], self._centers[j]])
         err = float(np.angle(np.exp(1j * (np.arctan2(target[1] - y, target[0] - x) - yaw))))
         turn = np.clip(2.0 * err, -1, 1)
@@ -339,22 +330,3 @@ def _rasterise(footprints: list[tuple[float, float, float, float, float]], cente
         ly = np.abs(-dx * np.sin(yaw) + dy * np.cos(yaw))
         occ |= (lx <= hx + pad) & (ly <= hy + pad)
     return occ
-
-
-def _bfs(occ: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
-    """8-connected BFS step distance from ``goal`` over free cells (inf where unreachable)."""
-    n0, n1 = occ.shape
-    dist = np.full(occ.shape, np.inf)
-    dist[goal] = 0.0
-    q = deque([goal])
-    steps = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
-             (-1, -1, 1.414), (-1, 1, 1.414), (1, -1, 1.414), (1, 1, 1.414)]
-    while q:
-        i, j = q.popleft()
-        d = dist[i, j]
-        for di, dj, c in steps:
-            a, b = i + di, j + dj
-            if 0 <= a < n0 and 0 <= b < n1 and not occ[a, b] and d + c < dist[a, b]:
-                dist[a, b] = d + c
-                q.append((a, b))
-    return dist

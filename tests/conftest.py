@@ -8,6 +8,14 @@ ENV = "uno_gym/Navigate-v0"
 TINY_MODEL = {"width": 4, "tempnet_width": 2, "fusenet_width": 4, "ssma_width": 4}
 
 
+def pytest_collection_modifyitems(config, items):
+    """Tests that use the trained tiny artefacts, pools or Ray are ``slow`` (``pytest -m "not slow"`` skips them)."""
+    heavy = {"tiny_policy", "tiny_study", "trained", "straight"}  # fixtures that train something
+    for item in items:
+        if heavy & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
     """Tiny tensors: intra-op threads only add contention on a shared 2-core machine."""
@@ -17,6 +25,22 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+TINY_POLICY = {"n_envs": 1, "vec_env": "dummy", "n_steps": 64, "batch_size": 32, "n_epochs": 1, "checkpoint_freq": 64,
+               "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (16,), "cnn_dim": 16,
+               "state_dim": 8, "bc_steps": 64, "bc_epochs": 1}
+"""A policy small enough to train in seconds (PPO + behaviour-cloning warm start, 32x32 frames)."""
+
+
+@pytest.fixture(scope="session")
+def tiny_policy(tmp_path_factory):
+    """One tiny trained policy for the whole test run (path of its policy.zip)."""
+    from uno_gym.agents.policy.config import config_for
+    from uno_gym.agents.policy.ppo import train_policy
+
+    out = tmp_path_factory.mktemp("policy")
+    return train_policy(config_for(ENV, timesteps=128, seed=0, **TINY_POLICY), out, progress=False)
 
 
 @pytest.fixture(scope="session")

@@ -182,6 +182,7 @@ def test_cli_rejects_unknown_front_end(capsys, tmp_path):
     assert "valid: oracle" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_smoke(tmp_path):
     cmd = [sys.executable, "-m", "uno_gym.cli", "train-policy", ENV_ID, "--timesteps", "32", "--seed", "1",
            "--out", str(tmp_path), "--n-envs", "1", "--vec-env", "dummy", "--n-steps", "32", "--batch-size", "32",
@@ -415,7 +416,7 @@ def test_shipped_policies_are_verified(env, tmp_path, monkeypatch):
     import uno_gym.agents.policy.load as policy_mod
     from uno_gym.perception.weights import sha256_file
 
-    shipped = Path(policy_mod.__file__).parent / "weights" / env
+    shipped = policy_mod.SHIPPED_POLICIES / env
     manifest = json.loads((shipped / "manifest.json").read_text())
     assert manifest["sha256"] == {"policy.zip": sha256_file(shipped / "policy.zip")}
     fake = tmp_path / "weights"

@@ -70,7 +70,9 @@ def test_dataset_holds_training_conditions_only(straight):
         with np.load(straight / "checkpoints" / f"iter_{i:03d}" / "data.npz") as z:
             names |= {str(z["condition_names"][c]) for c in z["condition"]}
             assert (z["iteration"] == i).all() and len(z["actions"]) == 150
-            assert np.abs(z["actions"]).max() <= 1.0 and np.isfinite(z["semantic"].astype(np.float32)).all()
+            # expert labels: finite, varied (not one constant action), the semantic maps distributions
+            assert np.isfinite(z["actions"]).all() and (z["actions"].std(axis=0) > 1e-3).all()
+            np.testing.assert_allclose(z["semantic"].astype(np.float32).sum(axis=1), 1.0, atol=2e-2)
     assert names and names <= {"fog_0", "fog_50"}
 
 
@@ -118,7 +120,7 @@ def test_resume_skips_finished_iterations(straight, tmp_path, monkeypatch):
     ({"conditions": ("snow",)}, "valid: \\['fog_0', 'fog_50'\\]"),
     ({"conditions": ("fog_0", "fog_100")}, "not a training condition"),
     ({"val_condition": "blackout"}, "not a training condition"),
-    ({"val_seed": 990, "val_episodes": 30}, "must avoid the study's seeds 1000..1999"),
+    ({"val_seed": 990, "val_episodes": 30}, "must avoid the seed blocks .*development_study 1000..99999"),
     ({"front_ends": ("oracle", "segformer")}, "valid: oracle, rgb"),
     ({"val_front_ends": ("uno++",)}, "non-empty subset of the mix; valid: oracle, rgb"),
     ({"steps_per_iteration": 0}, "steps_per_iteration must be positive"),

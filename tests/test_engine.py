@@ -13,7 +13,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import ENV
-from test_evaluate import tiny_policy  # noqa: F401  (module fixture)
 
 from uno_gym import conditions as cond_lib
 from uno_gym.agents.study import plan, store, worker
@@ -94,7 +93,7 @@ def test_same_seed_same_scene_and_noise_whatever_the_actions():
     env.close()
 
 
-def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(tiny_study, tiny_policy):  # noqa: F811
+def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(tiny_study, tiny_policy):
     from uno_gym.agents.policy.load import load_policy
     from uno_gym.perception import load_front_end
     from uno_gym.wrappers import PerceptionObservation
@@ -127,7 +126,7 @@ def test_log_survives_a_torn_line(tmp_path):
     assert sorted(k[2] for k in log.load()) == [1, 2, 3]
 
 
-def test_results_do_not_depend_on_workers(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+def test_results_do_not_depend_on_workers(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     one = run_study(_cfg(root, workers=1), tmp_path / "one", tiny_policy, progress=False)
     two = run_study(_cfg(root, workers=2), tmp_path / "two", tiny_policy, progress=False)
@@ -136,7 +135,7 @@ def test_results_do_not_depend_on_workers(tiny_study, tiny_policy, tmp_path):  #
     assert one["config_hash"] == two["config_hash"]  # workers is not part of the results' config
 
 
-def test_ray_backend_matches_local(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+def test_ray_backend_matches_local(tiny_study, tiny_policy, tmp_path):
     ray = pytest.importorskip("ray")  # the optional extra uno-gym[ray]
     root, _, _ = tiny_study
     cfg = _cfg(root, workers=2, conditions=("fog_0",), front_ends=("oracle", "uno"))
@@ -149,7 +148,7 @@ def test_ray_backend_matches_local(tiny_study, tiny_policy, tmp_path):  # noqa: 
     assert via_ray["pairs"] == local["pairs"] and via_ray["run"]["backend"] == "ray"
 
 
-def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = _cfg(root, episodes=3, front_ends=("rgb", "uno"))
     ref = run_study(cfg, tmp_path / "ref", tiny_policy, progress=False)
@@ -175,7 +174,7 @@ def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, t
     assert resumed["pairs"] == ref["pairs"]
 
 
-def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = _cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",))
     run_study(cfg, tmp_path, tiny_policy, progress=False)
@@ -190,7 +189,7 @@ def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):  
     assert res.returncode == 2 and "different config" in res.stderr
 
 
-def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):  # noqa: F811
+def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):
     """A second run into a folder another process is writing to is refused; a killed holder frees it."""
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.study.store import OutputLock\n"
                                f"with OutputLock({str(tmp_path)!r}):\n    print('held', flush=True)\n    time.sleep(600)\n"],

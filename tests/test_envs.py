@@ -64,7 +64,10 @@ def test_state_space_is_bounded(env_id):
     env.reset(seed=5)
     for t in range(200):
         obs, _, terminated, truncated, _ = env.step(autopilot(env) if t % 2 else env.action_space.sample())
-        assert space.contains(obs["state"]), obs["state"]
+        # the unclipped state lies inside the declared bounds (the env clips; a too-narrow bound would hide values)
+        raw = env.unwrapped._state().astype(np.float32)
+        assert ((raw >= space.low - 1e-6) & (raw <= space.high + 1e-6)).all(), (raw, space.low, space.high)
+        np.testing.assert_array_equal(obs["state"], np.clip(raw, space.low, space.high))
         if terminated or truncated:
             env.reset()
     env.close()

@@ -10,20 +10,8 @@ import sys
 import pytest
 from conftest import ENV
 
-from uno_gym.agents.policy.config import config_for
-from uno_gym.agents.policy.ppo import train_policy
 from uno_gym.agents.study.run import EvalConfig, run_study, validate
 from uno_gym.agents.study.stats import wilson_interval
-
-TINY_POLICY = {"n_envs": 1, "vec_env": "dummy", "n_steps": 64, "batch_size": 32, "n_epochs": 1, "checkpoint_freq": 64,
-               "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (16,), "cnn_dim": 16,
-               "state_dim": 8, "bc_steps": 64, "bc_epochs": 1}
-
-
-@pytest.fixture(scope="module")
-def tiny_policy(tmp_path_factory):
-    out = tmp_path_factory.mktemp("policy")
-    return train_policy(config_for(ENV, timesteps=128, seed=0, **TINY_POLICY), out, progress=False)
 
 
 def test_wilson_interval_known_values():
@@ -46,7 +34,8 @@ def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     assert set(results["pairs"]) == {f"{c}|{f}" for c in cfg.conditions for f in cfg.front_ends}
     keys = {"seed", "success", "collision", "return", "steps", "scene_hash", "reused_from", "deviation"}
     for pair in results["pairs"].values():
-        assert pair["n_episodes"] == 2 and 0 <= pair["success_rate"] <= 1
+        assert pair["n_episodes"] == 2
+        assert pair["success_rate"] == sum(e["success"] for e in pair["episodes"]) / 2
         lo, hi = pair["success_ci95"]
         assert lo <= pair["success_rate"] <= hi
         assert [e["seed"] for e in pair["episodes"]] == [cfg.seed, cfg.seed + 1]
@@ -64,13 +53,13 @@ def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     assert results["config"]["episodes"] == 2
     assert json.loads((tmp_path / "results.json").read_text())["pairs"].keys() == results["pairs"].keys()
     assert (tmp_path / "episode.gif").stat().st_size > 1000
-    with open(tmp_path / "results.csv") as f:  # agents/report.py's tables, or the built-in fallback
+    with open(tmp_path / "results.csv") as f:  # agents/study/report.py's per-pair table
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and {"condition", "front_end", "success_rate"} <= set(rows[0])
+    assert {(r["condition"], r["front_end"]) for r in rows} == {(c, f) for c in cfg.conditions for f in cfg.front_ends}
     md = (tmp_path / "results.md").read_text()
     assert "rgb_camera_failing" in md and "uno++" in md
-    assert any((tmp_path / p).exists() and (tmp_path / p).stat().st_size > 1000
-               for p in ("success.png", "success_heatmap.png"))
+    assert (tmp_path / "success_heatmap.png").stat().st_size > 1000
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -10,6 +10,8 @@ import pytest
 
 from uno_gym.envs import ENV_IDS
 
+pytestmark = pytest.mark.slow  # thousands of random steps per environment
+
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
 _spec = importlib.util.spec_from_file_location("uno_gym_fuzz", _PATH)
 fuzz = importlib.util.module_from_spec(_spec)

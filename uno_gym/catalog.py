@@ -37,14 +37,24 @@ class EnvEntry:
     """Per-environment overrides of the ``PolicyConfig`` defaults."""
 
     @property
-    def weights_dir(self) -> Path:
-        """The shipped perception weights of this environment."""
-        return Path(str(resources.files("uno_gym") / "weights" / self.family.lower()))
+    def folder(self) -> str:
+        """Name of its folder under the shipped perception weights and the shipped policies."""
+        return self.family.lower()
 
     @property
     def policy_file(self) -> Path:
         """The shipped policy of this environment."""
-        return Path(str(resources.files("uno_gym.agents") / "weights" / self.family.lower() / "policy.zip"))
+        return shipped_policies_root() / self.folder / "policy.zip"
+
+
+def shipped_weights_root() -> Path:
+    """Where the shipped perception weights live (``uno_gym/weights``, one folder per environment)."""
+    return Path(str(resources.files("uno_gym") / "weights")).resolve()
+
+
+def shipped_policies_root() -> Path:
+    """Where the shipped policies live (``uno_gym/agents/weights``, one folder per environment)."""
+    return Path(str(resources.files("uno_gym.agents") / "weights")).resolve()
 
 
 ENVS: tuple[EnvEntry, ...] = (

@@ -12,8 +12,11 @@ imports it too.
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import sys
 import warnings
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -170,21 +173,47 @@ def unregister(name: str) -> None:
 
 
 # ---------------------------------------------------------------------- loading
+def _import_plugin(ref: str) -> str:
+    """Import one plugin: a module name (``mypkg.fusion``) or a ``.py`` file path; returns how to find it again
+    (the module name, or the file's absolute path)."""
+    if ref.endswith(".py"):
+        path = Path(ref).resolve()
+        if not path.is_file():
+            raise ValueError(f"plugin file {ref!r} does not exist")
+        name = "uno_gym_plugin_" + "".join(ch if ch.isalnum() else "_" for ch in path.stem)
+        if name not in sys.modules or getattr(sys.modules[name], "__file__", None) != str(path):
+            spec = importlib.util.spec_from_file_location(name, path)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            try:
+                spec.loader.exec_module(module)
+            except Exception:
+                del sys.modules[name]
+                raise
+        return str(path)
+    try:
+        importlib.import_module(ref)
+    except ImportError as err:
+        raise ValueError(f"cannot import plugin module {ref!r}: {err} (give an importable module name or a .py path)"
+                         ) from err
+    return ref
+
+
 def load_plugins(modules: str | Sequence[str] | None) -> tuple[str, ...]:
-    """Import plugin modules (a comma list or a sequence); remembered so study workers import them too."""
+    """Import plugins: module names or ``.py`` paths, as a comma list or a sequence. Each is remembered (paths
+    made absolute) so study workers, local or Ray, import the same ones; returns what was loaded."""
     if not modules:
         return ()
-    names = [m.strip() for m in modules.split(",")] if isinstance(modules, str) else [str(m) for m in modules]
-    for m in names:
-        if not m:
+    refs = [m.strip() for m in modules.split(",")] if isinstance(modules, str) else [str(m).strip() for m in modules]
+    loaded = []
+    for ref in refs:
+        if not ref:
             continue
-        try:
-            importlib.import_module(m)
-        except ImportError as err:
-            raise ValueError(f"cannot import plugin module {m!r}: {err}") from err
-        if m not in _LOADED:
-            _LOADED.append(m)
-    return tuple(n for n in names if n)
+        key = _import_plugin(ref)
+        loaded.append(key)
+        if key not in _LOADED:
+            _LOADED.append(key)
+    return tuple(loaded)
 
 
 def loaded_modules() -> tuple[str, ...]:

@@ -11,11 +11,11 @@ from __future__ import annotations
 import json
 import sys
 import zipfile
-from importlib import resources
 from pathlib import Path
 
 from stable_baselines3 import PPO
 
+from uno_gym.catalog import shipped_policies_root
 from uno_gym.perception.weights import verify_sha256
 
 from . import features
@@ -24,7 +24,7 @@ from . import features
 # ``uno_gym.agents.features``, so that name stays an alias of its new home.
 sys.modules.setdefault("uno_gym.agents.features", features)
 
-SHIPPED_POLICIES = Path(str(resources.files("uno_gym.agents") / "weights")).resolve()
+SHIPPED_POLICIES = shipped_policies_root()
 """Directory of the shipped policies (one folder per environment, each with policy.zip and manifest.json)."""
 
 

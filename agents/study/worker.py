@@ -68,6 +68,9 @@ class EpisodeWorker:
         import torch
 
         from uno_gym.agents.policy.load import load_policy
+        from uno_gym.plugins import load_plugins
+
+        load_plugins(spec.plugins)  # before any front-end or condition name is looked up
 
         torch.set_num_threads(1)
         self.spec = spec

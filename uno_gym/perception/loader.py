@@ -10,53 +10,27 @@ environment that differs, and runs on a torch ``device`` (outputs come back to t
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from uno_gym import catalog
+from uno_gym.catalog import Recipe as FrontEndSpec
 from uno_gym.preprocess import to_tensors
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
-from .frontend import FRONT_END_NAMES, check_device
+from .frontend import check_device
 from .weights import load_models, shipped_dir
 
 EXPERT_INPUTS = {"rgb": "rgb", "depth": "depth"}
 UNO_METRICS = ("temperature", "entropy")
 
 
-@dataclass(frozen=True)
-class FrontEndSpec:
-    """How a named front-end is composed from the trained parts."""
-
-    single: str | None = None
-    """A single network whose softmax is the output (rgb, depth, fusenet, ssma)."""
-    fusion: str = "noisy_or"
-    """Fusion rule over the two modality experts."""
-    scaled: bool = False
-    """Classic scalar temperature scaling of each expert (the (T) baselines)."""
-    uncertainty: bool = False
-    """Deviation-ratio calibration from TempNet + entropy (UNO)."""
-    leak: bool = False
-    """SSMA as the Noisy-Or leak expert (UNO++)."""
-
-
-SPECS: dict[str, FrontEndSpec] = {
-    "rgb": FrontEndSpec(single="rgb"),
-    "depth": FrontEndSpec(single="depth"),
-    "fusenet": FrontEndSpec(single="fusenet"),
-    "ssma": FrontEndSpec(single="ssma"),
-    "softmult": FrontEndSpec(fusion="soft_mult"),
-    "softmult_t": FrontEndSpec(fusion="soft_mult", scaled=True),
-    "noisyor": FrontEndSpec(),
-    "noisyor_t": FrontEndSpec(scaled=True),
-    "uno": FrontEndSpec(uncertainty=True),
-    "uno++": FrontEndSpec(uncertainty=True, leak=True),
-}
-if set(SPECS) != set(FRONT_END_NAMES):  # the name list and this table must agree
-    raise ImportError(f"front-end specs {sorted(SPECS)} differ from FRONT_END_NAMES {sorted(FRONT_END_NAMES)}")
+SPECS: dict[str, FrontEndSpec] = {n: catalog.front_end(n).recipe for n in catalog.front_ends()
+                                  if catalog.front_end(n).recipe is not None}
+"""The built-in learned front-ends' recipes, from the catalogue."""
 
 
 class _Single(torch.nn.Module):
@@ -136,14 +110,21 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
                    device: str | torch.device = "cpu") -> LearnedFrontEnd:
     """A shipped (or ``weights``-directory) perception front-end by name, on torch ``device``.
 
-    Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++.
+    Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++, and any front-end
+    registered with ``uno_gym.register_front_end`` (built by its factory; ``weights`` and ``device`` unused).
     ``env``: "Drive" or "Navigate" (or the full env id). ``weights``: a directory written by
     ``uno-gym train-perception`` (its files are checked against the manifest's sha256 records).
     ``device``: "cpu" (default), "cuda", "cuda:N", "mps", "auto"; outputs are NumPy either way.
     Unknown names, environments, devices and missing or damaged files raise ValueError.
     """
-    if not isinstance(name, str) or name not in SPECS:
-        raise ValueError(f"unknown front-end {name!r}; valid: {list(SPECS)} (and 'oracle' in the wrapper)")
+    entry = catalog.front_end(name)  # ValueError naming the valid ones
+    if entry.kind == "plugin":
+        from uno_gym.plugins import build_plugin_front_end
+
+        return build_plugin_front_end(name, catalog.env_family(env))
+    if name not in SPECS:
+        raise ValueError(f"front-end {name!r} reads ground truth: use OracleFrontEnd (the wrappers do); learned ones: "
+                         f"{', '.join(n for n in catalog.perceiving_front_ends())}")
     dev = check_device(device)  # before any loading
     if weights is None:
         path = shipped_dir(env)

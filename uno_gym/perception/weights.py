@@ -20,18 +20,18 @@ from pathlib import Path
 
 import torch
 
-from uno_gym.catalog import env_entry
+from uno_gym.catalog import env_entry, shipped_weights_root
 from uno_gym.models.config import KINDS, ModelConfig, build
 from uno_gym.provenance import sha256_file
 
-SHIPPED = Path(__file__).resolve().parent.parent / "weights"
+SHIPPED = shipped_weights_root()
 MANIFEST_KEYS = ("class_names", "max_depth", "model_config", "temperatures")
 """Keys every weights manifest must have."""
 
 
 def shipped_dir(env: str) -> Path:
     """Directory of the weights shipped for ``env`` ("Drive", "Navigate" or a full env id)."""
-    return env_entry(env).weights_dir
+    return SHIPPED / env_entry(env).folder
 
 
 def is_shipped(path: str | Path) -> bool:
