@@ -37,16 +37,39 @@ def test_write_report_files_and_contents(tmp_path):
     data = _strict((tmp_path / "results.json").read_text())
     assert "comparisons" not in res  # the caller's dict is left alone
     comps = {(c["b"], c["scope"]): c for c in data["comparisons"]}
-    assert set(data["comparisons"][0]) == {"a", "b", "scope", "ratio", "ratio_ci95", "diff", "diff_ci95", "mcnemar_p", "n"}
+    assert set(data["comparisons"][0]) == {"a", "b", "scope", "ratio", "ratio_ci95", "diff", "diff_ci95", "p", "test", "n",
+                                           "n_conditions"}
     # ssma has 0 OOD successes on snow: ratio infinite -> null in strict JSON; pooled OOD: uno++ 3/8 vs ssma 1/8
     assert comps[("ssma", "snow")]["ratio"] is None
     assert comps[("ssma", "ood")]["diff"] == pytest.approx(0.25) and comps[("ssma", "ood")]["ratio"] == pytest.approx(3)
     assert comps[("best_learned", "ood")]["diff"] == comps[("ssma", "ood")]["diff"] and data["best_learned"] == "ssma"
-    # the oracle's 4/4 gives an upper bound of exactly 1 and its reused OOD pairs count once
-    assert data["pooled"]["ood"]["oracle"]["n"] == 4 and data["pooled"]["ood"]["oracle"]["success_ci95"][1] == 1.0
+    # OOD per seed (snow + fog_rolling_in): uno++ - ssma = [1, 1, 0, 0] -> 2 nonzero seeds, sign-flip p = 2/4
+    assert comps[("ssma", "ood")]["n"] == 4 and comps[("ssma", "ood")]["n_conditions"] == 2
+    assert comps[("ssma", "ood")]["p"] == pytest.approx(0.5)
+    assert comps[("ssma", "ood")]["test"] == "exact seed sign-flip permutation"
+    assert comps[("ssma", "snow")]["test"] == "exact McNemar" and comps[("ssma", "snow")]["p"] == pytest.approx(0.5)
+    # the oracle's 4/4 gives an upper bound of exactly 1 and its reused OOD pairs are one measurement per seed
+    oracle = data["pooled"]["ood"]["oracle"]
+    assert oracle["n_eff"] == pytest.approx(4) and oracle["measurements"] == 4 and oracle["success_ci95"][1] == 1.0
     md = (tmp_path / "results.md").read_text()
     assert "1.00 [0.51, 1.00]†" in md and "by their episode seed" in md
-    assert "| uno++ | best_learned (ssma) | ood | 8 | 0.25 " in md
+    assert ("| uno++ | best_learned (ssma) | ood | 4 x 2 | 0.25 [0.00, 0.75] | 3.00 [1.00, inf] | 0.500 | "
+            "exact seed sign-flip permutation |") in md
+    assert "| uno++ | ssma | snow | 4 x 1 | 0.50 " in md and md.count("| exact McNemar |") >= 6
+    # uno++ pooled OOD: per-seed means [1, 1/2, 0, 0], p = 3/8 -> n_eff = (15/64) / (176/4096) = 60/11, not 8 cells
+    assert data["pooled"]["ood"]["uno++"]["n_eff"] == pytest.approx(60 / 11)
+    assert "| **pooled OOD** | 2 conditions | **1.00** [0.51, 1.00] (n_eff=4) | **0.38** [0.11, 0.74] (n_eff=5) |" in md
+    # the footnotes: unit, seeds, how reused arms enter
+    assert "**What is counted.** The unit is the episode seed" in md
+    assert "*pooled OOD* (2 conditions: snow, fog_rolling_in): n = 4 seeds, not 4 x 2 cells" in md
+    assert "oracle: 1 distinct measurement per seed (fog_0 repeated in 2 of the 2 conditions)" in md
+    assert "*One condition* (per-condition rows, and a pooled scope holding one condition): n = 4 seeds" in md
+    assert "seed-clustered effective sample size n_eff" in md and "McNemar p on the discordant pairs" not in md
+    comp_csv = (tmp_path / "comparisons.csv").read_text().splitlines()
+    assert comp_csv[0] == ("a,b,scope,n_seeds,n_conditions,diff,diff_ci95_low,diff_ci95_high,ratio,ratio_ci95_low,"
+                           "ratio_ci95_high,p,test")
+    assert any(r.startswith("uno++,ssma,ood,4,2,0.25,") and r.endswith(",0.5,exact seed sign-flip permutation")
+               for r in comp_csv)
     csv_rows = (tmp_path / "results.csv").read_text().splitlines()
     assert len(csv_rows) == 1 + len(OUTCOMES) and "snow,oracle,ood,4,4,1.0,0.51" in csv_rows[4]
 
@@ -78,14 +101,19 @@ def test_error_bars_never_negative():
     assert (err >= 0).all() and err[1, 0] == 0.0 and err[:, 1] == pytest.approx([0.3, 0.3])
 
 
-def test_old_results_without_seeds_pair_by_index(tmp_path):
+def test_results_without_seeds_are_not_paired(tmp_path, capsys, caplog):
     res = make_results(OUTCOMES)
-    for p in res["pairs"].values():  # evaluate.py's schema today: counts in "episodes", records in "per_episode"
+    for p in res["pairs"].values():  # an old schema: counts in "episodes", seedless records in "per_episode"
         p["per_episode"] = [{k: v for k, v in e.items() if k != "seed"} for e in p.pop("episodes")]
         p["episodes"] = len(p["per_episode"])
-    report.write_report(res, tmp_path, n_boot=50)
-    assert "by episode index" in (tmp_path / "results.md").read_text()
-    assert _strict((tmp_path / "results.json").read_text())["pairing"] == "index"
+    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.study.report"):
+        report.write_report(res, tmp_path, n_boot=50)  # tables still written, no comparisons by index
+    data = _strict((tmp_path / "results.json").read_text())
+    assert data["comparisons"] == [] and "pairing" not in data and len(data["rows"]) == len(OUTCOMES)
+    assert any("paired comparisons failed" in r.getMessage() for r in caplog.records)
+    assert "by episode index" not in (tmp_path / "results.md").read_text()
+    assert cli.main(["report", str(tmp_path)]) == 2  # the CLI refuses outright
+    assert "no 'seed'" in capsys.readouterr().err
 
 
 def test_cli_report_rewrites_readme_block(tmp_path):
@@ -99,6 +127,7 @@ def test_cli_report_rewrites_readme_block(tmp_path):
     text = readme.read_text()
     assert "stale" not in text and text.startswith("# title\n\nbefore\n\n") and text.endswith("\n\nafter\n")
     assert "[docs/study/results.md](docs/study/results.md)" in text and "best_learned (ssma)" in text
+    assert "| p | test |" in text and "**What is counted.**" in text and "n_eff" in text
     assert "![success per condition and front-end](docs/study/success_heatmap.png)" in text
     assert cli.main(["report", str(d), "--readme", str(readme), "--n-boot", "100"]) == 0
     assert readme.read_text() == text  # regenerated from the files: idempotent

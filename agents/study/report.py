@@ -36,13 +36,7 @@ __all__ = ["add_arguments", "build_report", "pair_rows", "readme_markers", "rend
            "update_readme", "write_report"]
 
 REUSED_MARK = "†"
-PAIRING_NOTES = {
-    "seed": "episodes are paired across front-ends by their episode seed",
-    "slot": ("episodes are paired across front-ends by (sub-environment slot, episode index): these results carry "
-             "no per-episode seeds; pairing is valid because every front-end runs the same seeded slots"),
-    "index": ("episodes are paired across front-ends by episode index: these results carry no per-episode seeds, "
-              "so pairing assumes every front-end ran the same episodes in the same order"),
-}
+PAIRING_NOTE = "episodes are paired across front-ends and conditions by their episode seed (the scene)"
 
 
 # ---------------------------------------------------------------------- the numbers
@@ -74,10 +68,10 @@ def pair_rows(results: dict) -> list[dict[str, Any]]:
 
 
 def build_report(results: dict, a: str = catalog.HEADLINE, n_boot: int = stats.N_BOOT, seed: int = 0) -> dict[str, Any]:
-    """A shallow copy of ``results`` with ``pairing``, ``rows``, ``pooled``, ``best_learned`` and ``comparisons``
-    added (each left out, with a warning, if it cannot be computed)."""
+    """A shallow copy of ``results`` with ``rows``, ``pooled``, ``best_learned`` and ``comparisons`` added (each
+    left out, with a warning, if it cannot be computed: results without per-episode seeds cannot be paired)."""
     out = dict(results)
-    out["pairing"] = stats.pairing_mode(results)
+    out.pop("pairing", None)  # older reports named a pairing mode; there is only pairing by seed
     out["rows"] = _guard("per-pair rows", lambda: pair_rows(results), [])
     conds, fes, _ = stats.study_grid(results)
     scopes = stats.scope_conditions(conds)
@@ -141,7 +135,7 @@ def _ci(ci: Any, digits: int = 2) -> str:
 def _p(p: float | None) -> str:
     if p is None:
         return "-"
-    return "<0.001" if p < 1e-3 else f"{p:.3f}"
+    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
 
 
 def _env_name(results: dict) -> str:
@@ -174,8 +168,8 @@ def success_table(report: dict) -> list[str]:
         md.append(f"| {c} | {stats.condition_kind(c)} | " + " | ".join(cells) + " |")
     pooled = (report.get("pooled") or {}).get("ood")
     if pooled:
-        cells = [f"**{_f(pooled[fe]['success_rate'])}** {_ci(pooled[fe]['success_ci95'])} (n={pooled[fe]['n']})"
-                 if fe in pooled else "-" for fe in fes]
+        cells = [f"**{_f(pooled[fe]['success_rate'])}** {_ci(pooled[fe]['success_ci95'])} "
+                 f"(n_eff={pooled[fe]['n_eff']:.0f})" if fe in pooled else "-" for fe in fes]
         n_conds = max(len(v["conditions"]) for v in pooled.values())
         md.append(f"| **pooled OOD** | {n_conds} conditions | " + " | ".join(cells) + " |")
     return md
@@ -184,13 +178,14 @@ def success_table(report: dict) -> list[str]:
 def comparison_table(report: dict, scopes: tuple[str, ...] | None = None) -> list[str]:
     """Markdown rows of the paired comparisons (all scopes, or only ``scopes``)."""
     comps = [c for c in report.get("comparisons") or [] if scopes is None or c["scope"] in scopes]
-    md = ["| a | b | scope | n | diff a-b [95% CI] | ratio a/b [95% CI] | McNemar p |", "|---|---|---|---|---|---|---|"]
+    md = ["| a | b | scope | seeds x conditions | diff a-b [95% CI] | ratio a/b [95% CI] | p | test |",
+          "|---|---|---|---|---|---|---|---|"]
     for c in comps:
         b = c["b"]
         if b == stats.BEST_LEARNED and report.get("best_learned"):
             b = f"best_learned ({report['best_learned']})"
-        md.append(f"| {c['a']} | {b} | {c['scope']} | {c['n']} | {_f(c['diff'])} {_ci(c['diff_ci95'])} | "
-                  f"{_f(c['ratio'])} {_ci(c['ratio_ci95'])} | {_p(c['mcnemar_p'])} |")
+        md.append(f"| {c['a']} | {b} | {c['scope']} | {c['n']} x {c['n_conditions']} | {_f(c['diff'])} "
+                  f"{_ci(c['diff_ci95'])} | {_f(c['ratio'])} {_ci(c['ratio_ci95'])} | {_p(c['p'])} | {c['test']} |")
     return md
 
 
@@ -210,8 +205,73 @@ def _episodes_line(report: dict) -> str:
 
 def _reuse_note(report: dict) -> str:
     return (f"{REUSED_MARK} reused: the front-end's input does not depend on this condition, so the pair repeats "
-            "another condition's episodes; it is one measurement, counted once in pooled n, Wilson intervals and "
-            "McNemar counts.")
+            "another condition's episodes (same seeds); it is one measurement, never an extra sample: see "
+            "\"What is counted\".")
+
+
+def _pooled_note() -> str:
+    return ("Pooled rows: mean over (condition, seed) cells, conditions weighted equally. The interval is a Wilson "
+            "interval at the seed-clustered effective sample size n_eff = p(1-p) / V, V the cluster-robust variance "
+            "of the pooled mean over seeds (outcomes of one scene under different conditions are not independent), "
+            "clipped to [seeds, Kish n of the distinct measurements]; a reused arm's copies add weight to their one "
+            "measurement, so a front-end measured once per seed (the oracle) has n_eff = seeds; n_eff = Kish n "
+            "when p is 0 or 1.")
+
+
+def _scope_reuse(report: dict, conds: list[str]) -> list[str]:
+    """'fe: k distinct measurements per seed (source repeated in j of the conditions)' for each reused arm."""
+    pooled_rows = _row_map(report)
+    _, fes = _order(report)
+    out = []
+    for fe in fes:
+        reused = [c for c in conds if (r := pooled_rows.get((c, fe))) and r["reused"]]
+        if not reused:
+            continue
+        sources = sorted({str(pooled_rows[(c, fe)]["reused_from"] or "?") for c in reused})
+        measured = [c for c in conds if (c, fe) in pooled_rows and c not in reused]
+        distinct = len(set(sources) | set(measured))
+        out.append(f"{fe}: {distinct} distinct measurement{'s' if distinct != 1 else ''} per seed "
+                   f"({', '.join(sources)} repeated in {len(reused)} of the {len(reused) + len(measured)} conditions)")
+    return out
+
+
+def counting_notes(report: dict) -> list[str]:
+    """Markdown bullets saying, per comparison scope, the unit, the number of seeds and how reused arms enter."""
+    comps = report.get("comparisons") or []
+    if not comps:
+        return []
+    boot = report.get("bootstrap") or {}
+    resamples = boot.get("resamples", stats.N_BOOT)
+    conds, _ = _order(report)
+    scopes = stats.scope_conditions(conds)
+    single = [c for c in comps if c["n_conditions"] == 1]
+    seeds = sorted({c["n"] for c in single})
+    n_txt = (str(seeds[0]) if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]}") if seeds else "-"
+    lines = ["**What is counted.** The unit is the episode seed (the scene): every front-end runs the same seeds "
+             "under every condition, so each comparison pairs the two front-ends seed by seed.", "",
+             f"- *One condition* (per-condition rows, and a pooled scope holding one condition): n = {n_txt} seeds, "
+             f"each one paired episode per front-end; p = exact McNemar on the seeds where exactly one front-end "
+             f"succeeded (`binomtest(b, b + c)`); interval: paired bootstrap over seeds ({resamples} resamples). A "
+             f"reused pair ({REUSED_MARK}) is its source condition's episode for the same seed."]
+    for scope, scs in scopes.items():
+        sc = [c for c in comps if c["scope"] == scope]
+        if not sc or len(scs) < 2:
+            continue
+        n = max(c["n"] for c in sc)
+        tests = sorted({c["test"] for c in sc})
+        reuse = _scope_reuse(report, scs)
+        lines.append(
+            f"- *pooled {scope.upper() if scope == 'ood' else scope}* ({len(scs)} conditions: {', '.join(scs)}): "
+            f"n = {n} seeds, not {n} x {len(scs)} cells (cells of one scene are not independent, so no McNemar over "
+            f"cells). p = {' / '.join(tests)} test of the {n} per-seed mean differences (per seed, the mean over "
+            f"the {len(scs)} conditions of success(a) - success(b); every sign pattern equally likely under H0); "
+            f"interval: paired bootstrap resampling seeds (each with all its conditions) and, independently, "
+            f"conditions ({resamples} resamples). A reused arm's one outcome per seed stands in every condition it "
+            f"covers, inside that seed's mean, and adds no seeds" + (": " + "; ".join(reuse) if reuse else "") + ".")
+    lines.append("- p treats the scope's conditions as fixed (a difference on these conditions?); the pooled interval "
+                 "also resamples conditions (would it carry to conditions like them?), so it is wider, and a small p "
+                 "can sit beside an interval containing 0 when the difference comes from a few conditions.")
+    return lines
 
 
 def render_markdown(report: dict) -> str:
@@ -220,17 +280,16 @@ def render_markdown(report: dict) -> str:
     boot = report.get("bootstrap") or {}
     md = [f"# Robustness study: {(report.get('config') or {}).get('env_id', _env_name(report))}\n",
           _episodes_line(report) + ". Generated by `uno-gym report` from `results.json`; do not edit by hand.\n",
-          f"Pairing: {PAIRING_NOTES[report.get('pairing', 'index')]}.\n",
+          f"Pairing: {PAIRING_NOTE}.\n",
           "## Success rate (95% Wilson interval)\n",
-          "Pooled rows: mean over (condition, episode) cells; the interval's sample size n counts distinct "
-          "measurements.\n", *success_table(report), "", _reuse_note(report) + "\n"]
+          _pooled_note() + "\n", *success_table(report), "", _reuse_note(report) + "\n"]
     if report.get("comparisons"):
         md += [f"## Paired comparisons: {a} vs each front-end, pooled\n",
                f"Over shared episode seeds: success difference and ratio with paired-bootstrap 95% intervals "
-               f"({boot.get('resamples', stats.N_BOOT)} resamples of seeds, and of conditions in pooled scopes; "
-               f"seed {boot.get('seed', 0)}), exact McNemar p on the discordant pairs; n = distinct paired units. "
-               f"best_learned = {report.get('best_learned')} (the better of SSMA and FuseNet on pooled OOD success).\n",
-               *comparison_table(report, ("ood", "clean")), "",
+               f"(seed {boot.get('seed', 0)}), p and the test that gave it; seeds x conditions = what each row "
+               f"pools, the seeds being the unit. best_learned = {report.get('best_learned')} (the better of SSMA "
+               f"and FuseNet on pooled OOD success).\n",
+               *comparison_table(report, ("ood", "clean")), "", *counting_notes(report), "",
                "## Paired comparisons per condition\n", *comparison_table(report, tuple(_order(report)[0])), ""]
     md += ["## Collision rate and mean return\n", "| condition | front-end | episodes | collision | return | reused |",
            "|---|---|---|---|---|---|"]
@@ -259,11 +318,11 @@ def write_csvs(report: dict, out: Path) -> None:
                         int(r["reused"]), r["reused_from"] or ""])
     with open(out / "comparisons.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["a", "b", "scope", "n", "diff", "diff_ci95_low", "diff_ci95_high", "ratio", "ratio_ci95_low",
-                    "ratio_ci95_high", "mcnemar_p"])
+        w.writerow(["a", "b", "scope", "n_seeds", "n_conditions", "diff", "diff_ci95_low", "diff_ci95_high", "ratio",
+                    "ratio_ci95_low", "ratio_ci95_high", "p", "test"])
         for c in report.get("comparisons") or []:
-            w.writerow([c["a"], c["b"], c["scope"], c["n"], c["diff"], *c["diff_ci95"], c["ratio"], *c["ratio_ci95"],
-                        c["mcnemar_p"]])
+            w.writerow([c["a"], c["b"], c["scope"], c["n"], c["n_conditions"], c["diff"], *c["diff_ci95"], c["ratio"],
+                        *c["ratio_ci95"], c["p"], c["test"]])
 
 
 def plot_heatmap(report: dict, path: Path) -> None:
@@ -344,12 +403,13 @@ def readme_section(report: dict, results_dir: Path, readme: Path) -> str:
     rel = Path(os.path.relpath(Path(results_dir).resolve(), Path(readme).resolve().parent)).as_posix()
     a = report.get("comparisons_a", catalog.HEADLINE)
     lines = [f"<!-- generated by `uno-gym report {rel} --readme {Path(readme).name}`; do not edit by hand -->",
-             f"**{_env_name(report)}**: {_episodes_line(report)}; {PAIRING_NOTES[report.get('pairing', 'index')]}. "
+             f"**{_env_name(report)}**: {_episodes_line(report)}; {PAIRING_NOTE}. "
              f"Full report: [{rel}/results.md]({rel}/results.md).", ""]
     if report.get("comparisons"):
-        lines += [f"Paired comparisons of {a} (bootstrap 95% intervals over seeds and conditions, exact McNemar):", "",
-                  *comparison_table(report, ("ood", "clean")), ""]
-    lines += ["Success rate (95% Wilson interval):", "", *success_table(report), "", _reuse_note(report), ""]
+        lines += [f"Paired comparisons of {a} (seed = unit; 95% paired-bootstrap intervals):", "",
+                  *comparison_table(report, ("ood", "clean")), "", *counting_notes(report), ""]
+    lines += ["Success rate (95% Wilson interval):", "", *success_table(report), "", _reuse_note(report), "",
+              _pooled_note(), ""]
     for name, alt in (("success_heatmap.png", "success per condition and front-end"),
                       ("forest.png", f"paired differences {a} - X")):
         if (Path(results_dir) / name).exists():
@@ -387,6 +447,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"{path} is not valid JSON: {err}") from None
     if not isinstance(results, dict) or not isinstance(results.get("pairs"), dict):
         raise ValueError(f"{path} has no 'pairs' mapping: not a study's results.json")
+    stats.check_seeds(results)
     _, fes, _ = stats.study_grid(results)
     if args.a not in fes:
         raise ValueError(f"--a {args.a!r} is not in the results; valid: {fes}")

@@ -1,18 +1,33 @@
-"""Statistics for the robustness study: Wilson intervals, exact McNemar and paired bootstrap over shared seeds.
+"""Statistics for the robustness study, with the episode seed (the scene) as the unit.
 
 Every front-end runs the same episode seeds, so front-ends are compared per seed (paired), never as
-independent samples. Input is the study's ``results`` dict (``agents/evaluate.py``):
+independent samples. Input is the study's ``results`` dict (``agents/study/run.py``):
 ``results["pairs"]["<condition>|<front-end>"]`` holds the episodes of one pair, under ``"episodes"``
-(a list) or, as ``evaluate.py`` writes today, ``"per_episode"``. Episodes are matched across front-ends
-by ``"seed"``; older results without it by ``("seed_slot", "episode")`` and, failing that, by index
-(``pairing_mode`` says which).
+(a list) or ``"per_episode"``. Episodes are matched across front-ends and conditions by their ``"seed"``
+only; results whose episodes carry no seed cannot be paired and are refused (``ValueError``).
 
-Reused measurements: a pair whose input does not depend on the condition (the oracle; the depth
-expert under RGB-only corruptions) may be a copy of another condition's episodes, marked by
+What is counted, per scope of a comparison (``compare``):
+
+* **One condition**: the units are the seeds; ``n`` = seeds both arms ran. ``p``: exact McNemar on the
+  discordant seeds (``binomtest(b, b + c)``); intervals: paired bootstrap over seeds.
+* **Pooled (several conditions)**: the unit is still the seed. Per seed s, ``d_s`` = the mean over the
+  scope's conditions of ``success(a) - success(b)``. ``p``: two-sided paired sign-flip permutation test of
+  ``T = sum_s d_s`` (under H0 each ``d_s`` is symmetric about 0, so every sign pattern is equally likely):
+  exact, by convolving the distribution of ``+-d_s`` on their common lattice (``d_s`` are fractions with the
+  number of conditions as denominator), whenever that lattice is small, or by enumerating the ``2^m`` sign
+  patterns when the ``m`` seeds with ``d_s != 0`` are at most ``EXACT_MAX_SEEDS``; else a seeded Monte-Carlo
+  of ``N_PERM`` sign draws, ``p = (1 + hits) / (1 + draws)``. ``test`` names which. McNemar over
+  (seed x condition) cells is never used: cells of one scene are not independent, and a reused arm's single
+  outcome would be paired with many outcomes of the other arm. Intervals: paired bootstrap resampling seeds
+  and, independently, conditions (a crossed design).
+
+Reused measurements: a pair whose input does not depend on the condition (the oracle; the depth expert
+under RGB-only corruptions) may be a copy of another condition's episodes, marked by
 ``pair["reused_from"] = "<condition>"``, ``episode["reused_from"] = "<condition>"`` or
-``episode["reused"] = True``. Copies are one measurement: they never add to ``n``, to a Wilson
-interval's sample size or to McNemar's discordant counts; in pooled scopes their outcome is simply
-perfectly correlated across conditions, which the bootstrap over conditions already reflects.
+``episode["reused"] = True``. In a comparison a copy enters every condition of its seed with its one
+outcome, so it weighs in ``d_s`` like a measured cell but can never add seeds: the seed is the unit. For a
+front-end's pooled success (``pooled_success``) the interval is a Wilson interval at the seed-clustered
+effective sample size ``n_eff`` (see there), never at the count of cells or of distinct measurements.
 """
 
 from __future__ import annotations
@@ -31,8 +46,19 @@ from uno_gym.intervals import wilson_interval
 BEST_LEARNED = "best_learned"
 N_BOOT = 10_000
 """Default bootstrap resamples."""
-COMPARISON_KEYS: tuple[str, ...] = ("a", "b", "scope", "ratio", "ratio_ci95", "diff", "diff_ci95", "mcnemar_p", "n")
-"""Keys of every entry ``comparisons`` returns."""
+N_PERM = 100_000
+"""Sign draws of the Monte-Carlo sign-flip test (used only when the exact distribution is too large)."""
+EXACT_MAX_SEEDS = 20
+"""Up to this many seeds with a nonzero difference, the sign-flip test enumerates all ``2^m`` patterns."""
+EXACT_MAX_WORK = 20_000_000
+"""Largest (seeds x lattice width) for which the exact sign-flip distribution is computed by convolution."""
+TEST_MCNEMAR = "exact McNemar"
+TEST_SIGN_FLIP = "exact seed sign-flip permutation"
+TEST_SIGN_FLIP_MC = "Monte-Carlo seed sign-flip permutation"
+COMPARISON_KEYS: tuple[str, ...] = ("a", "b", "scope", "ratio", "ratio_ci95", "diff", "diff_ci95", "p", "test", "n",
+                                    "n_conditions")
+"""Keys of every entry ``comparisons`` returns: ``p`` from ``test``; ``n`` = seeds (the unit) both arms ran in
+the scope; ``n_conditions`` = conditions pooled (1: a single condition, ``test`` is exact McNemar)."""
 
 
 # ---------------------------------------------------------------------- intervals and tests
@@ -55,6 +81,73 @@ def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> float:
     return mcnemar_p(int(np.sum(a & ~b)), int(np.sum(~a & b)))
 
 
+def sign_flip_test(numerators: Sequence[int], denominators: Sequence[int] | None = None, n_perm: int = N_PERM,
+                   seed: int = 0) -> tuple[float, str]:
+    """Two-sided paired sign-flip permutation test of per-unit differences ``d_s = numerators[s] / denominators[s]``.
+
+    The statistic is ``T = sum_s d_s``; under H0 every ``d_s`` is symmetric about 0, so each of the ``2^m``
+    sign patterns of the ``m`` nonzero ``d_s`` is equally likely and ``p = P(|T*| >= |T|)``. The ``d_s`` are
+    exact fractions (default denominator 1), put on their common lattice ``1/lcm(denominators)`` as integers.
+    Exact when ``m * lattice width <= EXACT_MAX_WORK`` (the null distribution by convolution) or ``m <=
+    EXACT_MAX_SEEDS`` (all patterns enumerated); otherwise ``n_perm`` seeded random sign draws with
+    ``p = (1 + hits) / (1 + n_perm)``. Returns ``(p, test name)``.
+    """
+    num = [int(x) for x in numerators]
+    den = [1] * len(num) if denominators is None else [int(x) for x in denominators]
+    if len(num) != len(den) or any(d <= 0 for d in den) or any(x != n for x, n in zip(num, numerators)):
+        raise ValueError(f"need integer numerators and positive integer denominators of one length, got {numerators!r}, "
+                         f"{denominators!r}")
+    lattice = math.lcm(*den) if den else 1
+    v = [abs(x) * (lattice // d) for x, d in zip(num, den) if x != 0]
+    t = abs(sum(x * (lattice // d) for x, d in zip(num, den)))
+    if not v or t == 0:
+        return 1.0, TEST_SIGN_FLIP
+    width = 2 * sum(v) + 1
+    if len(v) * width <= EXACT_MAX_WORK:
+        return _sign_flip_convolve(v, t), TEST_SIGN_FLIP
+    if len(v) <= EXACT_MAX_SEEDS:
+        return _sign_flip_enumerate(v, t), TEST_SIGN_FLIP
+    if n_perm < 1:
+        raise ValueError(f"n_perm must be positive, got {n_perm}")
+    rng = np.random.default_rng(seed)
+    va = np.asarray(v, np.float64)  # lattice integers: exact in float64 below 2^53
+    hits, left = 0, n_perm
+    while left:
+        k = min(left, 10_000)
+        signs = rng.integers(0, 2, size=(k, len(v))) * 2 - 1
+        hits += int(np.sum(np.abs(signs @ va) >= t))
+        left -= k
+    return (1 + hits) / (1 + n_perm), f"{TEST_SIGN_FLIP_MC} ({n_perm} draws)"
+
+
+def _sign_flip_convolve(v: list[int], t: int) -> float:
+    """Exact ``P(|sum_s +-v_s| >= t)`` by convolving the sign distributions on the integer lattice."""
+    total = sum(v)
+    dist = np.zeros(2 * total + 1)
+    dist[total] = 1.0  # index = value + total
+    for x in v:
+        new = np.zeros_like(dist)
+        new[x:] += 0.5 * dist[:-x]
+        new[:-x] += 0.5 * dist[x:]
+        dist = new
+    values = np.abs(np.arange(-total, total + 1))
+    return float(min(1.0, dist[values >= t].sum()))
+
+
+def _sign_flip_enumerate(v: list[int], t: int) -> float:
+    """Exact ``P(|sum_s +-v_s| >= t)`` over all ``2^m`` sign patterns (meet in the middle, integer arithmetic)."""
+    def sums(x: list[int]) -> np.ndarray:
+        k = len(x)
+        signs = 1 - 2 * ((np.arange(2 ** k)[:, None] >> np.arange(k)) & 1)
+        return signs @ np.asarray(x, np.int64) if k else np.zeros(1, np.int64)
+
+    h = len(v) // 2
+    left, right = sums(v[:h]), np.sort(sums(v[h:]))
+    # |l + r| >= t  <=>  r >= t - l  or  r <= -t - l  (disjoint, t > 0)
+    hits = (len(right) - np.searchsorted(right, t - left, side="left")) + np.searchsorted(right, -t - left, side="right")
+    return float(min(1.0, int(hits.sum()) / 2 ** len(v)))
+
+
 def ratio(a: float, b: float) -> float:
     """``a / b`` for success rates; 1 when both are 0 (equal), ``inf`` when only ``b`` is 0."""
     if b > 0:
@@ -74,8 +167,9 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = Non
     ``a``/``b``: outcomes (0/1) per seed, shape (n_seeds,), or per (condition, seed), shape (n_conditions,
     n_seeds); ``mask`` marks the cells both arms have (default: all). Seeds, and for 2-D input conditions
     too, are resampled with replacement, independently (a crossed design: every condition runs the same
-    seeds). Returns the point estimates and 2.5/97.5 percentile intervals (the lower/higher order
-    statistics, so an infinite ratio stays infinite rather than becoming NaN).
+    seeds); a seed is drawn with all its conditions, so cells of one scene move together. Returns the point
+    estimates and 2.5/97.5 percentile intervals (the lower/higher order statistics, so an infinite ratio
+    stays infinite rather than becoming NaN).
     """
     a = np.atleast_2d(np.asarray(a, np.float64))
     b = np.atleast_2d(np.asarray(b, np.float64))
@@ -170,22 +264,13 @@ def study_grid(results: dict) -> tuple[list[str], list[str], dict[tuple[str, str
     return conds, fes, grid
 
 
-def pairing_mode(results: dict) -> str:
-    """How episodes are matched across front-ends: ``"seed"``, ``"slot"`` (seed_slot, episode) or ``"index"``."""
-    eps = [e for p in (results.get("pairs") or {}).values() for e in pair_episodes(p)]
-    if eps and all("seed" in e for e in eps):
-        return "seed"
-    if eps and all("seed_slot" in e and "episode" in e for e in eps):
-        return "slot"
-    return "index"
-
-
-def _episode_key(ep: dict, i: int, mode: str) -> Any:
-    if mode == "seed":
-        return int(ep["seed"])
-    if mode == "slot":
-        return int(ep["seed_slot"]), int(ep["episode"])
-    return i
+def check_seeds(results: dict) -> None:
+    """Raise ``ValueError`` unless every episode record carries its ``"seed"`` (the only pairing there is)."""
+    for key, pair in (results.get("pairs") or {}).items():
+        for i, ep in enumerate(pair_episodes(pair)):
+            if "seed" not in ep:
+                raise ValueError(f"episode {i} of pair {key!r} has no 'seed': episodes are paired across front-ends "
+                                 "by seed only; rerun the study with a current `uno-gym evaluate`")
 
 
 def pair_source(pair: dict, condition: str) -> str:
@@ -199,17 +284,20 @@ def is_reused(pair: dict) -> bool:
     return bool(pair.get("reused_from")) or any(e.get("reused") or e.get("reused_from") for e in pair_episodes(pair))
 
 
-def outcomes(pair: dict, condition: str, mode: str) -> dict[Any, tuple[bool, str]]:
-    """Episode key -> (success, measurement source) for one pair."""
-    out: dict[Any, tuple[bool, str]] = {}
+def outcomes(pair: dict, condition: str) -> dict[int, tuple[bool, str]]:
+    """Episode seed -> (success, measurement source) for one pair."""
+    out: dict[int, tuple[bool, str]] = {}
     src = pair_source(pair, condition)
     for i, ep in enumerate(pair_episodes(pair)):
+        if "seed" not in ep:
+            raise ValueError(f"episode {i} of {condition}|{pair.get('front_end')} has no 'seed': episodes are paired "
+                             "by seed only")
         ep_src = src
         if ep.get("reused_from"):
             ep_src = str(ep["reused_from"])
         elif ep.get("reused"):
             ep_src = str(pair.get("reused_from") or "*reused*")
-        out[_episode_key(ep, i, mode)] = (bool(ep["success"]), ep_src)
+        out[int(ep["seed"])] = (bool(ep["success"]), ep_src)
     return out
 
 
@@ -219,59 +307,87 @@ def scope_conditions(conds: Iterable[str]) -> dict[str, list[str]]:
     return {"ood": [c for c, k in kinds.items() if k == "ood"], "clean": [c for c, k in kinds.items() if k == "clean"]}
 
 
-def _arm_cells(results: dict, fe: str, conds: Sequence[str], mode: str, grid: dict) -> dict[tuple[str, Any], tuple]:
+def _arm_cells(fe: str, conds: Sequence[str], grid: dict) -> dict[tuple[str, int], tuple[bool, str]]:
+    """(condition, seed) -> (success, measurement source) of one front-end over ``conds``."""
     cells = {}
     for c in conds:
         if (c, fe) in grid:
-            for key, (s, src) in outcomes(grid[(c, fe)], c, mode).items():
-                cells[(c, key)] = (s, src)
+            for s, rec in outcomes(grid[(c, fe)], c).items():
+                cells[(c, s)] = rec
     return cells
 
 
 def pooled_success(results: dict, front_end: str, conds: Sequence[str]) -> dict[str, Any] | None:
-    """Success of one front-end pooled over ``conds``: the mean over (condition, episode) cells, with a Wilson
-    interval whose sample size is the number of distinct measurements (reused copies count once)."""
+    """Success of one front-end pooled over ``conds`` (None if it ran none of them), the seed as the unit.
+
+    ``success_rate``: the mean over (condition, seed) cells (conditions weigh equally on a full grid).
+    ``success_ci95``: Wilson interval at the seed-clustered effective sample size ``n_eff = p(1-p) / V``,
+    where ``V = sum_s n_s^2 (m_s - p)^2 / N^2`` is the cluster-robust variance of the pooled mean over seeds
+    (``m_s``, ``n_s``: seed s's mean and cell count, ``N`` cells), so outcomes of one scene across conditions
+    are never taken as independent. ``n_eff`` is clipped to [``N^2 / sum_s n_s^2`` (= seeds on a full grid:
+    every cell of a scene identical), ``n_kish``], where ``n_kish = 1 / sum_j w_j^2`` over the distinct
+    measurements j (a reused copy adds its cell weight to its source's ``w_j``): the effective n if distinct
+    measurements were independent. A fully reused arm (the oracle) therefore gets ``n_eff`` = seeds; when
+    ``p`` is 0 or 1 (no variance to estimate a design effect from) ``n_eff = n_kish``.
+    Also returned: ``n_seeds``, ``measurements`` (distinct), ``cells``, ``n_kish``, ``conditions``.
+    """
     _, _, grid = study_grid(results)
-    cells = _arm_cells(results, front_end, conds, pairing_mode(results), grid)
+    cells = _arm_cells(front_end, conds, grid)
     if not cells:
         return None
-    rate = float(np.mean([s for s, _ in cells.values()]))
-    distinct = {(src, key) for (_, key), (_, src) in cells.items()}
-    n = len(distinct)
-    lo, hi = wilson_interval(rate * n, n)
-    return {"success_rate": rate, "success_ci95": [lo, hi], "n": n, "cells": len(cells),
+    x = np.array([float(s) for s, _ in cells.values()])
+    big_n, rate = len(x), float(x.mean())
+    per_seed: dict[int, list[float]] = {}
+    weight: dict[tuple[str, int], int] = {}
+    for (_, seed), (s, src) in cells.items():
+        per_seed.setdefault(seed, []).append(float(s))
+        weight[(src, seed)] = weight.get((src, seed), 0) + 1
+    n_s = np.array([len(v) for v in per_seed.values()], np.float64)
+    m_s = np.array([np.mean(v) for v in per_seed.values()])
+    n_kish = big_n**2 / float(sum(w * w for w in weight.values()))
+    n_floor = min(n_kish, big_n**2 / float((n_s**2).sum()))
+    var = float((n_s**2 * (m_s - rate) ** 2).sum()) / big_n**2
+    n_eff = rate * (1 - rate) / var if var > 0 and 0 < rate < 1 else n_kish
+    n_eff = float(min(n_kish, max(n_floor, n_eff)))
+    lo, hi = wilson_interval(rate * n_eff, n_eff)
+    return {"success_rate": rate, "success_ci95": [lo, hi], "n_eff": n_eff, "n_seeds": len(per_seed),
+            "measurements": len(weight), "n_kish": n_kish, "cells": big_n,
             "conditions": [c for c in conds if (c, front_end) in grid]}
 
 
-def compare(results: dict, a: str, b: str, conds: Sequence[str], n_boot: int = N_BOOT, seed: int = 0
-            ) -> dict[str, Any] | None:
-    """Paired comparison of front-ends ``a`` and ``b`` over the episodes they share in ``conds`` (None if none).
+def compare(results: dict, a: str, b: str, conds: Sequence[str], n_boot: int = N_BOOT, seed: int = 0,
+            n_perm: int = N_PERM) -> dict[str, Any] | None:
+    """Paired comparison of front-ends ``a`` and ``b`` over the (condition, seed) cells both have in ``conds``.
 
-    One condition: bootstrap over seeds. Several: over conditions and seeds. ``n`` and McNemar count each
-    distinct (measurement of a, measurement of b, seed) unit once.
+    None if they share none. The seed is the unit: ``n`` = seeds shared. One condition: exact McNemar on
+    the discordant seeds, bootstrap over seeds. Several: the seed sign-flip permutation test of the per-seed
+    mean differences (``sign_flip_test``; Monte-Carlo draws seeded by ``seed``) and the bootstrap over seeds
+    and conditions. ``seeds_better`` = [seeds where a's per-seed mean is higher, seeds where b's is] (the
+    discordant counts for one condition).
     """
     _, _, grid = study_grid(results)
-    mode = pairing_mode(results)
-    ca = _arm_cells(results, a, conds, mode, grid)
-    cb = _arm_cells(results, b, conds, mode, grid)
+    ca = _arm_cells(a, conds, grid)
+    cb = _arm_cells(b, conds, grid)
     shared = [k for k in ca if k in cb]
     if not shared:
         return None
     rows = [c for c in conds if any(k[0] == c for k in shared)]
-    cols = list(dict.fromkeys(k[1] for k in shared))
+    cols = sorted({k[1] for k in shared})
     ri, ci = {c: i for i, c in enumerate(rows)}, {k: j for j, k in enumerate(cols)}
     sa, sb, m = (np.zeros((len(rows), len(cols))) for _ in range(3))
-    units: dict[tuple, tuple[bool, bool]] = {}
-    for c, key in shared:
-        (xa, src_a), (xb, src_b) = ca[(c, key)], cb[(c, key)]
-        sa[ri[c], ci[key]], sb[ri[c], ci[key]], m[ri[c], ci[key]] = xa, xb, 1
-        units.setdefault((src_a, src_b, key), (xa, xb))
+    for c, s in shared:
+        sa[ri[c], ci[s]], sb[ri[c], ci[s]], m[ri[c], ci[s]] = ca[(c, s)][0], cb[(c, s)][0], 1
     boot = paired_bootstrap(sa, sb, m.astype(bool), n_boot=n_boot, seed=seed)
-    disc_b = sum(1 for xa, xb in units.values() if xa and not xb)
-    disc_c = sum(1 for xa, xb in units.values() if xb and not xa)
+    num = np.rint(((sa - sb) * m).sum(axis=0)).astype(int)  # per seed: sum over conditions of a - b
+    den = np.rint(m.sum(axis=0)).astype(int)
+    better = [int((num > 0).sum()), int((num < 0).sum())]
+    if len(rows) == 1:
+        p, test = mcnemar_p(*better), TEST_MCNEMAR
+    else:
+        p, test = sign_flip_test(num, den, n_perm=n_perm, seed=seed)
     return {"ratio": boot["ratio"], "ratio_ci95": boot["ratio_ci95"], "diff": boot["diff"],
-            "diff_ci95": boot["diff_ci95"], "mcnemar_p": mcnemar_p(disc_b, disc_c), "n": len(units),
-            "mean_a": boot["mean_a"], "mean_b": boot["mean_b"], "discordant": [disc_b, disc_c]}
+            "diff_ci95": boot["diff_ci95"], "p": p, "test": test, "n": len(cols), "n_conditions": len(rows),
+            "cells": len(shared), "mean_a": boot["mean_a"], "mean_b": boot["mean_b"], "seeds_better": better}
 
 
 def best_learned(results: dict, candidates: Sequence[str] | None = None) -> str | None:
@@ -289,9 +405,10 @@ def best_learned(results: dict, candidates: Sequence[str] | None = None) -> str 
 
 
 def comparisons(results: dict, a: str = catalog.HEADLINE, n_boot: int = N_BOOT, seed: int = 0,
-                extra: bool = False) -> list[dict[str, Any]]:
+                extra: bool = False, n_perm: int = N_PERM) -> list[dict[str, Any]]:
     """Paired comparisons of ``a`` against every other front-end and ``"best_learned"``, pooled OOD, clean and
-    per condition: a list of dicts with ``COMPARISON_KEYS`` (``extra`` adds means and discordant counts)."""
+    per condition: a list of dicts with ``COMPARISON_KEYS`` (``extra`` adds means, cells and ``seeds_better``)."""
+    check_seeds(results)
     conds, fes, _ = study_grid(results)
     if a not in fes:
         raise ValueError(f"front-end {a!r} is not in the results; valid: {fes}")
@@ -304,11 +421,12 @@ def comparisons(results: dict, a: str = catalog.HEADLINE, n_boot: int = N_BOOT, 
     out = []
     for scope, scope_conds in scopes.items():
         for label, fe in others:
-            r = compare(results, a, fe, scope_conds, n_boot=n_boot, seed=seed)
+            r = compare(results, a, fe, scope_conds, n_boot=n_boot, seed=seed, n_perm=n_perm)
             if r is None:
                 continue
             entry = {"a": a, "b": label, "scope": scope, **{k: r[k] for k in COMPARISON_KEYS[3:]}}
             if extra:
-                entry.update(mean_a=r["mean_a"], mean_b=r["mean_b"], discordant=r["discordant"], b_front_end=fe)
+                entry.update(mean_a=r["mean_a"], mean_b=r["mean_b"], cells=r["cells"], seeds_better=r["seeds_better"],
+                             b_front_end=fe)
             out.append(entry)
     return out
