@@ -207,14 +207,15 @@ def table_rows(results: dict) -> dict[str, list[list]]:
                  best_ood])
     rows.append(["best learned mIoU", *[max(results["miou"][c][n] for n in LEARNED_FUSIONS) for c in conds],
                  _avg([results["miou"][c][best_ood] for c in ood])])
-    rows.append(["uno++ mIoU", *[results["miou"][c]["uno++"] for c in conds],
-                 _avg([results["miou"][c]["uno++"] for c in ood])])
-    rows.append(["uno++ / best learned", *[results["miou"][c]["uno++"] / max(results["miou"][c][n] for n in LEARNED_FUSIONS)
+    h = catalog.HEADLINE
+    rows.append([f"{h} mIoU", *[results["miou"][c][h] for c in conds],
+                 _avg([results["miou"][c][h] for c in ood])])
+    rows.append([f"{h} / best learned", *[results["miou"][c][h] / max(results["miou"][c][n] for n in LEARNED_FUSIONS)
                                           for c in conds],
-                 _avg([results["miou"][c]["uno++"] for c in ood]) / _avg([results["miou"][c][best_ood] for c in ood])])
+                 _avg([results["miou"][c][h] for c in ood]) / _avg([results["miou"][c][best_ood] for c in ood])])
     best_model = {c: max(comparison, key=lambda n, c=c: results["miou"][c][n]) for c in conds}
     rows.append(["best model", *[best_model[c] for c in conds], ""])
-    rows.append(["uno++ - best model (points)", *[results["miou"][c]["uno++"] - results["miou"][c][best_model[c]]
+    rows.append([f"{h} - best model (points)", *[results["miou"][c][h] - results["miou"][c][best_model[c]]
                                                   for c in conds], ""])
     tables["versus_best"] = rows
     if "class_iou" in results:
@@ -287,9 +288,9 @@ def readme_section(results: dict, results_dir: str | Path, readme: str | Path) -
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     vs = {r[0]: r[1:] for r in tables["versus_best"][1:]}
     best_ood = vs["best learned fusion"][-1]
-    gaps = ", ".join(f"{c} {vs['uno++ - best model (points)'][conds.index(c)]:+.1f} vs {vs['best model'][conds.index(c)]}"
-                     for c in ind)
-    lines += ["", f"UNO++ / best learned fusion ({best_ood}) on the OOD mean: **{vs['uno++ / best learned'][-1]:.2f}x**; "
+    gap, ratio = vs[f"{catalog.HEADLINE} - best model (points)"], vs[f"{catalog.HEADLINE} / best learned"][-1]
+    gaps = ", ".join(f"{c} {gap[conds.index(c)]:+.1f} vs {vs['best model'][conds.index(c)]}" for c in ind)
+    lines += ["", f"UNO++ / best learned fusion ({best_ood}) on the OOD mean: **{ratio:.2f}x**; "
                   f"in distribution, UNO++ minus the best model: {gaps} (points)."]
     if "cost" in tables:
         lines += ["", "| method | parameters | ms / frame (batch 1, 1 thread) | in-dist mIoU | OOD mIoU |",

@@ -40,7 +40,7 @@ def qualitative_grid(ev, test: dict, meta, path: Path, seed: int = 0, index: int
         t_rgb, t_depth = rgb_to_tensor(rgb[i : i + 1]), depth_to_tensor(depth[i : i + 1], meta.max_depth)
         preds, _ = ev.batch(t_rgb, t_depth)
         panels = [rgb[i], depth[i, ..., 0], colors[seg[i]], colors[preds["ssma"][0].numpy()],
-                  colors[preds["uno++"][0].numpy()]]
+                  colors[preds[catalog.HEADLINE][0].numpy()]]
         for c, (img, title) in enumerate(zip(panels, ("input RGB", "input depth", "ground truth", "SSMA", "UNO++"))):
             ax = axes[r, c]
             ax.imshow(img, cmap="viridis_r" if c == 1 else None)
