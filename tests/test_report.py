@@ -143,3 +143,12 @@ def test_cli_report_bad_input_exits_2(tmp_path, capsys):
     readme.write_text("no markers here\n")
     assert cli.main(["report", str(tmp_path), "--readme", str(readme), "--n-boot", "10"]) == 2
     assert "<!-- study:Drive-v0:start -->" in capsys.readouterr().err
+
+
+def test_single_condition_study_footnotes_name_mcnemar_only(tmp_path):
+    clean = {k: v for k, v in OUTCOMES.items() if k[0] == "fog_0"}
+    report.write_report(make_results(clean), tmp_path, n_boot=50)
+    md = (tmp_path / "results.md").read_text()
+    assert "| uno++ | ssma | clean | 4 x 1 | 0.25 " in md and "| exact McNemar |" in md
+    assert "sign-flip" not in md and "p treats the scope's conditions as fixed" not in md
+    assert "*One condition* (per-condition rows, and a pooled scope holding one condition): n = 4 seeds" in md

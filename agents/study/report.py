@@ -268,9 +268,10 @@ def counting_notes(report: dict) -> list[str]:
             f"interval: paired bootstrap resampling seeds (each with all its conditions) and, independently, "
             f"conditions ({resamples} resamples). A reused arm's one outcome per seed stands in every condition it "
             f"covers, inside that seed's mean, and adds no seeds" + (": " + "; ".join(reuse) if reuse else "") + ".")
-    lines.append("- p treats the scope's conditions as fixed (a difference on these conditions?); the pooled interval "
-                 "also resamples conditions (would it carry to conditions like them?), so it is wider, and a small p "
-                 "can sit beside an interval containing 0 when the difference comes from a few conditions.")
+    if len(lines) > 3:  # some pooled scope holds several conditions
+        lines.append("- p treats the scope's conditions as fixed (a difference on these conditions?); the pooled interval "
+                     "also resamples conditions (would it carry to conditions like them?), so it is wider, and a small "
+                     "p can sit beside an interval containing 0 when the difference comes from a few conditions.")
     return lines
 
 
