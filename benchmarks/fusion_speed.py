@@ -7,9 +7,11 @@ Measures, at the default ``ModelConfig`` in eval mode under ``torch.no_grad``, i
 * (a) UNO's fusion math, ``uno_fuse``, given the experts' logits and the TempNets' image means: entropy
   from one log-softmax, δ from cached float32 statistics, ``softmax(logits · δ)``, Noisy-Or with the leak
   (target <= 5 % of the experts); "before" is the previous dict-based path (float64 ratios, checks);
-* (b) all UNO-only work: (a) plus both TempNets, at full resolution and at half (``tempnet_stride=2``)
-  (target <= 25 %);
+* (b) all UNO-only work: (a) plus both TempNets (full resolution, as in the paper);
 * (c) for reference, UNO with the MC-dropout metrics (predictive entropy + mutual information).
+
+This is the eager torch path. The fast inference path (folded networks, ONNX Runtime, fusion inside the
+graph) and its UNO-own-work share are measured by ``benchmarks/perception_speed.py``.
 
 Run: ``python benchmarks/fusion_speed.py --threads 1``.
 """
@@ -23,7 +25,6 @@ import time
 from collections.abc import Callable
 
 import torch
-import torch.nn.functional as F
 
 from uno_gym.fusion import calibrated_probs, noisy_or
 from uno_gym.models import ModelConfig, build, count_parameters
@@ -87,18 +88,15 @@ def bench(batch: int, size: int, num_classes: int, reps: int, warmup: int, mc: i
     def math_a():
         return uno_fuse(torch.stack([logits["rgb"], logits["depth"]]), {"temperature": tmean}, cal, leak)
 
-    def all_b(stride: int):
-        def run():
-            t = torch.stack([image_mean(tempnets[n](F.avg_pool2d(x[n], stride) if stride > 1 else x[n])) for n in INPUTS])
-            return uno_fuse(torch.stack([logits["rgb"], logits["depth"]]), {"temperature": t}, cal, leak)
-        return run
+    def all_b():
+        t = torch.stack([image_mean(tempnets[n](x[n])) for n in INPUTS])
+        return uno_fuse(torch.stack([logits["rgb"], logits["depth"]]), {"temperature": t}, cal, leak)
 
     stages = {
         "experts": lambda: (experts["rgb"](rgb), experts["depth"](depth)),
         "before": before,
         "a": math_a,
-        "b_full": all_b(1),
-        "b_half": all_b(2),
+        "b_full": all_b,
         "mc_total": lambda: uno_mc(rgb, depth),
     }
     times: dict[str, list[float]] = {k: [] for k in stages}
@@ -116,46 +114,6 @@ def bench(batch: int, size: int, num_classes: int, reps: int, warmup: int, mc: i
     return out
 
 
-def tempnet_agreement(env: str, frames: int) -> None:
-    """δ of the shipped UNO with TempNets at full vs half resolution, per paper-grid condition (env frames)."""
-    import gymnasium as gym
-    import numpy as np
-
-    import uno_gym  # noqa: F401
-    from uno_gym import conditions as cond_lib
-    from uno_gym.perception import load_front_end
-    from uno_gym.preprocess import to_tensors
-
-    fe = load_front_end("uno", env=env.split("/")[-1].split("-")[0])
-    uno = fe.module
-    print(f"{'condition':>22} | {'delta rgb full/half':>20} | {'delta depth full/half':>21} | {'max |diff|':>10} | "
-          f"{'d<0.99 agree':>12}")
-    worst, agree_all = 0.0, []
-    for cond in cond_lib.names():
-        e = gym.make(env, condition=cond)
-        rgbs, depths = [], []
-        for k in range(frames):
-            obs, _ = e.reset(seed=k)
-            rgbs.append(obs["rgb"])
-            depths.append(obs["depth"])
-        e.close()
-        r, d = to_tensors(np.stack(rgbs), np.stack(depths), fe.max_depth)
-        out = {}
-        with torch.no_grad():
-            for stride in (1, 2):
-                uno.tempnet_stride = stride
-                out[stride] = uno(r, d)[1]
-        uno.tempnet_stride = 1
-        diff = max(float((out[1][n] - out[2][n]).abs().max()) for n in ("rgb", "depth"))
-        agree = float(np.mean([((out[1][n] < 0.99) == (out[2][n] < 0.99)).float().mean() for n in ("rgb", "depth")]))
-        worst, agree_all = max(worst, diff), [*agree_all, agree]
-        print(f"{cond:>22} | {float(out[1]['rgb'].mean()):>9.3f} / {float(out[2]['rgb'].mean()):<8.3f} | "
-              f"{float(out[1]['depth'].mean()):>10.3f} / {float(out[2]['depth'].mean()):<8.3f} | {diff:>10.3f} | "
-              f"{agree:>12.0%}")
-    print(f"worst |delta_full - delta_half| {worst:.3f}; mean agreement of the 'degraded' call (delta < 0.99) "
-          f"{np.mean(agree_all):.0%}; {frames} frames per condition (episode starts, seeds 0..{frames - 1}).")
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=64, help="square input size (pixels)")
@@ -164,15 +122,9 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=0, help="repetitions per batch size (0: 200 for b1, 30 else)")
     ap.add_argument("--mc", type=int, default=8, help="MC-dropout samples for the reference row")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
-    ap.add_argument("--tempnet-agreement", type=int, default=0, metavar="FRAMES",
-                    help="instead: delta at full vs half TempNet resolution on the shipped weights, FRAMES per condition")
-    ap.add_argument("--env", default="uno_gym/Drive-v0", help="environment for --tempnet-agreement")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.tempnet_agreement:
-        tempnet_agreement(args.env, args.tempnet_agreement)
-        return
 
     cfg = ModelConfig()
     seg = count_parameters(build("rgb", cfg, args.classes)) + count_parameters(build("depth", cfg, args.classes))
@@ -182,18 +134,18 @@ def main() -> None:
         f"load avg {os.getloadavg()[0]:.2f}; input {args.size}x{args.size}, {args.classes} classes; "
         f"experts {seg / 1e3:.0f} k params, TempNets {tn / 1e3:.1f} k"
     )
-    header = (f"{'batch':>5} | {'experts ms':>10} | {'before (a)':>10} | {'(a) math':>9} | {'(b) full-res':>12} | "
-              f"{'(b) half-res':>12} | {'(c) MC T=' + str(args.mc):>11}")
+    header = (f"{'batch':>5} | {'experts ms':>10} | {'before (a)':>10} | {'(a) math':>9} | {'(b) +TempNets':>13} | "
+              f"{'(c) MC T=' + str(args.mc):>11}")
     print(header)
     print("-" * len(header))
     for b in args.batches:
         reps = args.reps or (200 if b == 1 else 30)
         r = bench(b, args.size, args.classes, reps, warmup=max(5, reps // 10), mc=args.mc)
         print(f"{b:>5} | {r['experts']:>10.2f} | {r['before_ratio']:>10.1%} | {r['a_ratio']:>9.1%} | "
-              f"{r['b_full_ratio']:>12.1%} | {r['b_half_ratio']:>12.1%} | {r['mc_total_ratio']:>10.2f}x")
+              f"{r['b_full_ratio']:>13.1%} | {r['mc_total_ratio']:>10.2f}x")
     print("Shares of the experts' forward time (median of per-repetition ratios). before (a): the previous dict-based "
-          "fusion path; (a) uno_fuse: entropy, delta, scaled softmax, Noisy-Or with leak (target <= 5%); (b) (a) plus "
-          "both TempNets at full / half resolution (target <= 25%); (c) whole UNO with MC-dropout metrics / experts.")
+          "fusion path; (a) uno_fuse: entropy, delta, scaled softmax, Noisy-Or with leak; (b) (a) plus both TempNets; "
+          "(c) whole UNO with MC-dropout metrics / experts. Eager torch; benchmarks/perception_speed.py: the fast path.")
 
 
 if __name__ == "__main__":

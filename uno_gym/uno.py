@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from .fusion import combine_average, combine_noisy_or, combine_soft_mult, get_fusion_rule
+from .models.inference import FusionGraph, inference_copy
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
     MC_METRICS,
@@ -338,7 +339,7 @@ class UNOFusion(nn.Module):
 
         ``stacked``: the experts ``names``' logits ``(E, B, C, H, W)``; ``stacked_values``: metric ->
         ``(E, B)`` (entropy may be left out: ``uno_fuse`` computes it). Returns fused probabilities and δ per
-        expert (and ``"leak"``). The fast inference path (``uno_gym.models.inference``) calls this too.
+        expert (and ``"leak"``).
         """
         names = list(names)
         fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
@@ -382,6 +383,40 @@ class UNOFusion(nn.Module):
                               if all(m in metric_values.get(n, {}) for n in names)}
         stacked = torch.stack([logits[n] for n in names]) if names else ref.new_zeros((0, *ref.shape))
         return self.fuse_stacked(names, stacked, stacked_values, leak_logits)
+
+    def inference_graph(self) -> FusionGraph:
+        """Every network ``forward`` runs with nothing dropped (experts, TempNets where δ needs them, leak), as
+        one graph of folded inference copies (``uno_gym.models.inference``); ``finish_graph`` fuses its outputs.
+
+        ValueError for the MC-dropout metrics (stochastic passes have no fast path); TypeError for networks
+        that are not SegNet / TempNet / FuseNet / SSMA.
+        """
+        needs = self.network_metrics
+        if MC_METRICS.intersection(needs):
+            raise ValueError("the MC-dropout metrics have no inference graph; run the module itself")
+        experts = [(self.inputs[n], inference_copy(e)) for n, e in self.experts.items()]
+        tempnets = [inference_copy(self.tempnets[n]) for n in self.experts] if "temperature" in needs else None
+        return FusionGraph(experts, tempnets, None if self.leak is None else inference_copy(self.leak))
+
+    @property
+    def delta_names(self) -> list[str]:
+        """Names of ``forward``'s δ with nothing dropped, in order (the experts, then ``"leak"``)."""
+        return [*self.experts, *((LEAK,) if self.leak is not None else ())]
+
+    def finish_graph(self, outputs: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``inference_graph()``'s outputs -> fused probabilities and δ stacked as ``delta_names`` ``(E[+1], B)``.
+
+        The same ``uno_fuse`` as ``forward``; the fast path exports it into the inference graph (traced).
+        """
+        it = iter(outputs)
+        names = list(self.experts)
+        stacked = next(it) if names else None
+        values = {"temperature": next(it)} if names and "temperature" in self.network_metrics else {}
+        leak = next(it) if self.leak is not None else None
+        if stacked is None:
+            stacked = leak.new_zeros((0, *leak.shape))
+        return uno_fuse(stacked, values, self._calibrator(names), leak,
+                        self._inv_temperature(names, leak is not None), self.fusion)
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()
