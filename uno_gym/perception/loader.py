@@ -17,6 +17,7 @@ import torch
 
 from uno_gym import catalog
 from uno_gym.catalog import Recipe as FrontEndSpec
+from uno_gym.models.inference import CompiledGraph, FrontEndGraph, FusionGraph, inference_copy, resolve_backend
 from uno_gym.preprocess import to_tensors
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
@@ -45,6 +46,36 @@ class _Single(torch.nn.Module):
             logits = self.model(rgb if self.kind == "rgb" else depth)
         return torch.softmax(logits, 1), {}
 
+    def inference_graph(self) -> FusionGraph:
+        """The network as a folded inference graph (``uno_gym.models.inference``)."""
+        return FusionGraph(single=("rgbd" if self.kind in ("fusenet", "ssma") else self.kind, inference_copy(self.model)))
+
+    def finish_graph(self, outputs) -> tuple[torch.Tensor]:
+        return (torch.softmax(outputs[0], 1),)
+
+
+_MAPS = {0: "batch", 2: "height", 3: "width"}
+
+
+class _FastPath:
+    """A front-end module as one graph (ONNX Runtime or torch): its networks, folded, then its own fusion code
+    (``finish_graph``: the same ``uno_fuse`` as the eager path, or the single network's softmax)."""
+
+    def __init__(self, module: torch.nn.Module, backend: str, device: torch.device,
+                 frame_size: tuple[int, int] | None) -> None:
+        self.module, self.backend = module, backend
+        self.delta_names = list(getattr(module, "delta_names", []))
+        axes = [_MAPS, {1: "batch"}] if self.delta_names else [_MAPS]
+        self.graph = FrontEndGraph(module.inference_graph().to(device), module.finish_graph, axes)
+        h, w = frame_size or (64, 64)
+        example = (torch.zeros(1, 3, h, w, device=device), torch.zeros(1, 1, h, w, device=device))
+        self.compiled = CompiledGraph(self.graph, backend, example)
+
+    def __call__(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        self.graph.check_inputs(rgb, depth)
+        out = self.compiled(rgb, depth)
+        return out[0], (dict(zip(self.delta_names, out[1].unbind(0))) if self.delta_names else {})
+
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
     """A result tensor on any device -> float32 NumPy (through the CPU: ``.numpy()`` refuses CUDA tensors)."""
@@ -55,21 +86,43 @@ class LearnedFrontEnd:
     """A front-end over trained networks: ``predict(rgb uint8, depth metres) -> (probs, deltas)`` in NumPy.
 
     ``max_depth`` (metres mapped to 1) and ``frame_size`` ((h, w) of the training frames, ``None`` if unknown)
-    describe the training data; the module runs on ``device`` (moved there here).
+    describe the training data; the module runs on ``device`` (moved there here). ``backend`` (one of
+    ``uno_gym.models.inference.BACKENDS``): how the networks run. ``"eager"`` (default): ``module`` itself;
+    ``"auto"``: the fast path, ONNX Runtime on the CPU when installed, else torch, over batch-norm-folded
+    copies of the networks with the fusion in the same graph (about 2x faster per frame at batch 1, see
+    ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. Every backend gives
+    the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to 1e-4,
+    they are not bit-identical); ``module`` stays the eager torch module.
     """
 
     def __init__(self, name: str, module: torch.nn.Module, num_classes: int, max_depth: float,
                  class_names: tuple[str, ...], frame_size: tuple[int, int] | None = None,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", backend: str = "eager") -> None:
         self.device = check_device(device)
         self.name, self.module, self.num_classes = name, module.eval().to(self.device), num_classes
         self.max_depth, self.class_names = max_depth, class_names
         self.frame_size = None if frame_size is None else (int(frame_size[0]), int(frame_size[1]))
+        resolved = resolve_backend(backend, self.device)
+        self._fast = None
+        if resolved != "eager":
+            try:
+                if not hasattr(module, "inference_graph"):
+                    raise TypeError(f"{type(module).__name__} has no inference graph")
+                self._fast = _FastPath(self.module, resolved, self.device, self.frame_size)
+            except (TypeError, ValueError) as err:
+                if backend != "auto":
+                    raise ValueError(f"backend {backend!r} cannot run front-end {name!r}: {err}; "
+                                     "use backend='eager'") from err
+                resolved = "eager"  # e.g. custom networks or MC-dropout metrics: the module itself
+        self.backend = resolved
 
     @torch.no_grad()
     def predict_tensors(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """Model-space inputs (see ``uno_gym.preprocess``) -> (probs tensor, deltas of tensors), on ``device``."""
-        return self.module(rgb.to(self.device), depth.to(self.device))
+        rgb, depth = rgb.to(self.device), depth.to(self.device)
+        if self._fast is not None:
+            return self._fast(rgb, depth)
+        return self.module(rgb, depth)
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """uint8 RGB and metric depth, (H,W,c) or (B,H,W,c) -> float32 (B,C,H,W) probabilities and (B,) deltas."""
@@ -107,7 +160,7 @@ def _frame_size(manifest: dict) -> tuple[int, int] | None:
 
 
 def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = None,
-                   device: str | torch.device = "cpu") -> LearnedFrontEnd:
+                   device: str | torch.device = "cpu", backend: str = "eager") -> LearnedFrontEnd:
     """A shipped (or ``weights``-directory) perception front-end by name, on torch ``device``.
 
     Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++, and any front-end
@@ -115,7 +168,10 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
     ``env``: "Drive" or "Navigate" (or the full env id). ``weights``: a directory written by
     ``uno-gym train-perception`` (its files are checked against the manifest's sha256 records).
     ``device``: "cpu" (default), "cuda", "cuda:N", "mps", "auto"; outputs are NumPy either way.
-    Unknown names, environments, devices and missing or damaged files raise ValueError.
+    ``backend``: "eager" (default: the trained modules as they are), "auto" (the fast path: ONNX Runtime on
+    the CPU if installed, else torch, over batch-norm-folded networks), "onnxruntime" or "torch"; see
+    ``LearnedFrontEnd``.
+    Unknown names, environments, devices, backends and missing or damaged files raise ValueError.
     """
     entry = catalog.front_end(name)  # ValueError naming the valid ones
     if entry.kind == "plugin":
@@ -126,6 +182,7 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
         raise ValueError(f"front-end {name!r} reads ground truth: use OracleFrontEnd (the wrappers do); learned ones: "
                          f"{', '.join(n for n in catalog.perceiving_front_ends())}")
     dev = check_device(device)  # before any loading
+    resolve_backend(backend, dev)
     if weights is None:
         path = shipped_dir(env)
     else:
@@ -144,4 +201,4 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
         raise ValueError(f"corrupted calibration file {calibration}: {err!r}") from err
     module = compose(name, models, stats, manifest["temperatures"])
     return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]),
-                           frame_size=_frame_size(manifest), device=dev)
+                           frame_size=_frame_size(manifest), device=dev, backend=backend)
