@@ -196,7 +196,7 @@ class PerceptionObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
     ``max_depth`` or frame size differs from the environment's is refused with ``ValueError``.
     """
 
-    def __init__(self, env: gym.Env, front_end: str | FrontEnd = "oracle", size: tuple[int, int] | None = (32, 32),
+    def __init__(self, env: gym.Env, front_end: str | FrontEnd = ORACLE, size: tuple[int, int] | None = (32, 32),
                  device: Any = "cpu") -> None:
         if isinstance(front_end, str):
             check_front_end_name(front_end)  # before any heavy work
@@ -261,7 +261,7 @@ class VectorPerceptionObservation(VectorWrapper):
     forked workers inherit the EGL context and hang.
     """
 
-    def __init__(self, env: VectorEnv, front_end: str | FrontEnd = "oracle",
+    def __init__(self, env: VectorEnv, front_end: str | FrontEnd = ORACLE,
                  size: tuple[int, int] | None = (32, 32), device: Any = "cpu") -> None:
         if isinstance(front_end, str):
             check_front_end_name(front_end)
