@@ -56,29 +56,45 @@ def _relu_stack(convs: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
 
 
 def pool2x2(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """2x2 max-pooling with the position of each window's (first) maximum, for ``unpool2x2``.
+    """2x2 max-pooling with the indices of each window's (first) maximum, for ``unpool2x2``.
 
-    In torch: ``F.max_pool2d(x, 2, 2, return_indices=True)``. During ONNX export the position is the
-    window's argmax ``k = 2·row + col`` (first maximum, as max-pool's indices), which exports to plain
-    reshapes and an ArgMax, much cheaper in ONNX Runtime than MaxPool's flattened indices.
+    In torch: ``F.max_pool2d(x, 2, 2, return_indices=True)`` (indices within each plane). During ONNX export
+    (static shapes) the indices are ONNX MaxUnpool's, over the whole tensor: the window's argmax
+    ``k = 2·row + col`` (the first maximum, as max-pool's) looked up in a constant table of offsets and added
+    to the window's corner; the ArgMax costs ONNX Runtime less than MaxPool's own index output.
     """
     if torch.onnx.is_in_onnx_export():
-        n, c, h, w = x.shape
+        n, c, h, w = (int(v) for v in x.shape)
         blocks = x.reshape(n, c, h // 2, 2, w // 2, 2).permute(0, 1, 2, 4, 3, 5).reshape(n, c, h // 2, w // 2, 4)
-        return F.max_pool2d(x, 2, 2), blocks.argmax(dim=-1)
+        corner = (torch.arange(n * c).reshape(n, c, 1, 1) * (h * w) + torch.arange(0, h, 2).reshape(1, 1, -1, 1) * w
+                  + torch.arange(0, w, 2).reshape(1, 1, 1, -1))
+        offsets = torch.tensor([0, 1, w, w + 1])
+        return F.max_pool2d(x, 2, 2), corner + offsets[blocks.argmax(dim=-1)]
     return F.max_pool2d(x, 2, 2, return_indices=True)
 
 
-_WINDOW = torch.arange(4).reshape(1, 1, 4, 1, 1)
-
-
 def unpool2x2(x: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
-    """2x2 max-unpooling with ``pool2x2``'s indices: ``F.max_unpool2d(x, indices, 2)`` in torch."""
-    n, c, h, w = x.shape
-    if torch.onnx.is_in_onnx_export():  # one-hot of the window position, then depth-to-space
-        onehot = (indices.unsqueeze(2) == _WINDOW).to(x.dtype)
-        return F.pixel_shuffle((onehot * x.unsqueeze(2)).reshape(n, 4 * c, h, w), 2)
+    """2x2 max-unpooling with ``pool2x2``'s indices: ``F.max_unpool2d(x, indices, 2)``.
+
+    During export the indices run over the whole tensor, so the unpooling is done on the tensor seen as one
+    ``(N·C·H, W)`` plane (row-major flat indices are the same), which exports to a single ONNX MaxUnpool.
+    """
+    n, c, h, w = (int(v) for v in x.shape)
+    if torch.onnx.is_in_onnx_export():
+        plane = torch._C._nn.max_unpool2d(x.reshape(1, 1, n * c * h, w), indices.reshape(1, 1, n * c * h, w),
+                                          [2 * n * c * h, 2 * w])
+        return plane.reshape(n, c, 2 * h, 2 * w)
     return torch._C._nn.max_unpool2d(x, indices, [2 * h, 2 * w])
+
+
+def _max_unpool_symbolic(g, x, indices, size):
+    """``aten::max_unpool2d`` -> ONNX MaxUnpool (indices over the whole tensor, as ``pool2x2`` exports them)."""
+    from torch.onnx import symbolic_helper
+
+    n, c = symbolic_helper._get_tensor_sizes(x)[:2]
+    out = [int(n), int(c), *symbolic_helper._maybe_get_const(size, "is")]
+    return g.op("MaxUnpool", x, indices, g.op("Constant", value_t=torch.tensor(out, dtype=torch.long)),
+                kernel_shape_i=[2, 2], strides_i=[2, 2])
 
 
 class _Encoder(nn.Module):
@@ -390,7 +406,7 @@ class CompiledGraph:
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
             symbolics = {"softmax": _softmax_symbolic(False), "log_softmax": _softmax_symbolic(True),
-                         "mean": _mean_symbolic}
+                         "mean": _mean_symbolic, "max_unpool2d": _max_unpool_symbolic}
             for op, fn in symbolics.items():
                 torch.onnx.register_custom_op_symbolic(f"aten::{op}", fn, ONNX_OPSET)
             try:
