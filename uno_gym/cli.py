@@ -17,6 +17,8 @@ COMMANDS: dict[str, str] = {
     "train-policy-dagger": "uno_gym.agents.policy.dagger",
     "evaluate": "uno_gym.agents.study.run",
     "report": "uno_gym.agents.study.report",
+    "diagnose": "uno_gym.agents.study.diagnose",
+    "calibrate-loop": "uno_gym.agents.study.calibrate_loop",
 }
 PLUGIN_HELP = ("comma-separated modules to import first, in this process and every worker; they register front-ends "
                "and degradations (uno_gym.register_front_end / register_degradation)")
