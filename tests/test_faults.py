@@ -174,12 +174,15 @@ def _default_sigint():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_sigint_stops_within_2s_and_resume_completes_the_study(reference, tmp_path, workers):
+@pytest.mark.parametrize("backend, workers", [("local", 1), ("local", 2), ("ray", 2)])
+def test_sigint_stops_within_2s_and_resume_completes_the_study(reference, tmp_path, backend, workers):
+    """``uno-gym evaluate`` interrupted after its first episode, then rerun with ``--resume``."""
+    if backend == "ray":
+        pytest.importorskip("ray")
     out = tmp_path / "run"
     err_path = tmp_path / "stderr.txt"
     with open(err_path, "w") as err:
-        proc = subprocess.Popen(_cli_args(out, workers), stdout=subprocess.DEVNULL, stderr=err,
+        proc = subprocess.Popen(_cli_args(out, workers, "--backend", backend), stdout=subprocess.DEVNULL, stderr=err,
                                 preexec_fn=_default_sigint, start_new_session=True,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
     try:
@@ -196,11 +199,11 @@ def test_sigint_stops_within_2s_and_resume_completes_the_study(reference, tmp_pa
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     stderr = err_path.read_text()
-    print(f"workers={workers}: SIGINT -> exit in {stop_s:.2f} s")
+    print(f"{backend}, workers={workers}: SIGINT -> exit in {stop_s:.2f} s")
     assert rc == 130 and "interrupted:" in stderr and "--resume" in stderr, stderr[-2000:]
     assert "Traceback" not in stderr
     assert stop_s < STOP_LIMIT_S + STOP_MARGIN_S, f"stopping took {stop_s:.2f} s"
-    # nothing left behind: the pool's workers and the fork server are gone with the run
+    # nothing left behind: the pool's workers and fork server, or the local Ray, are gone with the run
     deadline = time.time() + 5
     while time.time() < deadline:
         try:
@@ -215,10 +218,10 @@ def test_sigint_stops_within_2s_and_resume_completes_the_study(reference, tmp_pa
     assert (out / "episodes.jsonl").read_bytes().endswith(b"\n")
     assert 1 <= len(logged) < EPISODES
     assert all(reference[1][k] == r for k, r in _by_key(logged).items())
-    res = subprocess.run(_cli_args(out, workers, "--resume"), capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    res = subprocess.run(_cli_args(out, workers, "--backend", backend, "--resume"), capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert results["run"]["episodes_resumed"] == len(logged)
-    assert results["run"]["episodes_run"] == EPISODES - len(logged)
+    assert results["run"]["episodes_run"] == EPISODES - len(logged) and results["run"]["backend"] == backend
     _assert_same_study(results, out, reference)

@@ -31,8 +31,8 @@ RETRIES = 3
 """Times one episode is rerun after the worker running it died, before the run gives up."""
 STALL_TIMEOUT = 600.0
 """Seconds without any live actor (all dead, replacements unscheduled) before the run gives up."""
-WAIT_S = 0.5
-"""Poll period of the scheduler (bounds how late it notices a stall; interrupts are seen at once)."""
+WAIT_S = 0.1
+"""Poll period of the scheduler: ``ray.wait`` sees a Ctrl-C only when it returns."""
 
 _TEST_EXIT_ON: tuple[tuple[str, str, int], str | None] | None = None
 """Test-only fault: ``(task key, marker path)``; the first actor to finish that task creates the marker and
@@ -66,6 +66,24 @@ class RayEpisodeWorker(EpisodeWorker):
         return record
 
 
+def _shutdown_local_ray(ray) -> None:
+    """``ray.shutdown()`` of the local Ray this run started, in ~0.3 s rather than ~1.5 s.
+
+    Its autoscaler monitor spends its whole 1 s grace period on SIGTERM; with no autoscaling it holds
+    nothing, so it is killed outright first (Ray internals, hence the fallback to a plain shutdown).
+    """
+    try:
+        from ray._private import ray_constants
+        from ray._private import worker as ray_worker
+
+        for info in ray_worker._global_node.all_processes.get(ray_constants.PROCESS_TYPE_MONITOR, []):
+            info.process.kill()
+            info.process.wait(timeout=1)
+    except Exception:  # noqa: BLE001 - another Ray version: the slower plain shutdown below
+        pass
+    ray.shutdown()
+
+
 def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str | None = None) -> Iterator[dict]:
     """Episode records as they finish on Ray actors (joins ``address``, or a local Ray); dead actors are replaced."""
     try:
@@ -75,7 +93,8 @@ def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str 
         raise ValueError("the ray backend needs Ray: pip install 'uno-gym[ray]'") from err
     if not tasks:
         return
-    if not ray.is_initialized():
+    own_ray = not ray.is_initialized()
+    if own_ray:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     # a lost worker, as opposed to an episode that raised (RayTaskError: a bug, re-raised as is)
     lost = (rex.RayActorError, rex.WorkerCrashedError, rex.NodeDiedError, rex.ObjectLostError,
@@ -158,6 +177,13 @@ def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str 
             idle.append(actor)
             left -= 1
             yield record
+    except KeyboardInterrupt:
+        for actor in actors:  # ends the episodes in flight too
+            ray.kill(actor, no_restart=True)
+        actors.clear()
+        if own_ray:  # the run is stopping: its own local Ray goes now (at exit, Ray sleeps 0.5 s first)
+            _shutdown_local_ray(ray)
+        raise
     finally:
-        for actor in actors:  # ends the episodes in flight too (an interrupted run stops at once)
+        for actor in actors:
             ray.kill(actor, no_restart=True)
