@@ -3,10 +3,11 @@
 Two copies of each env run the same episodes (same seeds, same fixed gentle action as
 ``env_speed.py``; resets off the clock): one renders with ``envs.render``'s fast path (the default:
 one GL pass of only the geoms that can show, carrying RGB, depth and the classes), the other with
-the reference path (MuJoCo's RGB-D pass and segmentation pass of the whole scene; ``renderer.fast =
-False``). Rounds alternate between the two so machine noise hits both; each round's ratio is old/new,
-and the printed figures are medians over rounds. The observations of the two copies are compared on
-every step (RGB, depth, segmentation must be identical) so a speed-up that changes an image fails loudly.
+the reference path (MuJoCo's RGB-D pass and segmentation pass of the whole scene; made with
+``envs.render.FAST_PATH = False``). Rounds alternate between the two so machine noise hits both;
+each round's ratio is old/new, and the printed figures are medians over rounds. The observations of
+the two copies are compared on every step (RGB, depth, segmentation must be identical), so a
+speed-up that changes an image fails loudly.
 
 Run: ``python benchmarks/render_speed.py [--steps 200] [--rounds 7] [--env uno_gym/Drive-v0]``
 """
@@ -24,15 +25,20 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import uno_gym  # noqa: E402,F401
+from uno_gym.envs import render  # noqa: E402
 
 
 def make_pair(env_id: str, size: int) -> tuple[gym.Env, gym.Env]:
     """(reference env, fast env), reset on the same seed; the first's renderer is put on the reference path."""
-    ref = gym.make(env_id, width=size, height=size)
+    render.FAST_PATH = False
+    try:
+        ref = gym.make(env_id, width=size, height=size)
+        ref.reset(seed=0)
+    finally:
+        render.FAST_PATH = True
     fast = gym.make(env_id, width=size, height=size)
-    ref.reset(seed=0)
     fast.reset(seed=0)
-    ref.unwrapped._bind_renderer().fast = False
+    assert ref.unwrapped._renderer.fast is False and fast.unwrapped._renderer.fast is True
     return ref, fast
 
 

@@ -1,4 +1,4 @@
-"""Render-pass experiments for the 64x64 ego camera (measured here, not adopted in the envs).
+"""Render-pass experiments for the 64x64 ego camera on the reference path (see ``benchmarks/render_speed.py``).
 
 Side by side, interleaved per repetition on the same Drive scene and state:
 
@@ -65,6 +65,7 @@ def main() -> None:
     for _ in range(5):
         env.step(base.autopilot())
     r = base._bind_renderer()
+    r.fast = False  # these experiments are on MuJoCo's reference passes (envs.render.FAST_PATH)
     m, d, cam = base.model, base.data, base._ego_cam
     w, h = base.width, base.height
     rgb, depth = r.rgb_depth(d, cam, None)

@@ -113,6 +113,8 @@ _CULLABLE = (mujoco.mjtGeom.mjGEOM_SPHERE.value, mujoco.mjtGeom.mjGEOM_CAPSULE.v
 _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
 _CODE_LO, _CODE_HI = 0.9955, 0.999
 """Alpha codes of the classes: within MuJoCo's opaque range (>= 0.995) and clear of the skybox's 1.0."""
+_OCCLUSION_MIN = 24
+"""Fewest boxes in view for which the occlusion test pays (below it only frustum culling runs)."""
 _MIN_SPACING = 2.0 ** -13
 """Smallest code spacing accepted (2048 float ulps near 1; alpha interpolation error measured < 600)."""
 
@@ -159,7 +161,9 @@ class _FloatTarget:
             gl["glBindRenderbuffer"](_GL_RENDERBUFFER, rb)
             gl["glRenderbufferStorage"](_GL_RENDERBUFFER, fmt, width, height)
             gl["glFramebufferRenderbuffer"](_GL_FRAMEBUFFER, attach, _GL_RENDERBUFFER, rb)
-        if gl["glCheckFramebufferStatus"](_GL_FRAMEBUFFER) != _GL_FRAMEBUFFER_COMPLETE:
+        complete = gl["glCheckFramebufferStatus"](_GL_FRAMEBUFFER) == _GL_FRAMEBUFFER_COMPLETE
+        gl["glBindFramebuffer"](_GL_FRAMEBUFFER, 0)
+        if not complete:
             raise RuntimeError("float framebuffer incomplete")
         self.rgba = np.empty((height, width, 4), np.float32)
         self.depth = np.empty((height, width), np.float32)
@@ -170,12 +174,14 @@ class _FloatTarget:
         gl["glDrawBuffer"](_GL_COLOR_ATTACHMENT0)
         gl["glReadBuffer"](_GL_COLOR_ATTACHMENT0)
 
-    def read(self, depth: bool = True) -> None:
-        """Read back (bottom-up rows) into ``rgba`` and ``depth``; mjr_render rebinds MuJoCo's buffer at its end."""
+    def read(self, ctx: mujoco.MjrContext, depth: bool = True) -> None:
+        """Read back (bottom-up rows) into ``rgba`` and ``depth``, then bind MuJoCo's offscreen buffer again
+        (mjr_render draws into whatever is bound and rebinds MuJoCo's buffer at its end)."""
         self.bind()
         _GL["glReadPixels"](0, 0, self.width, self.height, _GL_RGBA, _GL_FLOAT, self.rgba.ctypes.data)
         if depth:
             _GL["glReadPixels"](0, 0, self.width, self.height, _GL_DEPTH_COMPONENT, _GL_FLOAT, self.depth.ctypes.data)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, ctx)
 
     def free(self) -> None:
         ids = (ctypes.c_uint * 1)(self.fbo)
@@ -199,7 +205,7 @@ class _RangeMax:
     def build(self, img: np.ndarray) -> None:
         t, ny, nx, tab = self.tile, self.ny, self.nx, self.table
         self.pad[:self.h, :self.w] = img
-        tab[0, 0] = self.pad.reshape(ny, t, nx, t).max(axis=(1, 3))
+        tab[0, 0] = self.pad.reshape(ny * t, nx, t).max(2).reshape(ny, t, nx).max(1)
         for ky in range(1, self.ky_n):
             s = 1 << (ky - 1)
             np.maximum(tab[0, ky - 1, :ny - s], tab[0, ky - 1, s:], out=tab[0, ky, :ny - s])
@@ -207,11 +213,12 @@ class _RangeMax:
             s = 1 << (kx - 1)
             np.maximum(tab[kx - 1, :, :, :nx - s], tab[kx - 1, :, :, s:], out=tab[kx, :, :, :nx - s])
 
-    def query(self, x0: np.ndarray, x1: np.ndarray, y0: np.ndarray, y1: np.ndarray) -> np.ndarray:
-        """Max over tiles [x0, x1] x [y0, y1] (inclusive index arrays)."""
-        kx = _LOG2[x1 - x0 + 1]
-        ky = _LOG2[y1 - y0 + 1]
-        xb, yb = x1 - (1 << kx) + 1, y1 - (1 << ky) + 1
+    def query(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Max over the tile rectangles [lo, hi] (inclusive (k, 2) arrays of (x, y) tile indices)."""
+        k = _LOG2[hi - lo + 1]
+        kx, ky = k[:, 0], k[:, 1]
+        x0, y0 = lo[:, 0], lo[:, 1]
+        xb, yb = hi[:, 0] - (1 << kx) + 1, hi[:, 1] - (1 << ky) + 1
         tab = self.table
         return np.maximum(np.maximum(tab[kx, ky, y0, x0], tab[kx, ky, y0, xb]),
                           np.maximum(tab[kx, ky, yb, x0], tab[kx, ky, yb, xb]))
@@ -249,6 +256,8 @@ class SensorRenderer:
         self._hidden_prev: np.ndarray | None = None
         self._fast_static = None
         self._rangemax: _RangeMax | None = None
+        self._rays = None
+        self._rgb_f: np.ndarray | None = None
 
     def set_model(self, model: mujoco.MjModel) -> None:
         """Bind a (new) model: rebuilds the render context and scene for it."""
@@ -307,10 +316,10 @@ class SensorRenderer:
     def rgb_depth(self, data: mujoco.MjData, camera_id: int, fog_end: float | None) -> tuple[np.ndarray, np.ndarray]:
         """One render pass read back as (RGB uint8 HxWx3, z-depth metres float32 HxW).
 
-        Fast path (``self.fast``, from the second frame of a model on: the classes come from the first
-        ``segmentation`` call): the pass also carries the classes for ``segmentation`` to decode.
+        Fast path (``self.fast``): the pass also carries the classes for ``segmentation`` to decode (from
+        the second frame of a model on: the class table comes with the first ``segmentation`` call).
         """
-        if self.fast and self._classes is not None:
+        if self.fast:
             out = self._fast_rgb_depth(data, camera_id, fog_end)
             if out is not None:
                 return out
@@ -343,8 +352,8 @@ class SensorRenderer:
         self._gl.make_current()
         pending, self._pending = self._pending, None
         if pending is not None:
-            if not update and self._classes is not None and self._classes[0] is geom_class \
-                    and self._classes[1] == background:
+            made_with = pending[5]
+            if not update and made_with is not None and made_with[0] is geom_class and made_with[1] == background:
                 self._pending = pending
                 seg = self._fast_segmentation(background)
                 self._pending = None
@@ -391,74 +400,99 @@ class SensorRenderer:
             return None
         view, rows = self._views
         g = view[:n]
-        rgba = g["rgba"]
-        if (rgba[:, 3] < 0.995).any():
-            return None
+        if g["rgba"][:, 3].min() < 0.995:
+            return None  # a transparent geom: blended, its alpha cannot carry a code
         cam = scn.camera[0]
-        head = np.array(cam.pos, np.float64)
-        if st["planes"].size and (np.einsum("ni,ni->n", head - g["pos"][st["planes"]],
-                                            g["mat"][st["planes"]][:, 2::3]) < 0).any():
-            return None  # a plane seen from below is drawn transparent
-        fwd, up = np.array(cam.forward, np.float64), np.array(cam.up, np.float64)
-        basis = np.stack([np.cross(fwd, up), up, fwd])  # eye axes: right, up, forward
+        hx, hy, hz = cam.pos
+        head = np.array((hx, hy, hz))
+        for i in st["planes"]:  # a plane seen from below is drawn transparent
+            px, py, pz = g[i]["pos"]
+            m = g[i]["mat"]
+            if (hx - px) * m[2] + (hy - py) * m[5] + (hz - pz) * m[8] < 0:
+                return None
+        fx, fy, fz = cam.forward
+        ux, uy, uz = cam.up
+        basis = np.array(((fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux), (ux, uy, uz), (fx, fy, fz)))
         near, far = float(cam.frustum_near), float(cam.frustum_far)
         bottom, top = float(cam.frustum_bottom), float(cam.frustum_top)
         hw = float(cam.frustum_width) or 0.5 * self.width / self.height * (top - bottom)
         left, right = float(cam.frustum_center) - hw, float(cam.frustum_center) + hw
+        cullable = st["cullable"]
 
         # padded oriented bounding boxes' corners, relative to the camera, in eye coordinates
         rel = (g["pos"][:, None, :] - head) + np.einsum("nij,nkj->nki", g["mat"].reshape(n, 3, 3), st["local"])
         eye = rel @ basis.T
         # outside: all 8 corners beyond one frustum plane (near, far, right, left, top, bottom)
-        planes = np.array([[0, 0, -1, near], [0, 0, 1, -far], [near, 0, -right, 0], [-near, 0, left, 0],
-                           [0, near, -top, 0], [0, -near, bottom, 0]], np.float64)
-        outside = st["cullable"] & ((eye @ planes[:, :3].T + planes[:, 3]) > 0).all(1).any(1)
+        planes = np.array(((0, 0, -1), (0, 0, 1), (near, 0, -right), (-near, 0, left), (0, near, -top),
+                           (0, -near, bottom)))
+        outside = ((eye @ planes.T + (near, -far, 0, 0, 0, 0)) > 0).all(1).any(1)
+        outside &= cullable
         ez = eye[..., 2]
         zmin = ez.min(1)
-        proj = st["cullable"] & ~outside & (zmin > near * 1.001)
-        ezp = np.where(proj[:, None], ez, 1.0)[..., None]
-        ndc = eye[..., :2] / ezp * near
-        lo_xy, hi_xy = ndc.min(1), ndc.max(1)
-        scale = np.array([self.width / (right - left), self.height / (top - bottom)])
-        offset = np.array([left, bottom])
-        lim = np.array([self.width - 1, self.height - 1])
-        rm = self._rangemax
-        lo = (np.clip(np.floor((lo_xy - offset) * scale - 0.5) - 1, 0, lim).astype(np.intp)) // rm.tile
-        hi = (np.clip(np.ceil((hi_xy - offset) * scale - 0.5) + 1, 0, lim).astype(np.intp)) // rm.tile
-
-        prev = self._hidden_prev
-        omit = proj & prev if prev is not None and len(prev) == n else np.zeros(n, bool)
-        if self.cull < 2:
-            omit[:] = False
+        proj = ~outside & cullable & (zmin > near * 1.001)
+        occlusion = self.cull >= 2 and proj.sum() >= _OCCLUSION_MIN
         if self.cull < 1:
             outside[:] = False
-        draw = ~outside & ~omit
-        rgba[:, 3] = st["codes"]
+        prev = self._hidden_prev
+        omit = proj & prev if occlusion and prev is not None and len(prev) == n else None
+        draw = ~outside if omit is None else ~outside & ~omit
+        g["rgba"][:, 3] = st["codes"]
         orig = rows[:n].copy()
         z = self._fast_pass(orig, draw, rows)
-        rm.build(z)
-        zmax = rm.query(lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1])
-        if omit.any():
-            need = omit & ~(zmin > zmax * (1 + 1e-4) + 1e-4)
-            if need.any():  # a geom left out could show: draw again with it
-                self.stats["redraws"] += 1
-                draw |= need
-                z = self._fast_pass(orig, draw, rows)
-                rm.build(z)
-                zmax = rm.query(lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1])
-        # left out next frame: clearly hidden now (a tile more round the box, 5 % depth margin)
-        lim_t = np.array([rm.nx - 1, rm.ny - 1])
-        lo2, hi2 = np.maximum(lo - 1, 0), np.minimum(hi + 1, lim_t)
-        zwide = rm.query(lo2[:, 0], hi2[:, 0], lo2[:, 1], hi2[:, 1])
-        self._hidden_prev = proj & (zmin > zwide * 1.05 + 0.2)
+        if occlusion:
+            # screen rectangles (in tiles) of the projectable boxes, 1 px of slack
+            rm = self._rangemax
+            ndc = eye[proj, :, :2] / ez[proj, :, None]
+            scale = np.array((self.width / (right - left), self.height / (top - bottom))) * near
+            offset = np.array((left * self.width / (right - left), bottom * self.height / (top - bottom))) + 0.5
+            lim = np.array((self.width - 1, self.height - 1))
+            lo = np.clip(np.floor(ndc.min(1) * scale - offset) - 1, 0, lim).astype(np.intp) // rm.tile
+            hi = np.clip(np.ceil(ndc.max(1) * scale - offset) + 1, 0, lim).astype(np.intp) // rm.tile
+            zmin_p = zmin[proj]
+            rm.build(z)
+            zmax = rm.query(lo, hi)
+            if omit is not None and omit.any():
+                need = omit.copy()
+                need[proj] &= ~(zmin_p > zmax * (1 + 1e-4) + 1e-4)
+                if need.any():  # a geom left out could show: draw again with it
+                    self.stats["redraws"] += 1
+                    z = self._fast_pass(orig, draw | need, rows)
+                    rm.build(z)
+                    zmax = rm.query(lo, hi)
+            # left out next frame: clearly hidden now (a tile more round the box, 5 % depth margin)
+            zwide = rm.query(np.maximum(lo - 1, 0), np.minimum(hi + 1, (rm.nx - 1, rm.ny - 1)))
+            hidden = np.zeros(n, bool)
+            hidden[proj] = zmin_p > zwide * 1.05 + 0.2
+            self._hidden_prev = hidden
+        else:
+            self._hidden_prev = None
         self.stats["fast"] += 1
         t = self._target
-        rgb = np.rint(np.clip(t.rgba[..., :3], 0.0, 1.0) * 255.0).astype(np.uint8)
+        buf = self._rgb_f
+        np.multiply(t.rgba[..., :3], 255.0, out=buf)
+        np.clip(buf, 0.0, 255.0, out=buf)
+        rgb = np.rint(buf, out=buf).astype(np.uint8)
+        alpha = t.rgba[..., 3].copy()
         # geoms that may reach beyond the skybox (a cylinder of radius 0.7 zfar round the camera): the
         # reference segmentation shows them where the skybox covers them in RGB
-        reach = 0.7 * far * 0.99
-        far_geom = ~outside & (~st["cullable"] | (np.abs(rel) > reach / np.sqrt(2)).any(axis=(1, 2)))
-        self._pending = (t.rgba[..., 3].copy(), st["spacing"], st["ncls"], st["lut"], orig[far_geom])
+        reach = 0.7 * far * 0.99 * 0.7071
+        far_geom = ~outside & (~cullable | (np.abs(rel) > reach).any(axis=(1, 2)))
+        if far_geom.any() and not far_geom[~st["is_plane"]].any():
+            # only planes reach that far: a plane can show only where a sky pixel's ray points down onto it
+            # (by more than 0.02 px); else the ID pass of the far geoms would find nothing
+            sky = (alpha > 0.9995) | (alpha < 0.5)
+            key = (left, right, bottom, top, near)
+            if self._rays is None or self._rays[0] != key:
+                xs = left + (np.arange(self.width) + 0.5) / self.width * (right - left)
+                ys = bottom + (np.arange(self.height) + 0.5) / self.height * (top - bottom)
+                gx, gy = np.meshgrid(xs, ys)  # rows bottom-up, as read back
+                d = np.stack([gx, gy, np.full_like(gx, near)], -1)
+                self._rays = (key, d / np.linalg.norm(d, axis=-1, keepdims=True))
+            margin = 0.02 * (top - bottom) / (near * self.height)
+            normals = g["mat"][far_geom & st["is_plane"]][:, 2::3].astype(np.float64)
+            if not ((self._rays[1][sky] @ basis) @ normals.T < margin).any():
+                far_geom[:] = False
+        self._pending = (alpha, st["spacing"], st["ncls"], st["lut"], orig[far_geom], st["classes"])
         return np.flipud(rgb).copy(), np.flipud(z)
 
     def _make_fast_static(self) -> dict | bool:
@@ -470,8 +504,10 @@ class SensorRenderer:
         if self._views is False or n == 0 or scn.enabletransform or scn.stereo or self._ctx.offSamples:
             return False  # (multisampled offscreen buffer: the reference path resolves samples)
         g = self._views[0][:n]
-        geom_class, background = self._classes
-        lut = self._segment_lut(geom_class, background).copy()
+        if self._classes is None:  # no class table yet: one code; a segmentation call renders its own pass
+            lut = np.zeros(n + 1, np.int64)
+        else:
+            lut = self._segment_lut(*self._classes).copy()
         ncls = int(lut.max()) + 1
         spacing = (_CODE_HI - _CODE_LO) / max(ncls - 1, 1)
         if lut.min() < 0 or spacing < _MIN_SPACING or (g["matid"] >= 0).any() or (g["reflectance"] > 0).any():
@@ -490,8 +526,12 @@ class SensorRenderer:
             self._rangemax = _RangeMax(self.width, self.height)
         if self._target is None:
             self._target = _FloatTarget(self.width, self.height)
-        return {"n": n, "cullable": np.isin(typ, _CULLABLE), "local": _CORNERS[None] * half[:, None, :],
-                "planes": np.flatnonzero(typ == mujoco.mjtGeom.mjGEOM_PLANE.value), "lut": lut, "ncls": ncls,
+            self._rgb_f = np.empty((self.height, self.width, 3), np.float32)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        return {"n": n, "classes": self._classes, "cullable": np.isin(typ, _CULLABLE),
+                "local": _CORNERS[None] * half[:, None, :],
+                "planes": np.flatnonzero(typ == mujoco.mjtGeom.mjGEOM_PLANE.value),
+                "is_plane": typ == mujoco.mjtGeom.mjGEOM_PLANE.value, "lut": lut, "ncls": ncls,
                 "spacing": spacing, "codes": (_CODE_LO + lut[g["segid"] + 1] * spacing).astype(np.float32)}
 
     def _fast_pass(self, orig: np.ndarray, draw: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -501,12 +541,12 @@ class SensorRenderer:
         self._scene.ngeom = len(idx)
         self._target.bind()
         mujoco.mjr_render(self._rect, self._scene, self._ctx)
-        self._target.read()
+        self._target.read(self._ctx)
         return self._to_metres(self._target.depth)
 
     def _fast_segmentation(self, background: int) -> np.ndarray | None:
         """Classes decoded from the alpha of the last fast ``rgb_depth`` (None: a code did not decode)."""
-        alpha, spacing, ncls, lut, far_rows = self._pending
+        alpha, spacing, ncls, lut, far_rows, _ = self._pending
         a = alpha.astype(np.float64)
         sky = (a > 0.9995) | (a < 0.5)
         k = np.rint((a - _CODE_LO) / spacing)
@@ -526,7 +566,7 @@ class SensorRenderer:
             try:
                 self._target.bind()
                 mujoco.mjr_render(self._rect, scn, self._ctx)
-                self._target.read(depth=False)
+                self._target.read(self._ctx, depth=False)
             finally:
                 flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
                 flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False

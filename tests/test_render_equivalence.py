@@ -30,15 +30,30 @@ def assert_same(rgb_ref, depth_ref, seg_ref, rgb, depth, seg) -> None:
         f"segmentation differs on {(seg_ref != seg).sum()} px"
 
 
+def reference_env(env_id: str, **kwargs) -> gym.Env:
+    """An env whose renderer is on the reference path from its first frame."""
+    saved = render_mod.FAST_PATH
+    render_mod.FAST_PATH = False
+    try:
+        env = gym.make(env_id, **kwargs)
+        env.reset(seed=12345)
+    finally:
+        render_mod.FAST_PATH = saved
+    assert env.unwrapped._renderer.fast is False
+    return env
+
+
 def paired(env_id: str, seed: int, steps: int, **kwargs) -> tuple[int, dict]:
     """Run a reference env and a fast env in lockstep (autopilot actions); compare every observation."""
-    ref, fast = gym.make(env_id, **kwargs), gym.make(env_id, **kwargs)
+    ref, fast = reference_env(env_id, **kwargs), gym.make(env_id, **kwargs)
     try:
-        o_ref, i_ref = ref.reset(seed=seed)
-        o_fast, i_fast = fast.reset(seed=seed)
-        ref.unwrapped._bind_renderer().fast = False
         compared = 0
-        for _ in range(steps):
+        for k in range(steps):
+            if k % 25 == 0:  # the first frame of an episode takes its own route through the renderer
+                o_ref, i_ref = ref.reset(seed=seed + k)
+                o_fast, i_fast = fast.reset(seed=seed + k)
+                assert_same(o_ref["rgb"], o_ref["depth"], i_ref["segmentation"],
+                            o_fast["rgb"], o_fast["depth"], i_fast["segmentation"])
             action = ref.unwrapped.autopilot()
             o_ref, _, term, trunc, i_ref = ref.step(action)
             o_fast, _, term_f, trunc_f, i_fast = fast.step(action)
@@ -48,6 +63,8 @@ def paired(env_id: str, seed: int, steps: int, **kwargs) -> tuple[int, dict]:
             compared += 1
             if term or trunc:
                 break
+        if fast.unwrapped._renderer.stats["fast"] == 0:
+            raise AssertionError("the fast path never ran")
         return compared, dict(fast.unwrapped._renderer.stats)
     finally:
         ref.close()
@@ -78,11 +95,10 @@ def test_drive_long_episode_and_other_frame_size():
 
 def test_render_sensors_several_fogs_on_one_state():
     """``render_sensors`` (datasets render one state under several fog levels) matches on each level."""
-    ref, fast = gym.make("uno_gym/Drive-v0"), gym.make("uno_gym/Drive-v0")
+    ref, fast = reference_env("uno_gym/Drive-v0"), gym.make("uno_gym/Drive-v0")
     try:
         ref.reset(seed=5)
         fast.reset(seed=5)
-        ref.unwrapped._bind_renderer().fast = False
         for _ in range(15):
             a = ref.unwrapped.autopilot()
             ref.step(a)
@@ -148,14 +164,14 @@ def test_geoms_beyond_the_skybox(height, pitch):
         r.fast = fast
         r.set_model(model)
         try:
-            for yaw in (0.0, -0.7, 0.5, 3.0):  # the first frame of a model always runs the reference path
+            for yaw in (0.0, -0.7, 0.5, 3.0):  # the first frame of a model renders the reference segmentation
                 data.cam_xmat[cam] = (np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0],
                                                 [0, 0, 1]]) @ model.cam_mat0[cam].reshape(3, 3)).ravel()
                 rgb, depth = r.rgb_depth(data, cam, None)
                 seg = r.segmentation(data, cam, geom_class, 0)
                 out.append((yaw, rgb, depth, seg))
             if fast:
-                assert r.stats["fast"] == 3 and r.stats["fallbacks"] == 0
+                assert r.stats["fast"] >= 3 and r.stats["fallbacks"] == 0
         finally:
             r.close()
     n = len(out) // 2
