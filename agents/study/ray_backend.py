@@ -97,8 +97,9 @@ def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str 
     if own_ray:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     # a lost worker, as opposed to an episode that raised (RayTaskError: a bug, re-raised as is)
-    lost = (rex.RayActorError, rex.WorkerCrashedError, rex.NodeDiedError, rex.ObjectLostError,
-            rex.LocalRayletDiedError)
+    lost = tuple(getattr(rex, name) for name in ("RayActorError", "WorkerCrashedError", "NodeDiedError",
+                                                 "ObjectLostError", "LocalRayletDiedError", "OutOfMemoryError")
+                 if hasattr(rex, name))
     n = workers if workers and workers > 0 else max(1, int(ray.cluster_resources().get("CPU", 1)))
     n = min(n, len(tasks))
     actor_cls = ray.remote(num_cpus=1, max_restarts=0)(RayEpisodeWorker)
@@ -119,10 +120,10 @@ def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str 
         ray.kill(actor, no_restart=True)
         actors.remove(actor)
 
-    for _ in range(n):
-        start()
     left, last_alive = len(tasks), time.monotonic()
     try:
+        for _ in range(n):
+            start()
         while left:
             while idle and queue:
                 actor = idle.pop()
@@ -144,7 +145,7 @@ def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str 
                     node = ray.get(ref)
                 except lost as err:
                     drop(actor)
-                    if isinstance(err, rex.RayActorError) and err.actor_init_failed:
+                    if getattr(err, "actor_init_failed", False):  # its constructor raised: no retry
                         raise RuntimeError(f"ray backend: a worker failed to start: {err}") from err
                     start_failures += 1
                     if start_failures > RETRIES * n:
@@ -177,7 +178,7 @@ def run_ray(spec: WorkerSpec, tasks: Sequence[Task], workers: int, address: str 
             idle.append(actor)
             left -= 1
             yield record
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, GeneratorExit):  # interrupted, or closed early by the caller
         for actor in actors:  # ends the episodes in flight too
             ray.kill(actor, no_restart=True)
         actors.clear()

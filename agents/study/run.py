@@ -189,11 +189,10 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                                          _results(cfg, study, digest, policy_file, records.values(), reuse))
                 last_write = time.time()
     except KeyboardInterrupt:  # Ctrl-C / SIGINT: stop the workers now; the log holds every finished episode
-        caught = time.time()
         episodes.close()
         bar.close()
-        print(f"\ninterrupted: {len(records)} of {len(tasks)} episodes logged in {log.path} (stopped in "
-              f"{time.time() - caught:.2f} s); rerun with --resume to finish", file=sys.stderr, flush=True)
+        print(f"\ninterrupted: {len(records)} of {len(tasks)} episodes logged in {log.path}; rerun with --resume "
+              "to finish", file=sys.stderr, flush=True)
         raise
     finally:
         episodes.close()  # closed early (an error): the backend stops its workers
