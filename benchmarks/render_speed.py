@@ -4,8 +4,8 @@ Two copies of each env run the same episodes (same seeds, same fixed gentle acti
 ``env_speed.py``; resets off the clock): one renders with ``envs.render``'s fast path (the default:
 one GL pass of only the geoms that can show, carrying RGB, depth and the classes), the other with
 the reference path (MuJoCo's RGB-D pass and segmentation pass of the whole scene; made with
-``envs.render.FAST_PATH = False``). Rounds alternate between the two so machine noise hits both;
-each round's ratio is old/new, and the printed figures are medians over rounds. The observations of
+``envs.render.FAST_PATH = False``). The two are stepped alternately, step by step, so machine noise hits
+both; each round's ratio is old/new of its median step times. The observations of
 the two copies are compared on every step (RGB, depth, segmentation must be identical), so a
 speed-up that changes an image fails loudly.
 
@@ -42,20 +42,28 @@ def make_pair(env_id: str, size: int) -> tuple[gym.Env, gym.Env]:
     return ref, fast
 
 
-def run_round(env: gym.Env, steps: int, seed: int) -> tuple[float, list]:
-    """Seconds per env.step over ``steps`` steps from ``reset(seed)`` (resets off the clock), and the frames."""
-    env.reset(seed=seed)
+def run_round(ref: gym.Env, fast: gym.Env, steps: int, seed: int) -> tuple[list[float], list[float]]:
+    """Step both envs alternately (same seed, same action; resets off the clock), comparing every frame;
+    returns the seconds of each env.step, reference then fast."""
     action = np.array([0.0, 0.3], np.float32)
-    total, frames, episode = 0.0, [], 0
+    t_ref, t_fast, episode = [], [], 0
+    ref.reset(seed=seed)
+    fast.reset(seed=seed)
     for _ in range(steps):
         t = time.perf_counter()
-        obs, _, term, trunc, info = env.step(action)
-        total += time.perf_counter() - t
-        frames.append((obs["rgb"], obs["depth"], info["segmentation"]))
+        o1, _, term, trunc, i1 = ref.step(action)
+        t_ref.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        o2, _, term2, trunc2, i2 = fast.step(action)
+        t_fast.append(time.perf_counter() - t)
+        if not (np.array_equal(o1["rgb"], o2["rgb"]) and np.array_equal(o1["depth"], o2["depth"])
+                and np.array_equal(i1["segmentation"], i2["segmentation"]) and (term, trunc) == (term2, trunc2)):
+            raise SystemExit(f"fast path frame differs from the reference (seed {seed})")
         if term or trunc:
             episode += 1
-            env.reset(seed=seed + 1000 * episode)
-    return total / steps, frames
+            ref.reset(seed=seed + 1000 * episode)
+            fast.reset(seed=seed + 1000 * episode)
+    return t_ref, t_fast
 
 
 def main() -> None:
@@ -66,27 +74,23 @@ def main() -> None:
     p.add_argument("--size", type=int, default=64)
     args = p.parse_args()
     ids = [args.env] if args.env else list(uno_gym.envs.ENV_IDS)
-    print(f"{args.rounds} rounds x {args.steps} steps per path, alternating; medians over rounds")
+    print(f"{args.rounds} rounds x {args.steps} steps per path, the two paths stepped alternately; ms/step: medians "
+          "over all steps; speed-up: median (range) over rounds of the rounds' median ratios")
     print("| env | reference ms/step | fast ms/step | speed-up (old/new) | fast frames drawn twice | frames compared |")
     print("|---|---|---|---|---|---|")
     for env_id in ids:
         ref, fast = make_pair(env_id, args.size)
-        t_ref, t_fast, ratios, compared = [], [], [], 0
+        t_ref, t_fast, ratios = [], [], []
         for k in range(args.rounds):
-            seed = 100 + k
-            a, fa = run_round(ref, args.steps, seed)
-            b, fb = run_round(fast, args.steps, seed)
-            for (r1, d1, s1), (r2, d2, s2) in zip(fa, fb):
-                if not (np.array_equal(r1, r2) and np.array_equal(d1, d2) and np.array_equal(s1, s2)):
-                    raise SystemExit(f"{env_id}: fast path frame differs from the reference (round {k})")
-                compared += 1
-            t_ref.append(a)
-            t_fast.append(b)
-            ratios.append(a / b)
+            a, b = run_round(ref, fast, args.steps, 100 + k)
+            t_ref += a
+            t_fast += b
+            ratios.append(statistics.median(a) / statistics.median(b))
+        compared = len(t_ref)
         st = fast.unwrapped._renderer.stats
         redraw = st["redraws"] / max(st["fast"], 1)
         print(f"| {env_id} | {statistics.median(t_ref) * 1e3:.2f} | {statistics.median(t_fast) * 1e3:.2f} | "
-              f"{statistics.median(ratios):.2f}x | {redraw:.0%} | {compared} |")
+              f"{statistics.median(ratios):.2f}x ({min(ratios):.2f}-{max(ratios):.2f}) | {redraw:.0%} | {compared} |")
         ref.close()
         fast.close()
 

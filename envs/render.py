@@ -34,13 +34,17 @@ True (the default): ``rgb_depth`` renders ONE GL pass that also carries the grou
   a pixel whose alpha is more than a quarter spacing off its code makes the frame fall back to the
   reference segmentation pass, so a decoding error cannot pass silently;
 * pixels the skybox covers: in the reference pass (no skybox) they show whatever geom lies beyond the
-  skybox (the far terrain); a small ID pass of only the geoms that reach beyond the skybox fills them;
+  skybox (the far terrain); a small ID pass of only the geoms that reach beyond the skybox fills them
+  (skipped when those are planes that no sky pixel's ray points down onto);
 * geoms that provably draw no pixel are left out of the pass: outside the view frustum (oriented
   bounding box against the frustum planes), or hidden behind the depth of the frame (bounding box's
-  nearest depth behind the farthest depth over its screen rectangle). Hidden geoms of the previous
-  frame are left out first; after the pass each left-out geom is checked against the new depth and the
-  pass is redrawn with any that could show. The order of the drawn geoms is kept, so depth ties resolve
-  as before.
+  nearest depth behind the farthest depth over its screen rectangle). Geoms clearly hidden in the
+  previous frame are left out first; after the pass each left-out geom is checked against the new depth
+  and the pass is redrawn with any that could show (``stats["redraws"]``). The order of the drawn geoms
+  is kept, so depth ties resolve as before; left-out geoms have no fragment that could win a pixel.
+
+The class table reaches the renderer with the first ``segmentation`` call of a model, so that first
+frame's segmentation is a reference pass (its RGB and depth are already the fast pass's).
 
 False: the reference path (one MuJoCo RGB-D pass, one MuJoCo segmentation pass, full scene).
 The chase camera (``rgb``) always uses the reference path. Anything the fast path does not model
@@ -200,12 +204,20 @@ class _RangeMax:
         self.pad = np.full((self.ny * tile, self.nx * tile), -np.inf, np.float32)
         self.kx_n, self.ky_n = int(self.nx).bit_length(), int(self.ny).bit_length()
         self.table = np.full((self.kx_n, self.ky_n, self.ny, self.nx), -np.inf, np.float32)
+        self.cols = np.empty((self.ny * tile, self.nx), np.float32)
         self.h, self.w = height, width
 
     def build(self, img: np.ndarray) -> None:
         t, ny, nx, tab = self.tile, self.ny, self.nx, self.table
         self.pad[:self.h, :self.w] = img
-        tab[0, 0] = self.pad.reshape(ny * t, nx, t).max(2).reshape(ny, t, nx).max(1)
+        cols = self.cols
+        np.maximum(self.pad[:, 0::t], self.pad[:, 1::t], out=cols)
+        for i in range(2, t):
+            np.maximum(cols, self.pad[:, i::t], out=cols)
+        row0 = tab[0, 0]
+        np.maximum(cols[0::t], cols[1::t], out=row0)
+        for i in range(2, t):
+            np.maximum(row0, cols[i::t], out=row0)
         for ky in range(1, self.ky_n):
             s = 1 << (ky - 1)
             np.maximum(tab[0, ky - 1, :ny - s], tab[0, ky - 1, s:], out=tab[0, ky, :ny - s])
@@ -420,7 +432,15 @@ class SensorRenderer:
         cullable = st["cullable"]
 
         # padded oriented bounding boxes' corners, relative to the camera, in eye coordinates
-        rel = (g["pos"][:, None, :] - head) + np.einsum("nij,nkj->nki", g["mat"].reshape(n, 3, 3), st["local"])
+        pos, mat = g["pos"], g["mat"]
+        fixed = st["fixed"]
+        if not (np.array_equal(pos[fixed], st["fixed_pos"]) and np.array_equal(mat[fixed], st["fixed_mat"])):
+            st = self._fast_static = self._make_fast_static()  # a world geom moved: corners anew
+            fixed = st["fixed"]
+        corners = st["corners"]
+        mov = st["moving"]
+        corners[mov] = pos[mov][:, None, :] + np.einsum("nij,nkj->nki", mat[mov].reshape(-1, 3, 3), st["local"][mov])
+        rel = corners - head
         eye = rel @ basis.T
         # outside: all 8 corners beyond one frustum plane (near, far, right, left, top, bottom)
         planes = np.array(((0, 0, -1), (0, 0, 1), (near, 0, -right), (-near, 0, left), (0, near, -top),
@@ -486,11 +506,12 @@ class SensorRenderer:
                 xs = left + (np.arange(self.width) + 0.5) / self.width * (right - left)
                 ys = bottom + (np.arange(self.height) + 0.5) / self.height * (top - bottom)
                 gx, gy = np.meshgrid(xs, ys)  # rows bottom-up, as read back
-                d = np.stack([gx, gy, np.full_like(gx, near)], -1)
+                d = np.stack([gx, gy, np.full_like(gx, near)], -1).reshape(-1, 3)
                 self._rays = (key, d / np.linalg.norm(d, axis=-1, keepdims=True))
             margin = 0.02 * (top - bottom) / (near * self.height)
-            normals = g["mat"][far_geom & st["is_plane"]][:, 2::3].astype(np.float64)
-            if not ((self._rays[1][sky] @ basis) @ normals.T < margin).any():
+            normals = g["mat"][far_geom & st["is_plane"]][:, 2::3].astype(np.float64)  # world plane normals
+            dots = self._rays[1] @ (basis @ normals.T)  # (pixels, planes): ray . normal
+            if not (dots.min(1)[sky.ravel()] < margin).any():
                 far_geom[:] = False
         self._pending = (alpha, st["spacing"], st["ncls"], st["lut"], orig[far_geom], st["classes"])
         return np.flipud(rgb).copy(), np.flipud(z)
@@ -528,8 +549,17 @@ class SensorRenderer:
             self._target = _FloatTarget(self.width, self.height)
             self._rgb_f = np.empty((self.height, self.width, 3), np.float32)
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
-        return {"n": n, "classes": self._classes, "cullable": np.isin(typ, _CULLABLE),
-                "local": _CORNERS[None] * half[:, None, :],
+        objid = g["objid"]
+        body = np.where((g["objtype"] == mujoco.mjtObj.mjOBJ_GEOM.value) & (objid >= 0) & (objid < self._model.ngeom),
+                        self._model.geom_bodyid[np.clip(objid, 0, self._model.ngeom - 1)], -1)
+        fixed = body == 0  # world geoms: their boxes' corners are computed once (and checked every frame)
+        local = _CORNERS[None] * half[:, None, :]
+        pos, mat = g["pos"].astype(np.float64), g["mat"].astype(np.float64)
+        corners = pos[:, None, :] + np.einsum("nij,nkj->nki", mat.reshape(n, 3, 3), local)
+        return {"n": n, "classes": self._classes, "cullable": np.isin(typ, _CULLABLE), "fixed": fixed,
+                "moving": ~fixed, "fixed_pos": g["pos"][fixed].copy(), "fixed_mat": g["mat"][fixed].copy(),
+                "corners": corners,
+                "local": local,
                 "planes": np.flatnonzero(typ == mujoco.mjtGeom.mjGEOM_PLANE.value),
                 "is_plane": typ == mujoco.mjtGeom.mjGEOM_PLANE.value, "lut": lut, "ncls": ncls,
                 "spacing": spacing, "codes": (_CODE_LO + lut[g["segid"] + 1] * spacing).astype(np.float32)}
