@@ -25,7 +25,7 @@ class Route:
 
     def at(self, s: float) -> tuple[np.ndarray, float]:
         """Centreline point and heading at arc length ``s`` (clamped to the route)."""
-        i = int(np.clip(np.searchsorted(self.s, s), 0, len(self.s) - 1))
+        i = min(int(self.s.searchsorted(s)), len(self.s) - 1)  # = clip(searchsorted, 0, N-1), without np.clip's cost
         return self.xy[i], float(self.heading[i])
 
     def offset_point(self, s: float, d: float) -> np.ndarray:
