@@ -534,14 +534,11 @@ class SensorRenderer:
         if lut.min() < 0 or spacing < _MIN_SPACING or (g["matid"] >= 0).any() or (g["reflectance"] > 0).any():
             return False
         typ = g["type"].copy()
-        size = g["size"].astype(np.float64)
-        half = size.copy()
-        r0 = size[:, 0]
-        for t, ext in ((mujoco.mjtGeom.mjGEOM_SPHERE, (r0, r0, r0)),
-                       (mujoco.mjtGeom.mjGEOM_CAPSULE, (r0, r0, size[:, 1] + r0)),
-                       (mujoco.mjtGeom.mjGEOM_CYLINDER, (r0, r0, size[:, 1]))):
-            sel = typ == t.value
-            half[sel] = np.stack(ext, 1)[sel]
+        # a scene geom's size is the scale of MuJoCo's unit shape: the half extents of its box, except that a
+        # capsule's end caps add their radius to its half length
+        half = g["size"].astype(np.float64)
+        cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE.value
+        half[cap, 2] += half[cap, :2].max(1)
         half = half * 1.01 + 1e-3
         if self._rangemax is None:
             self._rangemax = _RangeMax(self.width, self.height)

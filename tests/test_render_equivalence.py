@@ -183,6 +183,48 @@ def test_geoms_beyond_the_skybox(height, pitch):
     assert tower_behind_sky > 0  # the case this test is about did occur
 
 
+TALL_SCENE = """<mujoco>
+  <visual><global offwidth="48" offheight="48"/><quality shadowsize="0" offsamples="0"/></visual>
+  <asset><texture name="sky" type="skybox" builtin="gradient" rgb1="0.5 0.6 0.9" rgb2="0.9 0.9 0.95"
+    width="16" height="16"/></asset>
+  <worldbody>
+    <light directional="true" dir="-0.3 0.2 -1"/>
+    <geom type="plane" size="30 30 1" pos="0 0 -20" rgba="0.3 0.5 0.2 1"/>
+    <geom type="cylinder" size="0.3 6" pos="4 -0.8 {z}" rgba="0.8 0.2 0.2 1"/>
+    <geom type="capsule" size="0.3 6" pos="4 0.8 {z}" rgba="0.2 0.8 0.2 1"/>
+    <geom type="cylinder" size="0.3 6" pos="4 0 {z}" euler="90 0 0" rgba="0.2 0.2 0.8 1"/>
+    <geom type="ellipsoid" size="0.3 0.3 6" pos="5 1.6 {z}" rgba="0.8 0.8 0.2 1"/>
+    <geom type="box" size="0.3 0.3 6" pos="5 -1.6 {z}" rgba="0.8 0.2 0.8 1"/>
+    <camera name="cam" pos="0 0 0" xyaxes="0 -1 0 0 0 1" fovy="40"/>
+  </worldbody>
+</mujoco>"""
+
+
+@pytest.mark.parametrize("z", [-6.9, -7.2, -7.6, 6.9, 7.3])
+def test_long_shapes_seen_only_by_their_ends(z):
+    """Bounding boxes of tessellated shapes: cylinders, capsules, ellipsoids and boxes whose centres lie far
+    out of view and whose ends reach into it must still be drawn (a box too small culls them)."""
+    model = mujoco.MjModel.from_xml_string(TALL_SCENE.format(z=z))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    geom_class = np.arange(model.ngeom) + 1
+    out = []
+    for fast in (False, True):
+        r = SensorRenderer(48, 48)
+        r.fast = fast
+        r.set_model(model)
+        try:
+            for _ in range(3):
+                frame = (*r.rgb_depth(data, 0, None), r.segmentation(data, 0, geom_class, 0))
+            out.append(frame)
+            if fast:
+                assert r.stats["fast"] == 3
+        finally:
+            r.close()
+    assert_same(*out[0], *out[1])
+    assert len(np.unique(out[0][2])) >= 3  # several of the long shapes do show
+
+
 def test_multisampled_buffer_uses_reference_path():
     """A model with a multisampled offscreen buffer (MuJoCo's default) is rendered by the reference path."""
     model = mujoco.MjModel.from_xml_string(FAR_SCENE.format(zfar=300, plane=400, tower=170, height=1.0, pitch=0.0,
