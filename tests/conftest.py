@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 ENV = "uno_gym/Navigate-v0"
@@ -57,5 +59,13 @@ def tiny_study(tmp_path_factory):
         collect(ENV, str(data), n, split, seed=0, width=32, height=32, chunk_frames=12, progress=False)
     cfg = TrainConfig(epochs=1, tempnet_epochs=1, batch_size=8, mc_samples=2, model=ModelConfig(**TINY_MODEL))
     manifest = train_perception(data, root / "weights", cfg, progress=False, command="test")
+    # the -cl front-ends' loop calibration, here simply the split's statistics with link power 2 (the real one
+    # comes from policy rollouts: `uno-gym calibrate-loop`, tested on its own)
+    from uno_gym.agents.study.calibrate_loop import write_loop_calibration
+    from uno_gym.uncertainty import CalibrationStats
+
+    split = CalibrationStats.load(root / "weights" / "calibration.json")
+    write_loop_calibration(root / "weights", split, 2.0, {"rule": "test"}, {"command": "test"})
+    manifest = json.loads((root / "weights" / "manifest.json").read_text())
     results = evaluate_perception(root / "weights", data, root / "eval", progress=False)
     return root, manifest, results

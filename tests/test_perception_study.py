@@ -163,7 +163,7 @@ def test_unknown_and_damaged_inputs_raise_clear_errors(tiny_study, tmp_path):
     root, _, _ = tiny_study
     with pytest.raises(ValueError, match="unknown front-end 'unoo'.*uno\\+\\+"):
         load_front_end("unoo", weights=root / "weights")
-    with pytest.raises(ValueError, match="unknown front-end 'oracle'.*valid: .*'ssma'"):
+    with pytest.raises(ValueError, match="front-end 'oracle' reads ground truth.*learned ones: .*ssma"):
         load_front_end("oracle", weights=root / "weights")
     with pytest.raises(ValueError, match="unknown environment 'Fly'; valid: .*Drive.*Navigate"):
         load_front_end("uno", env="Fly")
@@ -213,7 +213,7 @@ def test_save_weights_records_sha256_of_every_file(tiny_study):
     root, manifest, _ = tiny_study
     written = json.loads((root / "weights" / "manifest.json").read_text())
     files = {f"{k}.pt" for k in ("rgb", "depth", "fusenet", "ssma", "tempnet_rgb", "tempnet_depth")} | {"calibration.json"}
-    assert set(written["sha256"]) == files
+    assert set(written["sha256"]) == files | {"calibration_loop.json"}  # the loop calibration's record is added
     for name, digest in written["sha256"].items():
         assert digest == sha256_file(root / "weights" / name)
 
@@ -230,7 +230,7 @@ def test_shipped_weights_are_verified(env, tmp_path, monkeypatch):
     if env != "Drive" and not (path / "manifest.json").exists():
         pytest.skip(f"no shipped weights for {env} in this checkout")
     manifest = json.loads((path / "manifest.json").read_text())
-    assert set(manifest["sha256"]) == {*manifest["files"], "calibration.json"}
+    assert set(manifest["sha256"]) == {*manifest["files"], "calibration.json", "calibration_loop.json"}
     for name, digest in manifest["sha256"].items():
         assert sha256_file(path / name) == digest, name
     fake = tmp_path / "weights"
@@ -271,12 +271,13 @@ def test_front_end_device(tiny_study, monkeypatch):
     root, _, _ = tiny_study
     rgb = np.random.default_rng(1).integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
     depth = np.full((2, 32, 32, 1), 4.0, np.float32)
-    cpu = load_front_end("uno", weights=root / "weights", device="cpu")
+    cpu = load_front_end("uno", weights=root / "weights", device="cpu", backend="eager")  # the module itself runs
     assert cpu.device == torch.device("cpu") and next(cpu.module.parameters()).device.type == "cpu"
     probs, deltas = cpu.predict(rgb, depth)
     # results that live on another device come back through .cpu(): wrap the module's outputs as if on CUDA
     inner = cpu.module
-    wrapped = LearnedFrontEnd("uno", inner, cpu.num_classes, cpu.max_depth, cpu.class_names, device="cpu")
+    wrapped = LearnedFrontEnd("uno", inner, cpu.num_classes, cpu.max_depth, cpu.class_names, device="cpu",
+                              backend="eager")
     monkeypatch.setattr(wrapped, "module", lambda r, d: (lambda p, dl: (_DeviceTensor(p), {
         k: _DeviceTensor(v) for k, v in dl.items()}))(*inner(r, d)))
     _DeviceTensor.moved = 0

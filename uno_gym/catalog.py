@@ -102,6 +102,12 @@ class Recipe:
     """Deviation-ratio calibration from TempNet + entropy (UNO)."""
     leak: bool = False
     """SSMA as the Noisy-Or leak expert (UNO++)."""
+    calibration: str = "split"
+    """Deviation-ratio statistics: ``"split"`` (the perception validation split: the paper's) or ``"loop"``
+    (the frames the shipped policy sees, ``calibration_loop.json``: the ``-cl`` front-ends)."""
+    link: bool = False
+    """δ^k as each expert's Noisy-Or link probability, k chosen on validation degradations and stored in
+    ``calibration_loop.json`` (the ``-cl`` front-ends; not in the paper)."""
 
 
 @dataclass(frozen=True)
@@ -145,6 +151,9 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("ssma", "learned_fusion", recipe=Recipe(single="ssma"), study_rank=3),
     FrontEndEntry("uno", "uno", recipe=Recipe(uncertainty=True), study_rank=2),
     FrontEndEntry("uno++", "uno", recipe=Recipe(uncertainty=True, leak=True), study_rank=1),
+    FrontEndEntry("uno-cl", "uno", recipe=Recipe(uncertainty=True, calibration="loop", link=True), study_rank=10),
+    FrontEndEntry("uno++-cl", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", link=True),
+                  study_rank=9),
 )
 """The built-in front-ends in the perception tables' order (Table II)."""
 
@@ -229,6 +238,13 @@ class SeedBlock:
     def range(self) -> range:
         return range(self.start, self.stop)
 
+
+VALIDATION_DEGRADATIONS: tuple[str, ...] = (
+    "contrast", "defocus_blur", "gaussian_noise", "shot_noise", "lens_dirt", "occlusion",
+    "depth_holes", "depth_quantization",
+)
+"""Degradations that choose free parameters meant for robustness (ImageNet-C style: disjoint from every study
+condition and schedule stage, so ``depth_dropout``, the failing depth sensor's stage, is not among them)."""
 
 SEED_BLOCKS: Mapping[str, SeedBlock] = MappingProxyType({b.name: b for b in (
     SeedBlock("policy_validation", 500, 1000, "DAgger / PPO policy selection (validation episodes)"),

@@ -88,6 +88,7 @@ def uno_fuse(
     leak_logits: torch.Tensor | None = None,
     inv_temperature: torch.Tensor | None = None,
     rule: str = "noisy_or",
+    link_power: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """UNO's own work in one branch-free pass: entropy, δ_min, ``softmax(logits · δ / T)`` and the fusion.
 
@@ -95,7 +96,10 @@ def uno_fuse(
     ``(E, B)`` for the calibrator's metrics (entropy is computed here, from one log-softmax, unless given);
     ``calibrator``: δ from cached float32 statistics (None: δ = 1); ``leak_logits`` ``(B, C, H, W)``: the
     leak expert, scaled by the min of the experts' δ; ``inv_temperature``: ``(E[+1],)`` classic 1/T per
-    expert (leak last). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
+    expert (leak last); ``link_power`` k > 0 (Noisy-Or only; not in the paper, the ``-cl`` front-ends): each
+    expert's probabilities are also weighted by δ^k, its link probability in the Noisy-Or, so an expert whose
+    δ falls towards 0 drops out of the product instead of adding uniform evidence to every class (k = 0: the
+    paper's rule). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
     data-dependent Python branches and no host syncs: every frame takes the same path. The rules are
     ``uno_gym.fusion``'s ``combine_*`` functions, the same ones ``noisy_or`` / ``soft_mult`` / ``soft_average``
     run on probabilities (SoftMult gets ``log_softmax`` directly, for stability).
@@ -127,6 +131,9 @@ def uno_fuse(
                                    for lp in torch.log_softmax(z * s[..., None, None, None], dim=-3).unbind(0)])
     elif rule in ("noisy_or", "soft_average"):
         ps = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
+        if link_power and rule == "noisy_or":  # δ^k as each expert's link probability
+            links = (delta if leak_delta is None else torch.cat([delta, leak_delta[None]])).clamp(0.0, 1.0)
+            ps = [p * w[:, None, None, None] for p, w in zip(ps, links.pow(float(link_power)).unbind(0))]
         fused = combine_noisy_or(ps, safe=False) if rule == "noisy_or" else combine_average(ps)
     else:
         raise ValueError(f"unknown fusion rule {rule!r}; known: noisy_or, soft_mult, soft_average")
@@ -172,6 +179,7 @@ class UNOFusion(nn.Module):
         fusion: str = "noisy_or",
         mc_samples: int = 8,
         temperatures: Mapping[str, float] | None = None,
+        link_power: float = 0.0,
     ) -> None:
         super().__init__()
         if not experts and leak is None:
@@ -188,6 +196,9 @@ class UNOFusion(nn.Module):
         self.metrics = _check_metrics(metrics)
         self.fusion = fusion
         self._rule = get_fusion_rule(fusion)
+        if not (isinstance(link_power, (int, float)) and 0.0 <= float(link_power) < 100.0):
+            raise ValueError(f"link_power must be a number in [0, 100), got {link_power!r}")
+        self.link_power = float(link_power)
         self.mc_samples = int(mc_samples)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
@@ -343,7 +354,7 @@ class UNOFusion(nn.Module):
         """
         names = list(names)
         fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
-                                self._inv_temperature(names, leak_logits is not None), self.fusion)
+                                self._inv_temperature(names, leak_logits is not None), self.fusion, self.link_power)
         keys = [*names, *((LEAK,) if leak_logits is not None else ())]
         return fused, dict(zip(keys, delta.unbind(0)))
 
@@ -416,7 +427,7 @@ class UNOFusion(nn.Module):
         if stacked is None:
             stacked = leak.new_zeros((0, *leak.shape))
         return uno_fuse(stacked, values, self._calibrator(names), leak,
-                        self._inv_temperature(names, leak is not None), self.fusion)
+                        self._inv_temperature(names, leak is not None), self.fusion, self.link_power)
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()

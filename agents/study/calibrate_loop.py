@@ -26,8 +26,9 @@ from uno_gym import catalog
 from uno_gym.cli import comma_list
 
 FILE = "calibration_loop.json"
-DEFAULT_MIX = ("oracle", "uno++", "uno", "ssma", "fusenet", "softmult", "noisyor", "rgb", "depth")
-"""Front-ends that drive the calibration episodes, in rotation."""
+DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends()
+                                     if getattr(catalog.front_end(n).recipe, "calibration", "split") != "loop")
+"""Front-ends that drive the calibration episodes, in rotation: the default study's, less the ones this fits."""
 
 
 def collect_loop_frames(env_id: str, seeds: list[int], front_ends: tuple[str, ...], stride: int,
@@ -64,16 +65,16 @@ def collect_loop_frames(env_id: str, seeds: list[int], front_ends: tuple[str, ..
     return np.stack(rgb), np.stack(depth), episodes
 
 
-def fit_loop_calibration(env_id: str, rgb: np.ndarray, depth: np.ndarray):
-    """``CalibrationStats`` of every metric UNO uses, per expert, on in-loop frames."""
+def fit_loop_calibration(weights: Path, rgb: np.ndarray, depth: np.ndarray):
+    """``CalibrationStats`` of the metrics UNO uses (entropy, temperature), per expert, on in-loop frames."""
     import torch
 
-    from uno_gym.perception.weights import load_models, shipped_dir
+    from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
     from uno_gym.uncertainty import CalibrationStats
     from uno_gym.uno import per_image_metrics
 
-    models, manifest = load_models(shipped_dir(env_id))
+    models, manifest = load_models(weights)
     max_depth = float(manifest["max_depth"])
 
     def batches():
@@ -86,6 +87,77 @@ def fit_loop_calibration(env_id: str, rgb: np.ndarray, depth: np.ndarray):
     return CalibrationStats.fit(batches(), num_classes=len(manifest["class_names"]))
 
 
+def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[float, ...], seed: int = 0,
+                      progress: bool = True) -> tuple[float, dict]:
+    """The link power k of the ``-cl`` front-ends, chosen on the perception validation split under the validation
+    degradations (``catalog.VALIDATION_DEGRADATIONS``, disjoint from every study condition): the k with the best
+    mean mIoU of uno-cl and uno++-cl over those degradations whose in-distribution mIoU (fog 0, fog 50) stays
+    within 1 point of k = 0's; ties go to the smaller k. Returns k and the table it was chosen from."""
+    import torch
+
+    from uno_gym import conditions as cond_lib
+    from uno_gym.perception.dataset import load_split
+    from uno_gym.perception.frames import condition_frames
+    from uno_gym.perception.loader import EXPERT_INPUTS, SPECS, LoopCalibration, compose
+    from uno_gym.perception.metrics import confusion, mean_iou
+    from uno_gym.perception.weights import load_models
+    from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
+    from uno_gym.uno import UNOFusion
+
+    models, manifest = load_models(weights)
+    val, meta = load_split(data, "val")
+    c = len(manifest["class_names"])
+    names = [n for n in catalog.front_ends("uno") if SPECS[n].link]
+    collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
+                          tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]}, metrics=()).eval()
+    modules = {(k, n): compose(n, models, None, manifest["temperatures"], loop=LoopCalibration(loop_stats, k))
+               for k in candidates for n in names}
+    ind = [cd.name for cd in cond_lib.TRAIN_CONDITIONS]
+    table: dict = {str(k): {n: {} for n in names} for k in candidates}
+    for cname in tqdm([*ind, *catalog.VALIDATION_DEGRADATIONS], desc="link power", disable=not progress):
+        rgb, depth, seg = condition_frames(val, cond_lib.resolve(cname), meta.max_depth, seed)
+        confs = {key: 0 for key in modules}
+        with torch.no_grad():
+            for i in range(0, len(seg), 50):
+                r, d = rgb_to_tensor(rgb[i : i + 50]), depth_to_tensor(depth[i : i + 50], meta.max_depth)
+                logits, values, probs = collector.collect(r, d, metrics=("temperature", "entropy"))
+                leak = models["ssma"](r, d)
+                s = torch.from_numpy(seg[i : i + 50])
+                for (k, n), module in modules.items():
+                    p, _ = module.fuse_logits(logits, values, leak if SPECS[n].leak else None, probs)
+                    confs[(k, n)] = confs[(k, n)] + confusion(p.argmax(1), s, c)
+        for (k, n), conf in confs.items():
+            table[str(k)][n][cname] = float(mean_iou(conf))
+
+    def score(k: float, conds) -> float:
+        return float(np.mean([table[str(k)][n][cn] for n in names for cn in conds]))
+
+    floor = score(candidates[0], ind) - 1.0
+    ok = [k for k in candidates if score(k, ind) >= floor]
+    chosen = max(ok, key=lambda k: (score(k, catalog.VALIDATION_DEGRADATIONS), -k))
+    val_conds = catalog.VALIDATION_DEGRADATIONS
+    summary = {str(k): {"in_distribution": score(k, ind), "validation_degradations": score(k, val_conds)}
+               for k in candidates}
+    return float(chosen), {"rule": choose_link_power.__doc__.split("\n\n")[0].replace("\n", " "), "summary": summary,
+                           "miou": table, "candidates": list(candidates), "chosen": float(chosen)}
+
+
+def write_loop_calibration(out: Path, stats, link_power: float, selection: dict, source: dict) -> Path:
+    """Write ``calibration_loop.json`` into a weights directory and record its sha256 in the manifest there."""
+    data = {**stats.to_dict(), "link_power": float(link_power), "link_selection": selection, "source": source}
+    path = out / FILE
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    manifest_path = out / "manifest.json"
+    if manifest_path.is_file():  # the weights' manifest records its hash, as for every shipped file
+        from uno_gym.provenance import sha256_file
+
+        manifest = json.loads(manifest_path.read_text())
+        manifest.setdefault("sha256", {})[FILE] = sha256_file(path)
+        manifest["loop_calibration"] = source.get("command")
+        manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    return path
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym calibrate-loop``."""
     block = catalog.seed_block("policy_validation")
@@ -94,6 +166,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"episode seeds A-B, inside the policy-validation block {block.start}..{block.stop - 1}")
     p.add_argument("--front-ends", default=",".join(DEFAULT_MIX), help="front-ends driving the episodes, in rotation")
     p.add_argument("--stride", type=int, default=4, help="keep every N-th frame")
+    p.add_argument("--data", required=True, help="perception dataset with the val split (choosing the link power)")
+    p.add_argument("--link-candidates", default="0,0.5,1,2,3,4", help="link powers k to choose from (0: the paper)")
     p.add_argument("--out", required=True, help=f"weights directory to write {FILE} into")
 
 
@@ -109,21 +183,16 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--stride must be positive, got {args.stride}")
     fes = tuple(catalog.front_end(f).name for f in comma_list(args.front_ends, DEFAULT_MIX))
     rgb, depth, episodes = collect_loop_frames(entry.id, seeds, fes, args.stride)
-    stats = fit_loop_calibration(entry.id, rgb, depth)
     out = Path(args.out)
-    data = stats.to_dict()
-    data["source"] = {"command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "calibrate_loop",
-                      "env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride,
-                      "front_ends": list(fes), "frames": int(len(rgb)), "episodes": episodes}
-    (out / FILE).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    manifest_path = out / "manifest.json"
-    if manifest_path.is_file():  # the weights' manifest records its hash, as for every shipped file
-        from uno_gym.provenance import sha256_file
-
-        manifest = json.loads(manifest_path.read_text())
-        manifest.setdefault("sha256", {})[FILE] = sha256_file(out / FILE)
-        manifest["loop_calibration"] = data["source"]["command"]
-        manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    stats = fit_loop_calibration(out, rgb, depth)
+    candidates = tuple(float(v) for v in comma_list(args.link_candidates, ()))
+    if not candidates or candidates[0] != 0.0 or any(k < 0 for k in candidates):
+        raise ValueError(f"--link-candidates must start with 0 (the paper's rule) and be >= 0, got {candidates}")
+    link, selection = choose_link_power(out, Path(args.data), stats, candidates)
+    source = {"command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "calibrate_loop",
+              "env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride,
+              "front_ends": list(fes), "frames": int(len(rgb)), "episodes": episodes}
+    write_loop_calibration(out, stats, link, selection, source)
     print(f"wrote {out / FILE}: {len(rgb)} frames from {len(episodes)} episodes")
     for e in stats.experts:
         print(e, {m: f"{stats.mean[e][m]:.4f} ± {stats.std[e][m]:.4f}" for m in stats.metrics(e)})

@@ -307,7 +307,9 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     """``backend`` with ``"auto"`` resolved for ``device`` (ValueError for unknown or unavailable ones)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown inference backend {backend!r}; valid: {list(BACKENDS)}")
-    if backend == "auto":
+    if backend == "auto":  # ONNX Runtime on the CPU; the folded torch graph on an accelerator; meta: shapes only
+        if device.type == "meta":
+            return "eager"
         return "onnxruntime" if device.type == "cpu" and onnxruntime_available() else "torch"
     if backend == "onnxruntime":
         if device.type != "cpu":

@@ -26,7 +26,7 @@ from uno_gym.uno import UNOFusion
 
 from .dataset import load_split
 from .frames import condition_frames
-from .loader import EXPERT_INPUTS, SPECS, compose
+from .loader import EXPERT_INPUTS, SPECS, compose, load_loop_calibration
 from .metrics import confusion, iou_per_class, mean_iou
 from .weights import load_models, shipped_dir
 
@@ -53,14 +53,15 @@ class _Evaluator:
     """Runs every network once per batch and derives all methods from the cached outputs."""
 
     def __init__(self, models, stats: CalibrationStats, temperatures: dict, num_classes: int, mc_samples: int = 8,
-                 plugins: dict | None = None):
+                 plugins: dict | None = None, loop=None):
         self.models, self.stats, self.num_classes = models, stats, num_classes
         self.plugins = dict(plugins or {})
         """Registered front-ends (name -> object with ``predict(rgb uint8, depth metres)``), run on the raw frames."""
         self.collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
                                    tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]},
                                    metrics=(), mc_samples=mc_samples).eval()
-        self.comparison = {n: compose(n, models, stats, temperatures) for n in COMPARISON}
+        self.comparison = {n: compose(n, models, stats, temperatures, loop=loop) for n in COMPARISON
+                           if SPECS[n].calibration != "loop" or loop is not None}  # -cl: only with the loop file
         self.ablation = {n: compose("uno", models, stats, temperatures, metrics=m) for n, m in ABLATION.items()}
 
     @torch.no_grad()
@@ -109,7 +110,8 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
     from .loader import load_front_end
 
     plugins = {n: load_front_end(n, env=meta.env_id) for n in catalog.front_ends("plugin")}
-    ev = _Evaluator(models, stats, manifest["temperatures"], num_classes, plugins=plugins)
+    loop = load_loop_calibration(Path(weights), num_classes, required=False)
+    ev = _Evaluator(models, stats, manifest["temperatures"], num_classes, plugins=plugins, loop=loop)
     results: dict = {"miou": {}, "class_iou": {}, "sensitivity": {}, "conditions": [c.name for c in conds],
                      "env_id": meta.env_id, "class_names": list(meta.class_names)}
     for cond in tqdm(conds, desc="perception-eval", unit="condition", disable=not progress):

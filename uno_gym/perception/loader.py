@@ -10,6 +10,7 @@ environment that differs, and runs on a torch ``device`` (outputs come back to t
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
 from .frontend import check_device
-from .weights import load_models, shipped_dir
+from .weights import is_shipped, load_models, shipped_dir, verify_sha256
 
 EXPERT_INPUTS = {"rgb": "rgb", "depth": "depth"}
 UNO_METRICS = ("temperature", "entropy")
@@ -87,8 +88,8 @@ class LearnedFrontEnd:
 
     ``max_depth`` (metres mapped to 1) and ``frame_size`` ((h, w) of the training frames, ``None`` if unknown)
     describe the training data; the module runs on ``device`` (moved there here). ``backend`` (one of
-    ``uno_gym.models.inference.BACKENDS``): how the networks run. ``"eager"`` (default): ``module`` itself;
-    ``"auto"``: the fast path, ONNX Runtime on the CPU when installed, else torch, over batch-norm-folded
+    ``uno_gym.models.inference.BACKENDS``): how the networks run. ``"eager"``: ``module`` itself;
+    ``"auto"`` (default): the fast path, ONNX Runtime on the CPU when installed, else torch, over batch-norm-folded
     copies of the networks with the fusion in the same graph (about 2x faster per frame at batch 1, see
     ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. Every backend gives
     the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to 1e-4,
@@ -97,7 +98,7 @@ class LearnedFrontEnd:
 
     def __init__(self, name: str, module: torch.nn.Module, num_classes: int, max_depth: float,
                  class_names: tuple[str, ...], frame_size: tuple[int, int] | None = None,
-                 device: str | torch.device = "cpu", backend: str = "eager") -> None:
+                 device: str | torch.device = "cpu", backend: str = "auto") -> None:
         self.device = check_device(device)
         self.name, self.module, self.num_classes = name, module.eval().to(self.device), num_classes
         self.max_depth, self.class_names = max_depth, class_names
@@ -130,25 +131,79 @@ class LearnedFrontEnd:
         probs, deltas = self.predict_tensors(r, d)
         return _to_numpy(probs), {k: _to_numpy(v) for k, v in deltas.items()}
 
+    def __deepcopy__(self, memo: dict) -> LearnedFrontEnd:
+        """Itself: a front-end does not change at inference, and an ONNX Runtime session cannot be copied
+        (Gymnasium deep-copies wrapper arguments to record them)."""
+        return self
+
+    def __getstate__(self) -> dict:
+        """Pickled without the compiled session; ``__setstate__`` rebuilds it (worker processes)."""
+        return {**self.__dict__, "_fast": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.backend != "eager":
+            self._fast = _FastPath(self.module, self.backend, self.device, self.frame_size)
+
     def __repr__(self) -> str:
-        return f"LearnedFrontEnd({self.name!r}, classes={self.num_classes}, device={str(self.device)!r})"
+        return (f"LearnedFrontEnd({self.name!r}, classes={self.num_classes}, device={str(self.device)!r}, "
+                f"backend={self.backend!r})")
+
+
+LOOP_CALIBRATION = "calibration_loop.json"
+"""Deviation-ratio statistics of the in-loop frames and the chosen link power (``uno-gym calibrate-loop``)."""
+
+
+@dataclass(frozen=True)
+class LoopCalibration:
+    """What the ``-cl`` front-ends use instead of the split's statistics."""
+
+    stats: CalibrationStats
+    link_power: float
+
+
+def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopCalibration | None:
+    """``path/calibration_loop.json`` (None if absent and not ``required``; ValueError if damaged)."""
+    file = path / LOOP_CALIBRATION
+    if not file.is_file():
+        if required:
+            raise ValueError(f"{file} is missing: the -cl front-ends need it (`uno-gym calibrate-loop ENV --out {path}`)")
+        return None
+    try:
+        data = json.loads(file.read_text())
+        stats = CalibrationStats.from_dict(data)
+        link = float(data["link_power"])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"corrupted loop calibration {file}: {err!r}") from err
+    if stats.num_classes != num_classes or any(e not in stats.mean for e in EXPERT_INPUTS):
+        raise ValueError(f"loop calibration {file} does not fit these weights ({num_classes} classes, experts "
+                         f"{list(EXPERT_INPUTS)})")
+    return LoopCalibration(stats, link)
 
 
 def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationStats | None, temperatures: dict,
-            metrics: tuple[str, ...] = UNO_METRICS) -> torch.nn.Module:
-    """The torch module of front-end ``name`` (rgb, depth) -> (probs, deltas) from trained parts."""
+            metrics: tuple[str, ...] = UNO_METRICS, loop: LoopCalibration | None = None,
+            link_power: float | None = None) -> torch.nn.Module:
+    """The torch module of front-end ``name`` (rgb, depth) -> (probs, deltas) from trained parts.
+
+    ``loop``: the in-loop statistics and link power the ``-cl`` recipes need; ``link_power`` overrides the
+    stored one (choosing it on validation degradations)."""
     spec = SPECS[name]
     if spec.single:
         return _Single(spec.single, models[spec.single])
+    if spec.calibration == "loop" and loop is None:
+        raise ValueError(f"front-end {name!r} needs the loop calibration ({LOOP_CALIBRATION})")
     experts = {k: models[k] for k in EXPERT_INPUTS}
+    link = (loop.link_power if link_power is None else float(link_power)) if spec.link else 0.0
     return UNOFusion(
         experts, EXPERT_INPUTS,
         tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]} if spec.uncertainty else None,
-        stats=stats if spec.uncertainty else None,
+        stats=(loop.stats if spec.calibration == "loop" else stats) if spec.uncertainty else None,
         leak=models["ssma"] if spec.leak else None,
         metrics=metrics if spec.uncertainty else (),
         fusion=spec.fusion,
         temperatures={k: temperatures[k] for k in EXPERT_INPUTS} if spec.scaled else None,
+        link_power=link,
     ).eval()
 
 
@@ -160,7 +215,7 @@ def _frame_size(manifest: dict) -> tuple[int, int] | None:
 
 
 def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = None,
-                   device: str | torch.device = "cpu", backend: str = "eager") -> LearnedFrontEnd:
+                   device: str | torch.device = "cpu", backend: str = "auto") -> LearnedFrontEnd:
     """A shipped (or ``weights``-directory) perception front-end by name, on torch ``device``.
 
     Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++, and any front-end
@@ -168,8 +223,8 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
     ``env``: "Drive" or "Navigate" (or the full env id). ``weights``: a directory written by
     ``uno-gym train-perception`` (its files are checked against the manifest's sha256 records).
     ``device``: "cpu" (default), "cuda", "cuda:N", "mps", "auto"; outputs are NumPy either way.
-    ``backend``: "eager" (default: the trained modules as they are), "auto" (the fast path: ONNX Runtime on
-    the CPU if installed, else torch, over batch-norm-folded networks), "onnxruntime" or "torch"; see
+    ``backend``: "auto" (default: the fast path, ONNX Runtime on the CPU if installed, else torch, over
+    batch-norm-folded networks), "eager" (the trained modules as they are), "onnxruntime" or "torch"; see
     ``LearnedFrontEnd``.
     Unknown names, environments, devices, backends and missing or damaged files raise ValueError.
     """
@@ -199,6 +254,10 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
         stats = CalibrationStats.load(calibration, experts=list(EXPERT_INPUTS), num_classes=num_classes)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as err:
         raise ValueError(f"corrupted calibration file {calibration}: {err!r}") from err
-    module = compose(name, models, stats, manifest["temperatures"])
+    loop = None
+    if SPECS[name].calibration == "loop":
+        verify_sha256(path, manifest, [LOOP_CALIBRATION], required=is_shipped(path))
+        loop = load_loop_calibration(path, num_classes, required=True)
+    module = compose(name, models, stats, manifest["temperatures"], loop=loop)
     return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]),
                            frame_size=_frame_size(manifest), device=dev, backend=backend)
