@@ -46,6 +46,13 @@ True (the default): ``rgb_depth`` renders ONE GL pass that also carries the grou
 The class table reaches the renderer with the first ``segmentation`` call of a model, so that first
 frame's segmentation is a reference pass (its RGB and depth are already the fast pass's).
 
+Known difference: the classes are those of the surface the RGB pass shows. MuJoCo's own two passes
+(lit RGB, unlit ID colours) run different fixed-function vertex programs, so where two geoms meet at
+equal depth along a pixel's ray they can pick different winners; the reference segmentation then
+disagrees with its own RGB image there. Checked on 3593 frames (Drive and Navigate, four fog levels,
+autopilot and random actions): RGB and depth bit-identical on every frame, the classes on all pixels
+but one (a tree crown against a pedestrian's head, under fog 100).
+
 False: the reference path (one MuJoCo RGB-D pass, one MuJoCo segmentation pass, full scene).
 The chase camera (``rgb``) always uses the reference path. Anything the fast path does not model
 (textured, reflective or transparent geoms, a plane seen from below, more classes than codes, scene
@@ -414,7 +421,7 @@ class SensorRenderer:
         g = view[:n]
         if g["rgba"][:, 3].min() < 0.995:
             return None  # a transparent geom: blended, its alpha cannot carry a code
-        cam = scn.camera[0]
+        cam = mujoco.mjv_averageCamera(*scn.camera)  # what mjr_render draws with (the two eyes are ipd apart)
         hx, hy, hz = cam.pos
         head = np.array((hx, hy, hz))
         for i in st["planes"]:  # a plane seen from below is drawn transparent

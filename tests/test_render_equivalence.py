@@ -225,6 +225,52 @@ def test_long_shapes_seen_only_by_their_ends(z):
     assert len(np.unique(out[0][2])) >= 3  # several of the long shapes do show
 
 
+EDGE_SCENE = """<mujoco>
+  <visual><global offwidth="40" offheight="40"/><quality shadowsize="0" offsamples="0"/></visual>
+  <worldbody>
+    <light directional="true" dir="-0.3 0.2 -1"/>
+    <geom type="plane" size="30 30 1" pos="0 0 -2" rgba="0.3 0.5 0.2 1"/>
+    {boxes}
+    <camera name="cam" pos="0 0 0" xyaxes="0 -1 0 0 0 1" fovy="60" ipd="{ipd}"/>
+  </worldbody>
+</mujoco>"""
+
+
+@pytest.mark.parametrize("ipd", [0.068, 0.5])
+def test_boxes_at_the_image_edges(ipd):
+    """Boxes just inside and just outside each image edge, near and far: the frustum test uses the camera
+    mjr_render draws with (the average of the two eyes, ``ipd`` apart), not one eye."""
+    rng = np.random.default_rng(int(ipd * 1000))
+    boxes = []
+    t = np.tan(np.radians(30))
+    for _ in range(40):
+        dist = rng.uniform(0.3, 8)
+        side = rng.choice([-1, 1])
+        across = side * dist * t + rng.uniform(-0.3, 0.3)  # about on a frustum side plane
+        along = rng.uniform(-dist * t, dist * t)
+        pos = (dist, across, along) if rng.random() < 0.5 else (dist, along, across)
+        boxes.append(f'<geom type="box" size="0.1 0.1 0.1" pos="{pos[0]:.4f} {pos[1]:.4f} {pos[2]:.4f}" '
+                     f'euler="{rng.uniform(0, 3):.3f} {rng.uniform(0, 3):.3f} 0" rgba="0.8 0.2 0.2 1"/>')
+    model = mujoco.MjModel.from_xml_string(EDGE_SCENE.format(boxes="".join(boxes), ipd=ipd))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    geom_class = np.arange(model.ngeom) % 5 + 1
+    out = []
+    for fast in (False, True):
+        r = SensorRenderer(40, 40)
+        r.fast = fast
+        r.set_model(model)
+        try:
+            for _ in range(3):
+                frame = (*r.rgb_depth(data, 0, None), r.segmentation(data, 0, geom_class, 0))
+            out.append(frame)
+            if fast:
+                assert r.stats["fast"] == 3
+        finally:
+            r.close()
+    assert_same(*out[0], *out[1])
+
+
 def test_multisampled_buffer_uses_reference_path():
     """A model with a multisampled offscreen buffer (MuJoCo's default) is rendered by the reference path."""
     model = mujoco.MjModel.from_xml_string(FAR_SCENE.format(zfar=300, plane=400, tower=170, height=1.0, pitch=0.0,
