@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from uno_gym import catalog
 from uno_gym.models import ModelConfig, build
 from uno_gym.models.inference import (
     CompiledGraph,
@@ -17,13 +18,13 @@ from uno_gym.models.inference import (
     resolve_backend,
     unpool2x2,
 )
-from uno_gym.perception.loader import LearnedFrontEnd, compose, load_front_end
+from uno_gym.perception.loader import LearnedFrontEnd, LoopCalibration, compose, load_front_end
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
 C = 5
 TINY = ModelConfig(width=4, depth=2, tempnet_width=3, fusenet_width=4, ssma_width=4, ssma_min_gate=2)
-NAMES = ("rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t", "fusenet", "ssma", "uno", "uno++")
+NAMES = tuple(n for n in catalog.perceiving_front_ends() if catalog.front_end(n).builtin)  # -cl included
 FAST = ["torch"] + (["onnxruntime"] if onnxruntime_available() else [])
 TOL = 1e-4
 
@@ -64,7 +65,8 @@ def tiny():
 
 def _front_end(name, tiny, backend):
     models, stats, temperatures, _, _ = tiny
-    return LearnedFrontEnd(name, compose(name, models, stats, temperatures), C, 50.0, tuple("abcde"),
+    loop = LoopCalibration(stats, 2.0)  # the -cl recipes: the same statistics, link power 2
+    return LearnedFrontEnd(name, compose(name, models, stats, temperatures, loop=loop), C, 50.0, tuple("abcde"),
                            frame_size=(16, 16), backend=backend)
 
 
@@ -108,7 +110,7 @@ def test_fast_front_end_equals_eager(tiny, name, backend):
     assert float((p - p_ref).abs().max()) <= TOL
     for k in d_ref:
         assert float((d[k] - d_ref[k]).abs().max()) <= TOL
-    if name in ("uno", "uno++"):  # the test exercises delta < 1, not only delta = 1
+    if catalog.front_end(name).kind == "uno":  # the test exercises delta < 1, not only delta = 1
         assert bool((d_ref["rgb"] < 0.9).all()) and bool((d_ref["depth"] < 0.9).all())
     # one frame, then another batch size: each shape gets its own export / session
     p1, _ = fast.predict_tensors(rgb[:1], depth[:1])
@@ -133,7 +135,7 @@ def test_fast_path_checks_inputs_like_the_models(tiny, backend):
 
 def test_backend_choice(tiny):
     assert resolve_backend("auto", torch.device("cpu")) == ("onnxruntime" if onnxruntime_available() else "torch")
-    assert resolve_backend("auto", torch.device("meta")) == "torch"
+    assert resolve_backend("auto", torch.device("meta")) == "eager"  # shapes only: nothing to compile
     with pytest.raises(ValueError, match="unknown inference backend"):
         resolve_backend("tensorrt", torch.device("cpu"))
     with pytest.raises(ValueError, match="CPU only"):

@@ -256,6 +256,9 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
         raise ValueError(f"corrupted calibration file {calibration}: {err!r}") from err
     loop = None
     if SPECS[name].calibration == "loop":
+        if not (path / LOOP_CALIBRATION).is_file():
+            raise ValueError(f"{path / LOOP_CALIBRATION} is missing: the -cl front-ends need it "
+                             f"(`uno-gym calibrate-loop ENV --data DATA --out {path}`)")
         verify_sha256(path, manifest, [LOOP_CALIBRATION], required=is_shipped(path))
         loop = load_loop_calibration(path, num_classes, required=True)
     module = compose(name, models, stats, manifest["temperatures"], loop=loop)
