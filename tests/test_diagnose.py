@@ -38,8 +38,8 @@ def test_render_lists_every_row():
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["calibrate-loop", "uno_gym/Drive-v0", "--seeds", "1000-1010", "--out", "."], "policy-validation block"),
-    (["diagnose", "uno_gym/Drive-v0", "--seeds", "100000-100002", "--data", "."], "development block"),
+    (["calibrate-loop", "uno_gym/Drive-v0", "--seeds", "1000-1010", "--data", ".", "--out", "."], "policy_validation block"),
+    (["diagnose", "uno_gym/Drive-v0", "--seeds", "100000-100002", "--data", "."], "development_study block"),
 ])
 def test_seed_blocks_are_enforced(argv, match, capsys):
     assert main(argv) == 2

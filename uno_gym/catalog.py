@@ -238,6 +238,17 @@ class SeedBlock:
     def range(self) -> range:
         return range(self.start, self.stop)
 
+    def parse(self, text: str) -> list[int]:
+        """Seeds ``"A-B"`` (inclusive) or ``"A"`` from a command line, all inside this block (ValueError if not)."""
+        lo, _, hi = str(text).partition("-")
+        try:
+            seeds = list(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            raise ValueError(f"seeds must be 'A-B' or 'A' (integers), got {text!r}") from None
+        if not seeds or any(s not in self for s in seeds):
+            raise ValueError(f"seeds {text!r} must lie in the {self.name} block {self.start}..{self.stop - 1}")
+        return seeds
+
 
 VALIDATION_DEGRADATIONS: tuple[str, ...] = (
     "contrast", "defocus_blur", "gaussian_noise", "shot_noise", "lens_dirt", "occlusion",

@@ -174,11 +174,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym calibrate-loop``."""
     entry = catalog.env_entry(args.env_id)
-    lo, _, hi = args.seeds.partition("-")
-    seeds = list(range(int(lo), int(hi or lo) + 1))
-    block = catalog.seed_block("policy_validation")
-    if any(s not in block for s in seeds):
-        raise ValueError(f"calibration seeds must lie in the policy-validation block {block.start}..{block.stop - 1}")
+    seeds = catalog.seed_block("policy_validation").parse(args.seeds)
     if args.stride < 1:
         raise ValueError(f"--stride must be positive, got {args.stride}")
     fes = tuple(catalog.front_end(f).name for f in comma_list(args.front_ends, DEFAULT_MIX))

@@ -207,11 +207,7 @@ def run(args: argparse.Namespace) -> int:
     from uno_gym.wrappers import PerceptionObservation
 
     entry = catalog.env_entry(args.env_id)
-    lo, _, hi = args.seeds.partition("-")
-    seeds = list(range(int(lo), int(hi or lo) + 1))
-    dev = catalog.seed_block("development_study")
-    if any(s not in dev for s in seeds):
-        raise ValueError(f"diagnosis seeds must lie in the development block {dev.start}..{dev.stop - 1}")
+    seeds = catalog.seed_block("development_study").parse(args.seeds)
     conds = [cond_lib.check_name(c) for c in comma_list(args.conditions, ())]
     fes = [catalog.front_end(f).name for f in comma_list(args.front_ends, ())]
     out = Path(args.out or f"docs/results/diagnosis/{entry.id.split('/')[-1]}")
