@@ -22,6 +22,9 @@ def merge_results(a: dict, b: dict) -> dict:
     """One results dict holding both studies' pairs; ValueError naming what differs."""
     ca, cb = a["config"], b["config"]
     diff = [k for k in MUST_MATCH if ca.get(k) != cb.get(k)]
+    # studies from before the backend option ran the eager modules
+    if ca.get("perception_backend", "eager") != cb.get("perception_backend", "eager"):
+        diff.append("perception_backend")
     if a.get("policy_sha256") != b.get("policy_sha256"):
         diff.append("policy_sha256")
     if list(ca["conditions"]) != list(cb["conditions"]):

@@ -71,6 +71,10 @@ class EvalConfig:
     """Extra ``gym.make`` arguments (e.g. a smaller frame for quick tests)."""
     weights: str | None = None
     """Perception weights directory (None: the shipped weights of the environment)."""
+    perception_backend: str = "auto"
+    """How learned front-ends run (``load_front_end(backend=...)``): ``"auto"`` the fast path (ONNX Runtime),
+    ``"eager"`` the torch modules as trained. The closed loop amplifies their float differences (≤ 5e-6 in
+    probabilities) into different episodes, so a study joined to one run before the fast path uses ``eager``."""
 
 
 def policy_path(env_id: str) -> Path:
@@ -89,6 +93,10 @@ def validate(cfg: EvalConfig) -> None:
         cond_lib.check_name(name)
     if cfg.episodes < 1 or cfg.workers < 0:
         raise ValueError(f"episodes must be positive and workers non-negative, got {cfg.episodes}, {cfg.workers}")
+    from uno_gym.models.inference import BACKENDS as PERCEPTION_BACKENDS
+
+    if cfg.perception_backend not in PERCEPTION_BACKENDS:
+        raise ValueError(f"unknown perception backend {cfg.perception_backend!r}; valid: {list(PERCEPTION_BACKENDS)}")
 
 
 RUN_ONLY_FIELDS = ("workers", "video", "video_steps")
@@ -172,7 +180,7 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
     records = {k: r for k, r in done.items() if k in wanted}
     todo = [t for t in tasks if t.key not in records]
     spec = WorkerSpec(cfg.env_id, str(policy_file), dict(cfg.env_kwargs), cfg.semantic_size, cfg.weights,
-                      plugins=loaded_modules())
+                      plugins=loaded_modules(), perception_backend=cfg.perception_backend)
     workers = cfg.workers or default_workers()
     t0 = last_write = time.time()
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode", desc="evaluate",
@@ -227,7 +235,8 @@ def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
     probe = gym.make(cfg.env_id)
     num_classes = len(probe.unwrapped.class_names)
     probe.close()
-    front_ends = {f: OracleFrontEnd(num_classes) if f == ORACLE else load_front_end(f, env=env_short, weights=cfg.weights)
+    front_ends = {f: OracleFrontEnd(num_classes) if f == ORACLE else load_front_end(f, env=env_short, weights=cfg.weights,
+                                                                                   backend=cfg.perception_backend)
                   for f in cfg.front_ends}
     record_video(cfg, load_policy(policy_file), front_ends, path)
 
@@ -250,6 +259,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="results directory (default results/evaluate/<env>)")
     p.add_argument("--no-video", action="store_true", help="skip the side-by-side GIF")
     p.add_argument("--weights", default=None, help="perception weights directory (default: the shipped ones)")
+    p.add_argument("--perception-backend", default=EvalConfig.perception_backend,
+                   choices=("auto", "eager", "onnxruntime", "torch"),
+                   help="how learned front-ends run: auto (fast path) or eager (the torch modules as trained)")
 
 
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
@@ -258,7 +270,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                      conditions=comma_list(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
                      front_ends=comma_list(args.front_ends, catalog.all_study_front_ends()), seed=args.seed,
                      workers=args.workers,
-                     video=not args.no_video, weights=args.weights)
+                     video=not args.no_video, weights=args.weights, perception_backend=args.perception_backend)
     validate(cfg)
     return cfg
 

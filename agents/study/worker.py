@@ -26,6 +26,8 @@ class WorkerSpec:
     weights: str | None = None
     plugins: tuple[str, ...] = ()
     """Plugin modules to import in the worker before building anything (``--plugins``)."""
+    perception_backend: str = "auto"
+    """``load_front_end(backend=...)`` of the learned front-ends."""
 
 
 
@@ -87,7 +89,8 @@ class EpisodeWorker:
                 self._front_ends[name] = OracleFrontEnd(num_classes)
             else:
                 family = catalog.env_family(self.spec.env_id)
-                self._front_ends[name] = load_front_end(name, env=family, weights=self.spec.weights)
+                self._front_ends[name] = load_front_end(name, env=family, weights=self.spec.weights,
+                                                        backend=self.spec.perception_backend)
         return self._front_ends[name]
 
     def env(self, front_end: str):
