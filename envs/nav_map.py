@@ -158,14 +158,15 @@ def clearance_cost(occupied: np.ndarray, cell: float, inflation: float, extra: f
     return 1.0 + extra * np.clip(1.0 - clearance / inflation, 0.0, 1.0)
 
 
-def descend(dist: np.ndarray, cell: tuple[int, int], steps: int) -> tuple[int, int]:
+def descend(dist: np.ndarray, cell: tuple[int, int], steps: int, escape: bool = True) -> tuple[int, int]:
     """The cell reached from ``cell`` by ``steps`` greedy moves to the lowest of its 8 neighbours. From a
     cell off the field (inside a padded obstacle) the first move goes to the finite cell of the 7 x 7 window
     that is nearest (the lower field value breaking ties), so a robot inside a mapped obstacle's padding
-    first backs away from it rather than cutting through it."""
+    first backs away from it rather than cutting through it. ``escape=False``: plain greedy moves from any cell
+    (the privileged autopilot, which the perception datasets were collected with)."""
     n0, n1 = dist.shape
     i, j = cell
-    if not np.isfinite(dist[i, j]):
+    if escape and not np.isfinite(dist[i, j]):
         best = (np.inf, np.inf, i, j)
         for a in range(max(0, i - 3), min(n0, i + 4)):
             for b in range(max(0, j - 3), min(n1, j + 4)):

@@ -311,7 +311,7 @@ class NavigateEnv(UnoMujocoEnv):
         x, y, yaw = self.ego_pose()
         n = len(self._centers)
         cell = np.clip(np.round((np.array([x, y]) + self.arena_size / 2) / GRID - 0.5).astype(int), 0, n - 1)
-        i, j = nav_map.descend(self._dist, (int(cell[0]), int(cell[1])), 4)
+        i, j = nav_map.descend(self._dist, (int(cell[0]), int(cell[1])), 4, escape=False)
         target = self.goal if self._goal_distance() < 1.0 else np.array([self._centers[i], self._centers[j]])
         err = float(np.angle(np.exp(1j * (np.arctan2(target[1] - y, target[0] - x) - yaw))))
         turn = np.clip(2.0 * err, -1, 1)
