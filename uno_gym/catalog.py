@@ -212,6 +212,13 @@ def all_study_front_ends() -> tuple[str, ...]:
     return (*first, *(n for n in _FRONT_ENDS if n not in first))
 
 
+def loop_calibrated(name: str) -> bool:
+    """Whether ``name`` is calibrated on the shipped policy's own rollouts (the ``-cl`` front-ends): it needs
+    a policy before it can exist, so policy training and loop calibration leave it out."""
+    recipe = front_end(name).recipe
+    return recipe is not None and recipe.calibration == "loop"
+
+
 def front_end_inputs(name: str) -> tuple[str, ...]:
     """The sensor streams ``name`` reads: () for the oracle."""
     return front_end(name).inputs

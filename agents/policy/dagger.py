@@ -47,9 +47,8 @@ __all__ = ["DaggerConfig", "DaggerDataset", "add_arguments", "beta_at", "collect
 
 TRAIN_SEEDS = catalog.seed_block("policy_training")
 """Training episodes draw their seeds from this block: disjoint from validation and study seeds."""
-DEFAULT_FRONT_ENDS: tuple[str, ...] = tuple(
-    n for n in catalog.front_ends() if catalog.front_end(n).builtin
-    and getattr(catalog.front_end(n).recipe, "calibration", "split") != "loop")
+DEFAULT_FRONT_ENDS: tuple[str, ...] = tuple(n for n in catalog.front_ends()
+                                            if catalog.front_end(n).builtin and not catalog.loop_calibrated(n))
 """The training mix: the oracle and the built-in learned front-ends, less the ones calibrated on the policy's
 own rollouts (``-cl``: they need a policy first)."""
 STORE_DTYPES = ("float16", "float32")

@@ -26,8 +26,7 @@ from uno_gym import catalog
 from uno_gym.cli import comma_list
 
 FILE = "calibration_loop.json"
-DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends()
-                                     if getattr(catalog.front_end(n).recipe, "calibration", "split") != "loop")
+DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends() if not catalog.loop_calibrated(n))
 """Front-ends that drive the calibration episodes, in rotation: the default study's, less the ones this fits."""
 
 
@@ -38,53 +37,31 @@ def collect_loop_frames(env_id: str, seeds: list[int], front_ends: tuple[str, ..
     from uno_gym import conditions as cond_lib
     from uno_gym.agents.policy.load import load_policy
 
-    from .diagnose import recorded_env
-    from .run import policy_path
+    from .diagnose import rollout_frames
 
-    policy = load_policy(policy_path(env_id))
     train = [c.name for c in cond_lib.TRAIN_CONDITIONS]
-    envs: dict[str, object] = {}
-    rgb, depth, episodes = [], [], []
-    for k, seed in enumerate(tqdm(seeds, desc="calibrate-loop", unit="episode", disable=not progress)):
-        fe, cond = front_ends[k % len(front_ends)], train[k % len(train)]
-        env = envs.setdefault(fe, recorded_env(env_id, fe))
-        obs, _ = env.reset(seed=seed, options={"condition": cond})
-        step = 0
-        while True:
-            action, _ = policy.predict(obs, deterministic=True)
-            obs, _, term, trunc, _ = env.step(action)
-            step += 1
-            if step % stride == 0:
-                rgb.append(env.env.last["rgb"].copy())
-                depth.append(env.env.last["depth"].copy())
-            if term or trunc:
-                break
-        episodes.append({"seed": seed, "front_end": fe, "condition": cond, "steps": step})
-    for env in envs.values():
-        env.close()
-    return np.stack(rgb), np.stack(depth), episodes
+    plan = [(seed, front_ends[k % len(front_ends)], train[k % len(train)]) for k, seed in enumerate(seeds)]
+    rgb, depth, steps = rollout_frames(env_id, load_policy(catalog.env_entry(env_id).policy_file), plan, stride,
+                                       progress=progress)
+    episodes = [{"seed": s, "front_end": fe, "condition": c, "steps": n} for (s, fe, c), n in zip(plan, steps)]
+    return rgb, depth, episodes
 
 
-def fit_loop_calibration(weights: Path, rgb: np.ndarray, depth: np.ndarray):
+def fit_loop_calibration(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50):
     """``CalibrationStats`` of the metrics UNO uses (entropy, temperature), per expert, on in-loop frames."""
     import torch
 
     from uno_gym.perception.weights import load_models
-    from uno_gym.preprocess import to_tensors
     from uno_gym.uncertainty import CalibrationStats
-    from uno_gym.uno import per_image_metrics
 
-    models, manifest = load_models(weights)
-    max_depth = float(manifest["max_depth"])
+    from .diagnose import frame_metrics
 
-    def batches():
-        with torch.no_grad():
-            for i in range(0, len(rgb), 50):
-                r, d = to_tensors(rgb[i : i + 50], depth[i : i + 50].astype(np.float32), max_depth)
-                yield {e: per_image_metrics(models[e], models[f"tempnet_{e}"], x, ("entropy", "temperature"))
-                       for e, x in (("rgb", r), ("depth", d))}
-
-    return CalibrationStats.fit(batches(), num_classes=len(manifest["class_names"]))
+    values = frame_metrics(weights, rgb, depth, batch)
+    n = len(rgb)
+    batches = ({e: {m: torch.from_numpy(v[i : i + batch]) for m, v in per_m.items()} for e, per_m in values.items()}
+               for i in range(0, n, batch))  # the same running accumulation as batch by batch
+    _, manifest = load_models(weights)
+    return CalibrationStats.fit(batches, num_classes=len(manifest["class_names"]))
 
 
 def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[float, ...], seed: int = 0,

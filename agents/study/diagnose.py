@@ -19,6 +19,8 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym.cli import comma_list
+from uno_gym.perception.metrics import confusion as confusion_counts
+from uno_gym.perception.metrics import iou_per_class
 
 SNAPSHOTS = 4
 """Snapshot columns in the figure."""
@@ -62,7 +64,7 @@ def run_diagnosed_episode(env: Any, policy: Any, condition: str, seed: int, keep
         steps += 1
         gt = _mode_downsample(info["segmentation"], size, c)
         pred = obs["semantic"].argmax(0)
-        np.add.at(confusion, (gt.ravel(), pred.ravel()), 1)
+        confusion += confusion_counts(pred, gt, c)
         deltas.append(dict(info.get("deviation", {})))
         if keep_frames:
             raw = env.env.last
@@ -83,72 +85,72 @@ def misreads(confusion: np.ndarray, class_names: tuple[str, ...], top: int = 3) 
     return [(class_names[i], class_names[j], float(share[i, j])) for i, j in zip(*np.unravel_index(order, share.shape))]
 
 
-def iou(confusion: np.ndarray) -> np.ndarray:
-    """Per-class IoU (NaN where a class is absent in both)."""
-    tp = np.diag(confusion).astype(float)
-    denom = confusion.sum(0) + confusion.sum(1) - tp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(denom > 0, tp / denom, np.nan)
-
-
-def in_loop_metrics(env_id: str, policy: Any, front_end: str, seeds: list[int], condition: str = "fog_0",
-                    max_frames: int = 600) -> dict[str, np.ndarray]:
-    """Per-image entropy and TempNet temperature of each expert on the frames the policy sees (``front_end``
-    driving, ``condition``), for comparison with the calibration statistics."""
-    env = recorded_env(env_id, front_end)
-    rgb_frames, depth_frames = [], []
-    for s in seeds:
-        obs, _ = env.reset(seed=s, options={"condition": condition})
-        while len(rgb_frames) < max_frames:
+def rollout_frames(env_id: str, policy: Any, episodes: list[tuple[int, str, str]], stride: int = 1,
+                   max_frames: int | None = None, progress: bool = False) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """The raw RGB and depth frames the policy sees, every ``stride`` steps, over ``episodes`` of (seed,
+    front-end driving, condition), up to ``max_frames`` in all; also each episode's step count."""
+    envs: dict[str, Any] = {}
+    rgb, depth, steps = [], [], []
+    for seed, fe, cond in tqdm(episodes, desc="rollouts", unit="episode", disable=not progress):
+        env = envs.setdefault(fe, recorded_env(env_id, fe))
+        obs, _ = env.reset(seed=seed, options={"condition": cond})
+        step = 0
+        while max_frames is None or len(rgb) < max_frames:
             action, _ = policy.predict(obs, deterministic=True)
             obs, _, term, trunc, _ = env.step(action)
-            rgb_frames.append(env.env.last["rgb"].copy())
-            depth_frames.append(env.env.last["depth"].copy())
+            step += 1
+            if step % stride == 0:
+                rgb.append(env.env.last["rgb"].copy())
+                depth.append(env.env.last["depth"].copy())
             if term or trunc:
                 break
-    max_depth = env.unwrapped.max_depth
-    env.close()
-    return frame_metrics(env_id, np.stack(rgb_frames), np.stack(depth_frames), max_depth)
+        steps.append(step)
+    for env in envs.values():
+        env.close()
+    return np.stack(rgb), np.stack(depth), steps
 
 
-def frame_metrics(env_id: str, rgb: np.ndarray, depth: np.ndarray, max_depth: float) -> dict[str, np.ndarray]:
-    """``{"rgb/entropy": (N,), "rgb/temperature": ..., "depth/...": ...}``: per-image means of the shipped
-    experts' uncertainty metrics on uint8 RGB and metric depth frames."""
+def frame_metrics(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, dict[str, np.ndarray]]:
+    """Expert -> metric -> per-image values ``(N,)`` of the entropy and TempNet temperature UNO uses, on uint8
+    RGB and metric depth frames (in batches of ``batch``), with the networks of ``weights`` (and their
+    ``max_depth``)."""
     import torch
 
-    from uno_gym.perception.weights import load_models, shipped_dir
+    from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
     from uno_gym.uno import per_image_metrics
 
-    models, _ = load_models(shipped_dir(env_id))
-    out: dict[str, list[np.ndarray]] = {}
+    models, manifest = load_models(weights)
+    max_depth = float(manifest["max_depth"])
+    out: dict[str, dict[str, list[np.ndarray]]] = {}
     with torch.no_grad():
-        for i in range(0, len(rgb), 50):
-            r, d = to_tensors(rgb[i : i + 50], depth[i : i + 50].astype(np.float32), max_depth)
+        for i in range(0, len(rgb), batch):
+            r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), max_depth)
             for expert, x in (("rgb", r), ("depth", d)):
                 vals = per_image_metrics(models[expert], models[f"tempnet_{expert}"], x, ("entropy", "temperature"))
                 for m, v in vals.items():
-                    out.setdefault(f"{expert}/{m}", []).append(v.numpy())
-    return {k: np.concatenate(v) for k, v in out.items()}
+                    out.setdefault(expert, {}).setdefault(m, []).append(v.numpy())
+    return {e: {m: np.concatenate(v) for m, v in per_m.items()} for e, per_m in out.items()}
 
 
-def calibration_table(env_id: str, in_loop: dict[str, np.ndarray], split: dict[str, np.ndarray]) -> list[dict]:
+def calibration_table(env_id: str, in_loop: dict[str, dict[str, np.ndarray]],
+                      split: dict[str, dict[str, np.ndarray]]) -> list[dict]:
     """Per expert and metric: the calibration μ ± σ, and the mean and share beyond the in-distribution band of
     the in-loop frames and of the validation split's fog-0 frames."""
     from uno_gym.perception.weights import shipped_dir
 
     cal = json.loads((shipped_dir(env_id) / "calibration.json").read_text())["experts"]
     rows = []
-    for key in sorted(in_loop):
-        expert, metric = key.split("/")
+    for expert, metric in sorted((e, m) for e in in_loop for m in in_loop[e]):
         mu, sd = cal[expert][metric]["mean"], cal[expert][metric]["std"]
 
         def beyond(v, mu=mu, sd=sd, metric=metric):  # δ < 1 starts beyond μ + σ (μ - σ for the temperature)
             return float(np.mean(v < mu - sd)) if metric == "temperature" else float(np.mean(v > mu + sd))
 
         rows.append({"expert": expert, "metric": metric, "calibration_mean": mu, "calibration_std": sd,
-                     "in_loop_mean": float(in_loop[key].mean()), "in_loop_beyond": beyond(in_loop[key]),
-                     "split_mean": float(split[key].mean()), "split_beyond": beyond(split[key])})
+                     "in_loop_mean": float(in_loop[expert][metric].mean()),
+                     "in_loop_beyond": beyond(in_loop[expert][metric]),
+                     "split_mean": float(split[expert][metric].mean()), "split_beyond": beyond(split[expert][metric])})
     return rows
 
 
@@ -234,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
                          "successes": sum(e["success"] for e in eps), "offroad": sum(e["offroad"] for e in eps),
                          "collisions": sum(e["collision"] for e in eps), "mean_deviation": dev_means,
                          "class_iou": dict(zip(classes, [None if np.isnan(v) else round(float(v), 4)
-                                                         for v in iou(conf)])),
+                                                         for v in iou_per_class(conf)])),
                          "misreads": misreads(conf, classes)})
         env.close()
     if drawn is not None:
@@ -247,15 +249,19 @@ def run(args: argparse.Namespace) -> int:
                      f"{entry.id} {fe} under {cond}, seed {s}: {'success' if ep['success'] else 'failure'} "
                      f"after {ep['steps']} steps{' (off road)' if ep['offroad'] else ''}")
         env.close()
-    in_loop = in_loop_metrics(entry.id, policy, catalog.HEADLINE, seeds[:3])
     from uno_gym.perception.dataset import load_split
+    from uno_gym.perception.weights import shipped_dir
 
-    val, meta = load_split(args.data, "val")
+    weights = shipped_dir(entry.id)
+    rgb, depth, _ = rollout_frames(entry.id, policy, [(s, catalog.HEADLINE, "fog_0") for s in seeds[:3]],
+                                   max_frames=600)
+    in_loop = frame_metrics(weights, rgb, depth)
+    val, _ = load_split(args.data, "val")
     sel = np.flatnonzero(val["fog"] == 0.0)
-    split = frame_metrics(entry.id, val["rgb"][sel], val["depth"][sel].astype(np.float32), meta.max_depth)
+    split = frame_metrics(weights, val["rgb"][sel], val["depth"][sel].astype(np.float32))
     report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "rows": rows, "drawn": drawn,
-              "calibration": calibration_table(entry.id, in_loop, split), "in_loop_frames": int(len(next(iter(
-                  in_loop.values())))), "split_frames": int(len(sel))}
+              "calibration": calibration_table(entry.id, in_loop, split), "in_loop_frames": int(len(rgb)),
+              "split_frames": int(len(sel))}
     (out / "diagnosis.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "diagnosis.md").write_text(render(report))
     print((out / "diagnosis.md").read_text())
