@@ -56,7 +56,8 @@ def tiny_study(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
     data = root / "data"
     for split, n in (("train", 24), ("val", 12), ("test", 12)):
-        collect(ENV, str(data), n, split, seed=0, width=32, height=32, chunk_frames=12, progress=False)
+        collect(ENV, str(data), n, split, seed=0, width=32, height=32, chunk_frames=12, progress=False,
+                scene_frames=4 if split == "train" else None)  # six train scenes: varied enough to learn from
     cfg = TrainConfig(epochs=1, tempnet_epochs=1, batch_size=8, mc_samples=2, model=ModelConfig(**TINY_MODEL))
     manifest = train_perception(data, root / "weights", cfg, progress=False, command="test")
     # the -cl front-ends' loop calibration, here simply the split's statistics with link power 2 (the real one

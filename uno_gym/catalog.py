@@ -269,9 +269,13 @@ SEED_BLOCKS: Mapping[str, SeedBlock] = MappingProxyType({b.name: b for b in (
     SeedBlock("development_study", 1000, 100_000, "robustness studies during development (`uno-gym evaluate` default)"),
     SeedBlock("confirmatory_study", 100_000, 1_000_000, "the confirmatory study, run once on frozen code"),
     SeedBlock("policy_training", 1_000_000, 2**31, "policy training episodes (DAgger, PPO)"),
+    SeedBlock("perception_train", 3_000_000_000, 3_100_000_000, "scenes of the perception training split"),
+    SeedBlock("perception_val", 3_100_000_000, 3_200_000_000,
+              "scenes of the perception validation split (best epoch, temperatures, calibration)"),
+    SeedBlock("perception_test", 3_200_000_000, 3_300_000_000, "scenes of the perception test split"),
 )})
-"""Episode seed blocks, disjoint. Perception splits draw their scenes from salted seed streams instead
-(``uno_gym.perception.collect``: train, val and test never share a stream)."""
+"""Episode seed blocks, disjoint: every reset of a study, a policy run or a perception split draws its seed
+from its own block (``uno-gym collect`` seeds scene j of a split ``block.start + 100000 * seed + j``)."""
 
 
 def seed_block(name: str) -> SeedBlock:

@@ -16,7 +16,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-FIELDS = ("rgb", "depth", "segmentation", "fog", "state_id")
+FIELDS = ("rgb", "depth", "segmentation", "fog", "state_id", "scene")
+LEGACY_SCENE = -1
+"""``scene`` of frames collected before scenes were recorded (one episode per chunk, its seed not stored)."""
 SPLITS = ("train", "val", "test")
 
 
@@ -36,6 +38,8 @@ class DatasetMeta:
     class_names: tuple[str, ...]
     class_colors: tuple[tuple[int, int, int], ...]
     package_version: str
+    scene_frames: int = 0
+    """Frames recorded per scene (one reset from the split's seed block); 0: a legacy split without scene ids."""
 
     @property
     def num_chunks(self) -> int:
@@ -94,7 +98,8 @@ def completed_chunks(root: str | Path, split: str) -> list[int]:
 
 def load_split(root: str | Path, split: str) -> tuple[dict[str, np.ndarray], DatasetMeta]:
     """All frames of a split as arrays (rgb uint8 N,H,W,3; depth float32 N,H,W,1; segmentation int64 N,H,W;
-    fog float32 N; state_id int64 N: frames sharing a state_id are one simulator state at several fogs)."""
+    fog float32 N; state_id int64 N: frames sharing a state_id are one simulator state at several fogs;
+    scene int64 N: the episode seed the frame's scene was reset with, ``LEGACY_SCENE`` in legacy splits)."""
     meta = read_meta(root, split)
     idx = completed_chunks(root, split)
     if len(idx) < meta.num_chunks:
@@ -106,8 +111,9 @@ def load_split(root: str | Path, split: str) -> tuple[dict[str, np.ndarray], Dat
     for i in idx[: meta.num_chunks]:
         try:
             with h5py.File(chunk_path(root, split, i), "r") as f:
+                n = len(f["fog"])
                 for k in FIELDS:
-                    parts[k].append(f[k][()])
+                    parts[k].append(np.full(n, LEGACY_SCENE, np.int64) if k == "scene" and k not in f else f[k][()])
         except (OSError, KeyError) as err:
             raise ValueError(f"corrupted dataset chunk {chunk_path(root, split, i)}: {err}") from err
     out = {k: np.concatenate(v) for k, v in parts.items()}

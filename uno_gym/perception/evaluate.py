@@ -12,6 +12,7 @@ import argparse
 import csv
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +25,11 @@ from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
-from .dataset import load_split
-from .frames import condition_frames
+from . import bootstrap as boot
+from .dataset import load_split, read_meta
+from .frames import condition_frames, condition_indices
 from .loader import EXPERT_INPUTS, SPECS, compose, load_loop_calibration
-from .metrics import confusion, iou_per_class, mean_iou
+from .metrics import iou_per_class, mean_iou
 from .weights import load_models, shipped_dir
 
 ABLATION: dict[str, tuple[str, ...]] = {
@@ -114,23 +116,38 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
     ev = _Evaluator(models, stats, manifest["temperatures"], num_classes, plugins=plugins, loop=loop)
     results: dict = {"miou": {}, "class_iou": {}, "sensitivity": {}, "conditions": [c.name for c in conds],
                      "env_id": meta.env_id, "class_names": list(meta.class_names)}
+    frame_units, num_units, unit_name = boot.scene_units(test["scene"], test["state_id"])
+    unit_confs: dict[str, dict[str, np.ndarray]] = {}
+    unit_ratios: dict[str, dict[tuple[str, str], np.ndarray]] = {}
+    unit_frames = None
     for cond in tqdm(conds, desc="perception-eval", unit="condition", disable=not progress):
         rgb_np, depth_np, seg_np = condition_frames(test, cond, meta.max_depth, seed, max_frames)
+        units = frame_units[condition_indices(test, cond, max_frames)]
+        unit_frames = boot.unit_sums(np.ones(len(units)), units, num_units)
         confs: dict[str, np.ndarray] = {}
         ratio_sum: dict = {}
         for i in range(0, len(seg_np), batch_size):
             r = rgb_to_tensor(rgb_np[i : i + batch_size])
             d = depth_to_tensor(depth_np[i : i + batch_size], meta.max_depth)
             s = torch.from_numpy(seg_np[i : i + batch_size])
+            u = units[i : i + batch_size]
             preds, ratios = ev.batch(r, d, raw=(rgb_np[i : i + batch_size], depth_np[i : i + batch_size]))
             for name, p in preds.items():
-                confs[name] = confs.get(name, 0) + confusion(p, s, num_classes)
+                confs[name] = confs.get(name, 0) + boot.unit_confusion(p, s, u, num_units, num_classes)
             for key, v in ratios.items():
-                ratio_sum[key] = ratio_sum.get(key, 0.0) + float(v.sum())
-        results["miou"][cond.name] = {name: mean_iou(c) for name, c in confs.items()}
-        results["class_iou"][cond.name] = {name: [None if np.isnan(v) else float(v) * 100.0 for v in iou_per_class(c)]
+                ratio_sum[key] = ratio_sum.get(key, 0.0) + boot.unit_sums(v.double().numpy(), u, num_units)
+        unit_confs[cond.name], unit_ratios[cond.name] = confs, ratio_sum
+        results["miou"][cond.name] = {name: mean_iou(c.sum(0)) for name, c in confs.items()}
+        results["class_iou"][cond.name] = {name: [None if np.isnan(v) else float(v) * 100.0
+                                                  for v in iou_per_class(c.sum(0))]
                                            for name, c in confs.items() if not name.startswith("ablation:")}
-        results["sensitivity"][cond.name] = {f"{m}/{e}": ratio_sum[(m, e)] / len(seg_np) for (m, e) in ratio_sum}
+        results["sensitivity"][cond.name] = {f"{m}/{e}": float(ratio_sum[(m, e)].sum()) / len(seg_np)
+                                             for (m, e) in ratio_sum}
+    results["scenes"] = split_scenes(data_dir, test, manifest)
+    results["bootstrap"] = {"unit": unit_name, "units": num_units, "draws": boot.DRAWS, "seed": seed,
+                            "level": boot.LEVEL}
+    results.update(bootstrap_intervals(results, unit_confs, unit_ratios, unit_frames,
+                                       boot.resample_weights(num_units, boot.DRAWS, seed)))
     results["cost"] = front_end_costs(ev, test, meta.max_depth)
     if plugins:
         results["plugins"] = list(plugins)
@@ -144,6 +161,75 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
         qualitative_grid(ev, test, meta, out / "qualitative.png", seed=seed)
         temperature_maps(models, test, meta, out / "temperature_maps.png")
     return results
+
+
+def split_scenes(data_dir: str | Path, test: dict[str, np.ndarray], manifest: dict) -> dict[str, int | None]:
+    """Distinct scenes per split: test and val counted from their frames, train (and ``val_fitted``, the split
+    the weights were selected and calibrated on, when it differs) from the weights' manifest; None where a split
+    predates scene ids or is not on disk."""
+    from .dataset import LEGACY_SCENE
+
+    def count(frames: dict) -> int | None:
+        ids = np.unique(frames["scene"])
+        return None if LEGACY_SCENE in ids else int(len(ids))
+
+    out: dict[str, int | None] = {"train": None, "val": None, "test": count(test)}
+    data = manifest.get("data")
+    if isinstance(data, dict):
+        out["train"] = data.get("train_scenes")
+        if "val_scenes" in data:  # the validation split the weights were selected and calibrated on
+            out["val_fitted"] = data["val_scenes"]
+    try:
+        read_meta(data_dir, "val")
+    except ValueError:
+        return out
+    out["val"] = count(load_split(data_dir, "val")[0])
+    return out
+
+
+def bootstrap_intervals(results: dict, unit_confs: dict, unit_ratios: dict, unit_frames: np.ndarray,
+                        weights: np.ndarray) -> dict:
+    """95 % scene-bootstrap intervals of every figure the tables show, all from one set of resample ``weights``
+    (paired across methods and conditions): ``miou_ci95`` and ``class_iou_ci95`` shaped like ``miou`` and
+    ``class_iou``, ``sensitivity_ci95`` like ``sensitivity``, and ``intervals`` for the averages, UNO++'s ratio
+    to the best learned fusion (the max over them within each draw) and its gap to the best model."""
+    conds = results["conditions"]
+    ood = [c for c in conds if not cond_lib.resolve(c).in_distribution]
+    ind = [c for c in conds if cond_lib.resolve(c).in_distribution]
+    samples = {c: {n: boot.miou_samples(boot.resampled_confusions(conf, weights)) for n, conf in unit_confs[c].items()}
+               for c in conds}
+    out: dict = {"miou_ci95": {c: {n: boot.interval(v) for n, v in samples[c].items()} for c in conds}}
+    class_samples = {c: {n: 100.0 * boot.iou_samples(boot.resampled_confusions(conf, weights))
+                         for n, conf in unit_confs[c].items() if not n.startswith("ablation:")} for c in conds}
+    out["class_iou_ci95"] = {c: {n: [boot.interval(col) for col in v.T] for n, v in class_samples[c].items()}
+                             for c in conds}
+    out["sensitivity_ci95"] = {c: {f"{m}/{e}": boot.interval(boot.ratio_of_sums(v, unit_frames, weights))
+                                   for (m, e), v in unit_ratios[c].items()} for c in conds}
+    names = list(samples[conds[0]])
+
+    def mean_over(scope: list[str], name: str) -> np.ndarray:
+        return np.mean([samples[c][name] for c in scope], axis=0) if scope else np.full(len(weights), np.nan)
+
+    intervals: dict = {scope: {n: boot.interval(mean_over(cs, n)) for n in names}
+                       for scope, cs in (("average", conds), ("ood_average", ood), ("in_dist_average", ind))}
+    for scope, cs in (("class_iou_ind", ind), ("class_iou_ood", ood)):
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a class absent from every condition of a draw
+            intervals[scope] = {n: [boot.interval(col) for col in
+                                    np.nanmean([class_samples[c][n] for c in cs], axis=0).T] for n in class_samples[cs[0]]
+                                } if cs else {}
+    h = catalog.HEADLINE
+    learned = [n for n in LEARNED_FUSIONS if n in samples[conds[0]]]
+    comparison = [n for n in names if ":" not in n]
+    if h in samples[conds[0]] and learned:
+        best_learned_per_cond = {c: np.max([samples[c][n] for n in learned], axis=0) for c in conds}
+        best_model_per_cond = {c: np.max([samples[c][n] for n in comparison], axis=0) for c in conds}
+        ratio = {c: boot.interval(samples[c][h] / best_learned_per_cond[c]) for c in conds}
+        ratio["ood_average"] = boot.interval(mean_over(ood, h) / np.max([mean_over(ood, n) for n in learned], axis=0))
+        intervals["headline_ratio"] = ratio
+        intervals["headline_gap"] = {c: boot.interval(samples[c][h] - best_model_per_cond[c]) for c in conds}
+    out["intervals"] = intervals
+    return out
 
 
 @torch.no_grad()
@@ -235,14 +321,58 @@ def table_rows(results: dict) -> dict[str, list[list]]:
         tables["cost"] = rows
     rows = [["metric", *conds]]
     for m in SENSITIVITY_METRICS:
-        rows.append([m, *[f"{results['sensitivity'][c][f'{m}/rgb']:.2f}/{results['sensitivity'][c][f'{m}/depth']:.2f}"
-                          for c in conds]])
+        rows.append([m, *[sensitivity_cells(results, c, m) for c in conds]])
     tables["sensitivity"] = rows
     return tables
 
 
+def _ci_text(ci, digits: int = 2) -> str:
+    return "" if ci is None else f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+
+
+def scenes_text(scenes: dict) -> str:
+    """Scenes per split in words (``val_fitted``: the earlier validation split the weights were fitted on)."""
+    parts = [f"{k} {'unknown' if v is None else v}" for k, v in scenes.items() if k != "val_fitted"]
+    if "val_fitted" in scenes:
+        parts.append(f"the weights were selected and calibrated on an earlier val split of {scenes['val_fitted']}")
+    return ", ".join(parts)
+
+
+def table_intervals(results: dict, name: str, rows: list[list]) -> list[list] | None:
+    """The 95 % intervals of ``rows`` of table ``name`` (same shape, None where a cell has none), from the
+    results' scene bootstrap; None for results without one (evaluations before it was added)."""
+    if "intervals" not in results:
+        return None
+    conds, iv = results["conditions"], results["intervals"]
+    out: list[list] = [[None] * len(rows[0])]
+    for r in rows[1:]:
+        cis: list = [None] * len(r)
+        if name in ("ablation", "comparison"):
+            key = f"ablation:{r[0]}" if name == "ablation" else r[0]
+            cis = [None, *[results["miou_ci95"][c].get(key) for c in conds], iv["average"].get(key),
+                   iv["ood_average"].get(key)]
+        elif name == "versus_best" and r[0].endswith("/ best learned") and "headline_ratio" in iv:
+            cis = [None, *[iv["headline_ratio"][c] for c in conds], iv["headline_ratio"]["ood_average"]]
+        elif name == "versus_best" and r[0].endswith("- best model (points)") and "headline_gap" in iv:
+            cis = [None, *[iv["headline_gap"][c] for c in conds], None]
+        elif name in ("class_iou_ind", "class_iou_ood"):
+            k = results["class_names"].index(r[0])
+            cis = [None, *[iv[name].get(m, [None] * (k + 1))[k] for m in rows[0][1:]]]
+        elif name == "cost":
+            cis = [None, None, None, iv["in_dist_average"].get(r[0]), iv["ood_average"].get(r[0])]
+        out.append(cis)
+    return out
+
+
+def sensitivity_cells(results: dict, cond: str, metric: str) -> str:
+    """One Table III cell: mean RGB / depth deviation ratio, each with its interval when the results have one."""
+    ci = results.get("sensitivity_ci95", {}).get(cond, {})
+    return " / ".join(f"{results['sensitivity'][cond][f'{metric}/{e}']:.2f}{_ci_text(ci.get(f'{metric}/{e}'))}"
+                      for e in ("rgb", "depth"))
+
+
 def write_tables(results: dict, out: Path) -> None:
-    """results.json, <table>.csv and tables.md (all three, Markdown)."""
+    """results.json, <table>.csv and tables.md (every table in Markdown, each figure with its 95 % interval)."""
     (out / "results.json").write_text(json.dumps(results, indent=2))
     md = [f"# Perception on {results['env_id']} test split (mIoU %, RGB/depth deviation ratios)\n"]
     titles = {"ablation": "Table I - ablation: Noisy-Or with deviation ratios from each metric",
@@ -252,14 +382,21 @@ def write_tables(results: dict, out: Path) -> None:
               "class_iou_ind": "Per-class IoU (%), mean over the in-distribution conditions (fog 0, fog 50)",
               "class_iou_ood": "Per-class IoU (%), mean over the out-of-distribution conditions",
               "cost": "Cost: parameters and forward time per frame (batch 1, one thread) beside mIoU"}
+    if "bootstrap" in results:
+        b, sc = results["bootstrap"], results.get("scenes", {})
+        md.append(f"Brackets: 95 % percentile intervals of a {b['unit']}-level bootstrap ({b['draws']} draws over the "
+                  f"{b['units']} test {b['unit']}s, one set of draws for every method and condition, so ratios and "
+                  f"gaps stay paired). Scenes per split: {scenes_text(sc)}.\n")
     for name, rows in table_rows(results).items():
         with open(out / f"{name}.csv", "w", newline="") as f:
             csv.writer(f).writerows(rows)
+        cis = table_intervals(results, name, rows)
         md.append(f"\n## {titles[name]}\n")
         md.append("| " + " | ".join(str(h) for h in rows[0]) + " |")
         md.append("|" + "---|" * len(rows[0]))
-        for r in rows[1:]:
-            md.append("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |")
+        for i, r in enumerate(rows[1:], start=1):
+            md.append("| " + " | ".join((f"{v:.2f}" + _ci_text(cis[i][j] if cis else None)) if isinstance(v, float)
+                                        else str(v) for j, v in enumerate(r)) + " |")
     (out / "tables.md").write_text("\n".join(md) + "\n")
 
 
@@ -285,15 +422,26 @@ def readme_section(results: dict, results_dir: str | Path, readme: str | Path) -
     lines = [f"<!-- generated by `uno-gym perception-report {rel} --readme {Path(readme).name}`; do not edit by hand -->",
              f"**{results['env_id']}**, test split, mIoU % ([all tables]({rel}/tables.md)):", "",
              "| method | " + " | ".join(conds) + " | OOD avg |", "|---|" + "---|" * cols]
+    iv = results.get("intervals")
     for m in shown:
         cells = [f"**{v:.1f}**" if v == best[i] else f"{v:.1f}" for i, v in enumerate(vals[m])]
+        if iv:
+            cells[-1] += _ci_text(iv["ood_average"].get(m), 1)
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     vs = {r[0]: r[1:] for r in tables["versus_best"][1:]}
     best_ood = vs["best learned fusion"][-1]
     gap, ratio = vs[f"{catalog.HEADLINE} - best model (points)"], vs[f"{catalog.HEADLINE} / best learned"][-1]
-    gaps = ", ".join(f"{c} {gap[conds.index(c)]:+.1f} vs {vs['best model'][conds.index(c)]}" for c in ind)
-    lines += ["", f"UNO++ / best learned fusion ({best_ood}) on the OOD mean: **{ratio:.2f}x**; "
+    gap_ci = (iv or {}).get("headline_gap", {})
+    ratio_ci = _ci_text((iv or {}).get("headline_ratio", {}).get("ood_average"))
+    gaps = ", ".join(f"{c} {gap[conds.index(c)]:+.1f}{_ci_text(gap_ci.get(c), 1)} vs {vs['best model'][conds.index(c)]}"
+                     for c in ind)
+    lines += ["", f"UNO++ / best learned fusion ({best_ood}) on the OOD mean: **{ratio:.2f}x**{ratio_ci}; "
                   f"in distribution, UNO++ minus the best model: {gaps} (points)."]
+    if "bootstrap" in results:
+        b, sc = results["bootstrap"], results.get("scenes", {})
+        lines += ["", f"Brackets: 95 % {b['unit']}-bootstrap intervals ({b['draws']} paired draws over the "
+                      f"{b['units']} test {b['unit']}s); scenes: {scenes_text(sc)}; every cell's interval is in "
+                      f"[tables.md]({rel}/tables.md)."]
     if "cost" in tables:
         lines += ["", "| method | parameters | ms / frame (batch 1, 1 thread) | in-dist mIoU | OOD mIoU |",
                   "|---|---|---|---|---|"]

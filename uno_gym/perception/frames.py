@@ -7,15 +7,22 @@ import numpy as np
 from uno_gym import conditions as cond_lib
 
 
-def condition_frames(test: dict[str, np.ndarray], cond: cond_lib.Condition, max_depth: float,
-                     seed: int, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The test frames of one condition: fog conditions select the frames rendered at that fog; a corruption
-    degrades the fog-0 frames (deterministically in ``seed`` and the condition name)."""
+def condition_indices(test: dict[str, np.ndarray], cond: cond_lib.Condition,
+                      max_frames: int | None = None) -> np.ndarray:
+    """Indices of the test frames a condition uses: the frames rendered at its fog (fog 0 for a corruption);
+    one per simulator state, so every condition covers the same states and scenes."""
     fog = cond.fog if cond.corruption is None else 0.0
     sel = np.flatnonzero(test["fog"] == fog)
     if not len(sel):
         raise ValueError(f"the test split has no frames at fog {fog:g} (has {sorted(set(test['fog'].tolist()))})")
-    sel = sel[:max_frames]
+    return sel[:max_frames]
+
+
+def condition_frames(test: dict[str, np.ndarray], cond: cond_lib.Condition, max_depth: float,
+                     seed: int, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The test frames of one condition: fog conditions select the frames rendered at that fog; a corruption
+    degrades the fog-0 frames (deterministically in ``seed`` and the condition name)."""
+    sel = condition_indices(test, cond, max_frames)
     rgb, depth, seg = test["rgb"][sel], test["depth"][sel], test["segmentation"][sel]
     if cond.corruption is not None:
         rng = np.random.default_rng([seed, *cond.name.encode()])
