@@ -120,3 +120,13 @@ def load_split(root: str | Path, split: str) -> tuple[dict[str, np.ndarray], Dat
     out["segmentation"] = out["segmentation"].astype(np.int64)
     out["depth"] = out["depth"].astype(np.float32)
     return out, meta
+
+
+def scene_ids(root: str | Path, split: str) -> np.ndarray:
+    """The ``scene`` of every frame of a split, read without its images (``LEGACY_SCENE`` in legacy splits)."""
+    meta = read_meta(root, split)
+    parts = []
+    for i in completed_chunks(root, split)[: meta.num_chunks]:
+        with h5py.File(chunk_path(root, split, i), "r") as f:
+            parts.append(f["scene"][()] if "scene" in f else np.full(len(f["fog"]), LEGACY_SCENE, np.int64))
+    return np.concatenate(parts) if parts else np.zeros(0, np.int64)

@@ -26,7 +26,7 @@ from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
 from . import bootstrap as boot
-from .dataset import load_split, read_meta
+from .dataset import load_split, read_meta, scene_ids
 from .frames import condition_frames, condition_indices
 from .loader import EXPERT_INPUTS, SPECS, compose, load_loop_calibration
 from .metrics import iou_per_class, mean_iou
@@ -183,7 +183,7 @@ def split_scenes(data_dir: str | Path, test: dict[str, np.ndarray], manifest: di
         read_meta(data_dir, "val")
     except ValueError:
         return out
-    out["val"] = count(load_split(data_dir, "val")[0])
+    out["val"] = count({"scene": scene_ids(data_dir, "val")})
     return out
 
 
