@@ -67,6 +67,9 @@ def tiny_study(tmp_path_factory):
 
     split = CalibrationStats.load(root / "weights" / "calibration.json")
     write_loop_calibration(root / "weights", split, 2.0, {"rule": "test"}, {"command": "test"})
+    from uno_gym.agents.study.choose_link import write_choice
+
+    write_choice(root / "weights", 6.0, {"rule": "test"})  # the -gd front-ends' relative link power
     manifest = json.loads((root / "weights" / "manifest.json").read_text())
     results = evaluate_perception(root / "weights", data, root / "eval", progress=False)
     return root, manifest, results

@@ -56,8 +56,10 @@ def test_names_cover_the_spec():
     assert set(RGB) == {
         "fog", "frost", "snow", "motion_blur", "brightness", "blackout", "impulse_noise", "gaussian_noise",
         "shot_noise", "contrast", "defocus_blur", "pixelate", "jpeg_compression", "occlusion", "lens_dirt",
+        "signal_loss", "flatline",
     }  # fmt: skip
-    assert set(DEPTH) == {"gaussian_noise", "shot_noise", "impulse_noise", "holes", "quantization", "dropout"}
+    assert set(DEPTH) == {"gaussian_noise", "shot_noise", "impulse_noise", "holes", "quantization", "dropout",
+                          "signal_loss", "flatline"}
     assert degrade.names() == RGB
     assert all(name in degrade.tables.RGB_TABLES for name in RGB)
     assert all(name in degrade.tables.DEPTH_TABLES for name in DEPTH)
@@ -158,8 +160,8 @@ def test_same_seed_same_output(modality, name):
 
 @pytest.mark.parametrize(
     ("modality", "name"),
-    [("rgb", n) for n in RGB if n not in DETERMINISTIC_RGB | {"blackout"}]
-    + [("depth", n) for n in DEPTH if n not in DETERMINISTIC_DEPTH],
+    [("rgb", n) for n in RGB if n not in DETERMINISTIC_RGB | {"blackout", "flatline"}]
+    + [("depth", n) for n in DEPTH if n not in DETERMINISTIC_DEPTH | {"flatline"}],
 )
 def test_different_seed_different_output(modality, name):
     image = IMG if modality == "rgb" else DEP
@@ -170,6 +172,23 @@ def test_partial_blackout_is_random_full_blackout_is_black():
     assert not np.array_equal(run("blackout", "rgb", IMG, 1, 1), run("blackout", "rgb", IMG, 1, 2))
     for sev in (3, 4, 5):
         assert not run("blackout", "rgb", IMG, sev, 0).any()
+
+
+@pytest.mark.parametrize("modality", ["rgb", "depth"])
+def test_sensor_failures_replace_a_rectangle_then_the_frame(modality):
+    """signal_loss / flatline (validation sensor failures): part of the frame at severity 1, all of it from 3;
+    flatline holds one value, signal_loss spreads over the sensor's range independently of the scene."""
+    image = IMG if modality == "rgb" else DEP
+    stuck = 128 if modality == "rgb" else np.float32(0.5 * MAX_DEPTH)
+    partial = run("flatline", modality, image, 1, 3)
+    hit = np.all(partial == stuck, axis=-1)
+    assert 0.4 < hit.mean() < 0.6 and np.array_equal(partial[~hit], image[~hit])
+    assert np.all(run("flatline", modality, image, 3, 0) == stuck)
+    noise = run("signal_loss", modality, image, 3, 0)
+    other = run("signal_loss", modality, np.zeros_like(image), 3, 0)
+    assert np.array_equal(noise, other)  # no trace of the scene left
+    top = 255 if modality == "rgb" else MAX_DEPTH
+    assert noise.min() < 0.05 * top and noise.max() > 0.95 * top and abs(noise.mean() / top - 0.5) < 0.05
 
 
 def test_no_global_rng_use():

@@ -59,9 +59,76 @@ def test_healthy_experts_are_untouched_by_links():
 
 def test_validation_degradations_are_disjoint_from_every_study_condition():
     study = set(conditions.names()) | {c.name for s in conditions.SCHEDULES for _, c in conditions.resolve_schedule(s)}
-    assert not study & set(catalog.VALIDATION_DEGRADATIONS)
-    for name in catalog.VALIDATION_DEGRADATIONS:
-        assert conditions.resolve(name).corruption is not None
+    validation = (*catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES)
+    assert not study & set(validation)
+    corruptions = {(c.modality, c.corruption) for c in map(conditions.resolve, study) if c.corruption}
+    for name in validation:
+        cond = conditions.resolve(name)
+        assert cond.corruption is not None and (cond.modality, cond.corruption) not in corruptions
+
+
+def test_relative_link_leaves_agreeing_experts_as_the_paper_fuses_them():
+    z = _logits()
+    for d in (1.0, 0.5, 0.2):  # equal δ: every relative link is 1, whatever k
+        paper, _ = uno_fuse(z, {}, _FixedDelta([[d], [d]]))
+        rel, _ = uno_fuse(z, {}, _FixedDelta([[d], [d]]), link_power=20.0, link_relative=True)
+        torch.testing.assert_close(rel, paper)
+    # the absolute link δ^k would fade both experts alike and move the result away from the paper's
+    absolute, _ = uno_fuse(z, {}, _FixedDelta([[0.5], [0.5]]), link_power=4.0)
+    assert float((absolute - uno_fuse(z, {}, _FixedDelta([[0.5], [0.5]]))[0]).abs().max()) > 1e-3
+
+
+def test_relative_link_hands_the_map_to_the_trusted_expert():
+    z = _logits()
+    depth = torch.softmax(z[1] * 0.9, dim=1)  # the trusted expert, calibrated by its own δ
+    rel, delta = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]), link_power=20.0, link_relative=True)
+    torch.testing.assert_close(rel, depth, atol=1e-6, rtol=0)
+    torch.testing.assert_close(delta, torch.tensor([[0.3], [0.9]]))  # δ itself is reported unchanged
+    mild, _ = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]), link_power=2.0, link_relative=True)
+    paper, _ = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]))
+    assert float((mild - depth).abs().max()) < float((paper - depth).abs().max())  # k moves it monotonically
+
+
+def test_relative_link_mutes_the_leak_with_the_failing_expert():
+    z = _logits()
+    leak = torch.randn(1, 4, 3, 3, generator=torch.Generator().manual_seed(3)) * 3
+    rel, delta = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]), leak_logits=leak, link_power=20.0, link_relative=True)
+    assert torch.allclose(delta[2], torch.tensor([0.3]))  # the leak's δ is the experts' min
+    torch.testing.assert_close(rel, torch.softmax(z[1] * 0.9, dim=1), atol=1e-6, rtol=0)
+
+
+def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
+    import shutil
+
+    from uno_gym.agents.study.calibrate_loop import update_manifest_hash
+    from uno_gym.perception import load_front_end
+
+    root, _, _ = tiny_study
+    weights = tmp_path / "w"
+    shutil.copytree(root / "weights", weights)
+    fe = load_front_end("uno++-gd", env="Navigate", weights=weights)
+    assert fe.module.link_power == 6.0 and fe.module.link_relative and fe.module.leak is not None
+    assert load_front_end("uno-gd", env="Navigate", weights=weights, link_power=2.0).module.link_power == 2.0
+    path = weights / "calibration_loop.json"
+    data = json.loads(path.read_text())
+    del data["relative_link_power"]
+    path.write_text(json.dumps(data))
+    update_manifest_hash(weights, path)
+    with pytest.raises(ValueError, match="choose-link"):
+        load_front_end("uno++-gd", env="Navigate", weights=weights)
+    assert load_front_end("uno++-cl", env="Navigate", weights=weights).module.link_power == 2.0
+
+
+def test_relative_link_choice_rule():
+    from uno_gym.agents.study.choose_link import candidate_name, choose
+
+    ind, val = ("fog_0", "fog_50"), ("contrast", "signal_loss")
+    table = {candidate_name(0): {"fog_0": 1.0, "fog_50": 1.0, "contrast": 0.5, "signal_loss": 0.2},
+             candidate_name(2): {"fog_0": 1.0, "fog_50": 0.9, "contrast": 0.6, "signal_loss": 0.8},
+             candidate_name(6): {"fog_0": 0.5, "fog_50": 0.5, "contrast": 1.0, "signal_loss": 1.0},  # hurts in dist.
+             candidate_name(20): {"fog_0": 1.0, "fog_50": 0.95, "contrast": 0.6, "signal_loss": 0.8}}  # ties k = 2
+    k, summary = choose(table, (0.0, 2.0, 6.0, 20.0), ind, val)
+    assert k == 2.0 and summary["6"]["validation"] == 1.0 and summary["0"]["in_distribution"] == 1.0
 
 
 def test_cl_front_ends_need_the_loop_file(tiny_study, tmp_path):

@@ -108,6 +108,10 @@ class Recipe:
     link: bool = False
     """δ^k as each expert's Noisy-Or link probability, k chosen on validation degradations and stored in
     ``calibration_loop.json`` (the ``-cl`` front-ends; not in the paper)."""
+    relative_link: bool = False
+    """The link is ``(δ_i / max_j δ_j)^k`` (the most trusted expert keeps 1), k chosen by closed-loop validation
+    episodes under validation degradations and sensor failures (``relative_link_power`` in
+    ``calibration_loop.json``; the ``-gd`` front-ends; not in the paper). Needs ``calibration="loop"``."""
 
 
 @dataclass(frozen=True)
@@ -154,6 +158,9 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("uno-cl", "uno", recipe=Recipe(uncertainty=True, calibration="loop", link=True), study_rank=10),
     FrontEndEntry("uno++-cl", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", link=True),
                   study_rank=9),
+    FrontEndEntry("uno-gd", "uno", recipe=Recipe(uncertainty=True, calibration="loop", relative_link=True)),
+    FrontEndEntry("uno++-gd", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True),
+                  study_rank=11),
 )
 """The built-in front-ends in the perception tables' order (Table II)."""
 
@@ -263,6 +270,11 @@ VALIDATION_DEGRADATIONS: tuple[str, ...] = (
 )
 """Degradations that choose free parameters meant for robustness (ImageNet-C style: disjoint from every study
 condition and schedule stage, so ``depth_dropout``, the failing depth sensor's stage, is not among them)."""
+
+VALIDATION_SENSOR_FAILURES: tuple[str, ...] = ("signal_loss", "flatline", "depth_signal_loss", "depth_flatline")
+"""Validation sensor failures: a sensor that returns noise or one stuck value. Disjoint from the study's dead
+sensors (``blackout``: black frame; the failing depth sensor: ``depth_dropout``); with the degradations above
+they choose the ``-gd`` front-ends' link by closed-loop episodes."""
 
 SEED_BLOCKS: Mapping[str, SeedBlock] = MappingProxyType({b.name: b for b in (
     SeedBlock("policy_validation", 500, 1000, "DAgger / PPO policy selection (validation episodes)"),

@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "report": "uno_gym.agents.study.report",
     "diagnose": "uno_gym.agents.study.diagnose",
     "calibrate-loop": "uno_gym.agents.study.calibrate_loop",
+    "choose-link": "uno_gym.agents.study.choose_link",
     "merge-studies": "uno_gym.agents.study.merge",
 }
 PLUGIN_HELP = ("comma-separated modules to import first, in this process and every worker; they register front-ends "

@@ -89,6 +89,7 @@ def uno_fuse(
     inv_temperature: torch.Tensor | None = None,
     rule: str = "noisy_or",
     link_power: float = 0.0,
+    link_relative: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """UNO's own work in one branch-free pass: entropy, δ_min, ``softmax(logits · δ / T)`` and the fusion.
 
@@ -99,7 +100,10 @@ def uno_fuse(
     expert (leak last); ``link_power`` k > 0 (Noisy-Or only; not in the paper, the ``-cl`` front-ends): each
     expert's probabilities are also weighted by δ^k, its link probability in the Noisy-Or, so an expert whose
     δ falls towards 0 drops out of the product instead of adding uniform evidence to every class (k = 0: the
-    paper's rule). Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
+    paper's rule). ``link_relative`` (the ``-gd`` front-ends): the link is ``(δ_i / max_j δ_j)^k`` instead, so the
+    most trusted expert keeps link 1 and the others fade relative to it: a soft choice of the healthy sensor
+    that leaves frames where all experts agree on δ as the paper fuses them.
+    Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
     data-dependent Python branches and no host syncs: every frame takes the same path. The rules are
     ``uno_gym.fusion``'s ``combine_*`` functions, the same ones ``noisy_or`` / ``soft_mult`` / ``soft_average``
     run on probabilities (SoftMult gets ``log_softmax`` directly, for stability).
@@ -133,6 +137,9 @@ def uno_fuse(
         ps = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
         if link_power and rule == "noisy_or":  # δ^k as each expert's link probability
             links = (delta if leak_delta is None else torch.cat([delta, leak_delta[None]])).clamp(0.0, 1.0)
+            if link_relative:  # relative to the most trusted modality expert (the leak's δ is their min)
+                top = (delta.amax(dim=0) if e else leak_delta).clamp_min(torch.finfo(delta.dtype).tiny)
+                links = (links / top).clamp(0.0, 1.0)
             ps = [p * w[:, None, None, None] for p, w in zip(ps, links.pow(float(link_power)).unbind(0))]
         fused = combine_noisy_or(ps, safe=False) if rule == "noisy_or" else combine_average(ps)
     else:
@@ -163,6 +170,7 @@ class UNOFusion(nn.Module):
     ``metrics``: those whose ratios are min-combined; ``fusion``: ``"noisy_or"``, ``"soft_mult"`` or
     ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
     TempNets always run on the expert's full-resolution input (paper §III-B), in calibration as in fusion.
+    ``link_power`` / ``link_relative``: the Noisy-Or link of each expert (``uno_fuse``; 0: the paper's rule).
 
     The networks run in one place, ``run_networks`` (used by ``forward``, ``collect`` and
     ``fit_calibration``); δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
@@ -180,6 +188,7 @@ class UNOFusion(nn.Module):
         mc_samples: int = 8,
         temperatures: Mapping[str, float] | None = None,
         link_power: float = 0.0,
+        link_relative: bool = False,
     ) -> None:
         super().__init__()
         if not experts and leak is None:
@@ -199,6 +208,7 @@ class UNOFusion(nn.Module):
         if not (isinstance(link_power, (int, float)) and 0.0 <= float(link_power) < 100.0):
             raise ValueError(f"link_power must be a number in [0, 100), got {link_power!r}")
         self.link_power = float(link_power)
+        self.link_relative = bool(link_relative)
         self.mc_samples = int(mc_samples)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
@@ -354,7 +364,8 @@ class UNOFusion(nn.Module):
         """
         names = list(names)
         fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
-                                self._inv_temperature(names, leak_logits is not None), self.fusion, self.link_power)
+                                self._inv_temperature(names, leak_logits is not None), self.fusion, self.link_power,
+                        self.link_relative)
         keys = [*names, *((LEAK,) if leak_logits is not None else ())]
         return fused, dict(zip(keys, delta.unbind(0)))
 
@@ -427,7 +438,8 @@ class UNOFusion(nn.Module):
         if stacked is None:
             stacked = leak.new_zeros((0, *leak.shape))
         return uno_fuse(stacked, values, self._calibrator(names), leak,
-                        self._inv_temperature(names, leak is not None), self.fusion, self.link_power)
+                        self._inv_temperature(names, leak is not None), self.fusion, self.link_power,
+                        self.link_relative)
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()

@@ -124,15 +124,22 @@ def write_loop_calibration(out: Path, stats, link_power: float, selection: dict,
     data = {**stats.to_dict(), "link_power": float(link_power), "link_selection": selection, "source": source}
     path = out / FILE
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    manifest_path = out / "manifest.json"
-    if manifest_path.is_file():  # the weights' manifest records its hash, as for every shipped file
-        from uno_gym.provenance import sha256_file
-
-        manifest = json.loads(manifest_path.read_text())
-        manifest.setdefault("sha256", {})[FILE] = sha256_file(path)
-        manifest["loop_calibration"] = source.get("command")
-        manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    update_manifest_hash(out, path, command=source.get("command"))
     return path
+
+
+def update_manifest_hash(weights: Path, path: Path, command: str | None = None) -> None:
+    """Record ``path``'s sha256 in the weights' manifest (as for every shipped file), and the command if given."""
+    manifest_path = weights / "manifest.json"
+    if not manifest_path.is_file():
+        return
+    from uno_gym.provenance import sha256_file
+
+    manifest = json.loads(manifest_path.read_text())
+    manifest.setdefault("sha256", {})[path.name] = sha256_file(path)
+    if command is not None:
+        manifest["loop_calibration"] = command
+    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -389,7 +389,8 @@ def _write(results: dict, out: Path, a: str, n_boot: int, seed: int) -> dict[str
     _guard("CSV tables", lambda: write_csvs(report, out))
     _guard("results.md", lambda: (out / "results.md").write_text(render_markdown(report)))
     _guard("success heatmap", lambda: plot_heatmap(report, out / "success_heatmap.png"))
-    _guard("forest plot", lambda: plot_forest(report, out / "forest.png"))
+    if report.get("comparisons"):  # a study without the subject (e.g. choose-link's candidates) has none to plot
+        _guard("forest plot", lambda: plot_forest(report, out / "forest.png"))
     return report
 
 

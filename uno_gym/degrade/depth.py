@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from uno_gym.degrade.checks import check_depth, check_rng, check_severity
-from uno_gym.degrade.kernels import random_ellipses
+from uno_gym.degrade.kernels import random_ellipses, random_rectangle
 from uno_gym.degrade.tables import DEPTH_TABLES
 
 
@@ -91,4 +91,29 @@ def dropout(
     fraction, _, md = _prepare("dropout", image, severity, rng, max_depth)
     out = _clipped(image, md)
     out[rng.random(out.shape, dtype=np.float32) < fraction] = 0.0
+    return out
+
+
+def signal_loss(
+    image: np.ndarray, severity: int, rng: np.random.Generator, max_depth: float = 50.0
+) -> np.ndarray:
+    """No signal: a random rectangle (50% / 75% of the frame at severity 1 / 2, all of it from 3) returns uniform
+    random ranges over [0, max_depth) (a validation sensor failure, not a study condition)."""
+    fraction, _, md = _prepare("signal_loss", image, severity, rng, max_depth)
+    rows, cols = random_rectangle(image.shape[:2], fraction, rng)
+    out = _clipped(image, md)
+    block = out[rows, cols]
+    out[rows, cols] = _to_metres(rng.random(block.shape, dtype=np.float32), md)
+    return out
+
+
+def flatline(
+    image: np.ndarray, severity: int, rng: np.random.Generator, max_depth: float = 50.0
+) -> np.ndarray:
+    """A stuck sensor: a random rectangle (50% / 75% at severity 1 / 2, the whole frame from 3) returns half of
+    ``max_depth`` (a validation sensor failure, not a study condition)."""
+    fraction, _, md = _prepare("flatline", image, severity, rng, max_depth)
+    rows, cols = random_rectangle(image.shape[:2], fraction, rng)
+    out = _clipped(image, md)
+    out[rows, cols] = np.float32(0.5 * md)
     return out

@@ -74,3 +74,15 @@ def random_ellipses(shape: tuple[int, int], count: int, radius: float, spread: f
         axes = tuple(max(1, round(radius * rng.uniform(1 - spread, 1 + spread))) for _ in range(2))
         cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1.0, -1)
     return mask
+
+
+def random_rectangle(shape: tuple[int, int], fraction: float, rng: np.random.Generator) -> tuple[slice, slice]:
+    """Rows and columns of a random axis-aligned rectangle covering ``fraction`` of an (H, W) frame, with the
+    frame's aspect ratio; the whole frame (and no draw from ``rng``) when ``fraction >= 1``."""
+    h, w = shape
+    if fraction >= 1.0:
+        return slice(0, h), slice(0, w)
+    side = math.sqrt(fraction)
+    bh, bw = max(1, round(h * side)), max(1, round(w * side))
+    y0, x0 = int(rng.integers(h - bh + 1)), int(rng.integers(w - bw + 1))
+    return slice(y0, y0 + bh), slice(x0, x0 + bw)

@@ -27,6 +27,8 @@ RGB_CORRUPTIONS: Mapping[str, Callable[..., np.ndarray]] = MappingProxyType(
         "jpeg_compression": rgb.jpeg_compression,
         "occlusion": rgb.occlusion,
         "lens_dirt": rgb.lens_dirt,
+        "signal_loss": rgb.signal_loss,
+        "flatline": rgb.flatline,
     }
 )
 """RGB corruption name -> ``f(image, severity, rng)``."""
@@ -39,6 +41,8 @@ DEPTH_CORRUPTIONS: Mapping[str, Callable[..., np.ndarray]] = MappingProxyType(
         "holes": depth.holes,
         "quantization": depth.quantization,
         "dropout": depth.dropout,
+        "signal_loss": depth.signal_loss,
+        "flatline": depth.flatline,
     }
 )
 """Depth corruption name -> ``f(image, severity, rng, max_depth=...)``."""

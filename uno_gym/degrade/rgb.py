@@ -7,13 +7,11 @@ sizes there are for 224-pixel images and are scaled by ``min(H, W) / 224`` (see 
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 
 from uno_gym.degrade.checks import check_rgb, check_rng, check_severity
-from uno_gym.degrade.kernels import disk_kernel, motion_kernel, random_ellipses, scale
+from uno_gym.degrade.kernels import disk_kernel, motion_kernel, random_ellipses, random_rectangle, scale
 from uno_gym.degrade.tables import RGB_TABLES
 from uno_gym.degrade.textures import frost_bank, plasma_fractal, snow_layer
 
@@ -153,12 +151,30 @@ def blackout(image: np.ndarray, severity: int, rng: np.random.Generator) -> np.n
     fraction = _params("blackout", image, severity, rng)
     if fraction >= 1.0:
         return np.zeros_like(image)
-    h, w = image.shape[:2]
-    side = math.sqrt(fraction)
-    bh, bw = max(1, round(h * side)), max(1, round(w * side))
-    y0, x0 = int(rng.integers(h - bh + 1)), int(rng.integers(w - bw + 1))
+    rows, cols = random_rectangle(image.shape[:2], fraction, rng)
     out = image.copy()
-    out[y0 : y0 + bh, x0 : x0 + bw] = 0
+    out[rows, cols] = 0
+    return out
+
+
+def signal_loss(image: np.ndarray, severity: int, rng: np.random.Generator) -> np.ndarray:
+    """No signal: a random rectangle (50% / 75% of the frame at severity 1 / 2, all of it from 3) shows only
+    uniform noise, independent per pixel and channel (a validation sensor failure, not a study condition)."""
+    fraction = _params("signal_loss", image, severity, rng)
+    rows, cols = random_rectangle(image.shape[:2], fraction, rng)
+    out = image.copy()
+    block = out[rows, cols]
+    out[rows, cols] = rng.integers(0, 256, block.shape, dtype=np.uint8)
+    return out
+
+
+def flatline(image: np.ndarray, severity: int, rng: np.random.Generator) -> np.ndarray:
+    """A stuck sensor: a random rectangle (50% / 75% at severity 1 / 2, the whole frame from 3) holds one mid-grey
+    value (a validation sensor failure, not a study condition)."""
+    fraction = _params("flatline", image, severity, rng)
+    rows, cols = random_rectangle(image.shape[:2], fraction, rng)
+    out = image.copy()
+    out[rows, cols] = 128
     return out
 
 

@@ -55,6 +55,10 @@ RGB_TABLES: dict[str, tuple] = {
     "brightness": (0.1, 0.2, 0.3, 0.4, 0.5),
     # fraction of the frame's area blacked out (a random rectangle; 1.0 = the whole frame)
     "blackout": (0.5, 0.75, 1.0, 1.0, 1.0),
+    # fraction of the frame's area that carries no signal, only uniform noise (a random rectangle)
+    "signal_loss": (0.5, 0.75, 1.0, 1.0, 1.0),
+    # fraction of the frame's area stuck at one mid-grey value (a random rectangle)
+    "flatline": (0.5, 0.75, 1.0, 1.0, 1.0),
     # contrast factor c: (x - mean) * c + mean
     "contrast": (0.4, 0.3, 0.2, 0.1, 0.05),
     # (disk radius in 224-pixel units, alias blur sigma)
@@ -107,5 +111,9 @@ DEPTH_TABLES: dict[str, tuple] = {
     "quantization": (64, 32, 16, 8, 4),
     # fraction of pixels set to 0 (no return)
     "dropout": (0.05, 0.1, 0.2, 0.3, 0.5),
+    # fraction of the frame's area that returns uniform random ranges over [0, max_depth) (a random rectangle)
+    "signal_loss": (0.5, 0.75, 1.0, 1.0, 1.0),
+    # fraction of the frame's area stuck at half of max_depth (a random rectangle)
+    "flatline": (0.5, 0.75, 1.0, 1.0, 1.0),
 }
 """Depth corruption name -> per-severity parameters (normalised-depth units)."""

@@ -51,6 +51,13 @@ COST_FRAMES = 30
 """Frames timed per front-end (batch 1, one thread) for the per-frame cost column."""
 
 
+def available(spec, loop) -> bool:
+    """Whether a recipe can be built: ``-cl`` needs the loop calibration, ``-gd`` also its chosen relative k."""
+    if spec.calibration != "loop":
+        return True
+    return loop is not None and (not spec.relative_link or loop.relative_link_power is not None)
+
+
 class _Evaluator:
     """Runs every network once per batch and derives all methods from the cached outputs."""
 
@@ -63,7 +70,7 @@ class _Evaluator:
                                    tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]},
                                    metrics=(), mc_samples=mc_samples).eval()
         self.comparison = {n: compose(n, models, stats, temperatures, loop=loop) for n in COMPARISON
-                           if SPECS[n].calibration != "loop" or loop is not None}  # -cl: only with the loop file
+                           if available(SPECS[n], loop)}  # -cl: only with the loop file; -gd: with its k too
         self.ablation = {n: compose("uno", models, stats, temperatures, metrics=m) for n, m in ABLATION.items()}
 
     @torch.no_grad()

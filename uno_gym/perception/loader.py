@@ -160,6 +160,10 @@ class LoopCalibration:
 
     stats: CalibrationStats
     link_power: float
+    """k of the ``-cl`` front-ends' link δ^k (chosen on the validation degradations by mIoU)."""
+    relative_link_power: float | None = None
+    """k of the ``-gd`` front-ends' link (δ_i / max_j δ_j)^k (chosen by closed-loop validation episodes;
+    None until ``uno-gym choose-link`` has written it)."""
 
 
 def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopCalibration | None:
@@ -173,12 +177,14 @@ def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopC
         data = json.loads(file.read_text())
         stats = CalibrationStats.from_dict(data)
         link = float(data["link_power"])
+        rel = data.get("relative_link_power")
+        rel = None if rel is None else float(rel)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise ValueError(f"corrupted loop calibration {file}: {err!r}") from err
     if stats.num_classes != num_classes or any(e not in stats.mean for e in EXPERT_INPUTS):
         raise ValueError(f"loop calibration {file} does not fit these weights ({num_classes} classes, experts "
                          f"{list(EXPERT_INPUTS)})")
-    return LoopCalibration(stats, link)
+    return LoopCalibration(stats, link, rel)
 
 
 def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationStats | None, temperatures: dict,
@@ -194,7 +200,14 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
     if spec.calibration == "loop" and loop is None:
         raise ValueError(f"front-end {name!r} needs the loop calibration ({LOOP_CALIBRATION})")
     experts = {k: models[k] for k in EXPERT_INPUTS}
-    link = (loop.link_power if link_power is None else float(link_power)) if spec.link else 0.0
+    link = 0.0
+    if spec.relative_link:
+        link = loop.relative_link_power if link_power is None else float(link_power)
+        if link is None:
+            raise ValueError(f"front-end {name!r} needs relative_link_power in {LOOP_CALIBRATION} "
+                             "(`uno-gym choose-link ENV` chooses it)")
+    elif spec.link:
+        link = loop.link_power if link_power is None else float(link_power)
     return UNOFusion(
         experts, EXPERT_INPUTS,
         tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]} if spec.uncertainty else None,
@@ -204,6 +217,7 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
         fusion=spec.fusion,
         temperatures={k: temperatures[k] for k in EXPERT_INPUTS} if spec.scaled else None,
         link_power=link,
+        link_relative=spec.relative_link,
     ).eval()
 
 
@@ -215,7 +229,8 @@ def _frame_size(manifest: dict) -> tuple[int, int] | None:
 
 
 def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = None,
-                   device: str | torch.device = "cpu", backend: str = "auto") -> LearnedFrontEnd:
+                   device: str | torch.device = "cpu", backend: str = "auto",
+                   link_power: float | None = None) -> LearnedFrontEnd:
     """A shipped (or ``weights``-directory) perception front-end by name, on torch ``device``.
 
     Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++, and any front-end
@@ -226,6 +241,7 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
     ``backend``: "auto" (default: the fast path, ONNX Runtime on the CPU if installed, else torch, over
     batch-norm-folded networks), "eager" (the trained modules as they are), "onnxruntime" or "torch"; see
     ``LearnedFrontEnd``.
+    ``link_power``: overrides the stored k of a ``-cl`` / ``-gd`` front-end (candidates while choosing it).
     Unknown names, environments, devices, backends and missing or damaged files raise ValueError.
     """
     entry = catalog.front_end(name)  # ValueError naming the valid ones
@@ -261,6 +277,6 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
                              f"(`uno-gym calibrate-loop ENV --data DATA --out {path}`)")
         verify_sha256(path, manifest, [LOOP_CALIBRATION], required=is_shipped(path))
         loop = load_loop_calibration(path, num_classes, required=True)
-    module = compose(name, models, stats, manifest["temperatures"], loop=loop)
+    module = compose(name, models, stats, manifest["temperatures"], loop=loop, link_power=link_power)
     return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]),
                            frame_size=_frame_size(manifest), device=dev, backend=backend)

@@ -1,0 +1,137 @@
+"""Choose the ``-gd`` front-ends' relative link power k by closed-loop validation episodes.
+
+The ``-gd`` front-ends (``uno-gd``, ``uno++-gd``; not in the paper) weight each expert's Noisy-Or link by
+``(δ_i / max_j δ_j)^k`` on top of the in-loop statistics of the ``-cl`` ones. k is what the robot needs when
+a sensor fails, so it is chosen on the task itself: the shipped policy drives ``uno++-gd`` with each candidate
+k on policy-validation seeds (never a study seed) under the validation degradations and the validation sensor
+failures (``catalog.VALIDATION_DEGRADATIONS`` + ``catalog.VALIDATION_SENSOR_FAILURES``, disjoint from every
+study condition and schedule stage) and under the training conditions (fog 0 and 50). No study condition,
+seed or result enters. The choice and its table go into ``calibration_loop.json``.
+
+``uno-gym choose-link uno_gym/Drive-v0 --out docs/results/link_selection/Drive-v0``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from uno_gym import catalog, plugins
+
+CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
+"""Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
+FRONT_END = "uno++-gd"
+"""The front-end whose k is chosen (``uno-gd`` uses the same k)."""
+PLUGIN = "uno_gym.agents.study.link_candidates"
+"""The plugin module that registers the candidates, imported by every study worker too."""
+IN_DIST_SLACK = 0.95
+"""A candidate is eligible if its in-distribution success is at least this fraction of k = 0's."""
+
+
+def candidate_name(k: float) -> str:
+    """The plugin front-end name of candidate ``k`` (registered by ``link_candidates``)."""
+    return f"{FRONT_END}-k{k:g}"
+
+
+def validation_conditions() -> tuple[str, ...]:
+    """The conditions of the choice: training fogs, validation degradations, validation sensor failures."""
+    from uno_gym import conditions as cond_lib
+
+    train = tuple(c.name for c in cond_lib.TRAIN_CONDITIONS)
+    return (*train, *catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES)
+
+
+def success_table(results: dict) -> dict[str, dict[str, float]]:
+    """front-end -> condition -> success rate, from a study's results."""
+    table: dict[str, dict[str, list[bool]]] = {}
+    for pair in results["pairs"].values():
+        for e in pair["episodes"]:
+            table.setdefault(e["front_end"], {}).setdefault(e["condition"], []).append(bool(e["success"]))
+    return {fe: {c: sum(v) / len(v) for c, v in per.items()} for fe, per in table.items()}
+
+
+def choose(table: dict[str, dict[str, float]], candidates: tuple[float, ...], in_dist: tuple[str, ...],
+           validation: tuple[str, ...]) -> tuple[float, dict]:
+    """The k with the best mean success over ``validation`` among those whose mean in-distribution success is at
+    least ``IN_DIST_SLACK`` times k = 0's (ties: the smaller k); returns it with a per-candidate summary."""
+    summary = {}
+    for k in candidates:
+        row = table[candidate_name(k)]
+        summary[f"{k:g}"] = {"in_distribution": sum(row[c] for c in in_dist) / len(in_dist),
+                             "validation": sum(row[c] for c in validation) / len(validation)}
+    base = summary[f"{candidates[0]:g}"]["in_distribution"]
+    eligible = [k for k in candidates if summary[f"{k:g}"]["in_distribution"] >= IN_DIST_SLACK * base - 1e-12]
+    best = max(eligible, key=lambda k: (round(summary[f"{k:g}"]["validation"], 9), -k))
+    return float(best), summary
+
+
+def write_choice(weights: Path, k: float, selection: dict) -> Path:
+    """Add ``relative_link_power`` and its selection record to ``calibration_loop.json`` (and its sha256 to the
+    weights' manifest)."""
+    from .calibrate_loop import FILE, update_manifest_hash
+
+    path = weights / FILE
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: run `uno-gym calibrate-loop` first (the -gd front-ends build on it)")
+    data = json.loads(path.read_text())
+    data["relative_link_power"] = float(k)
+    data["relative_link_selection"] = selection
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    update_manifest_hash(weights, path)
+    return path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``uno-gym choose-link``."""
+    block = catalog.seed_block("policy_validation")
+    p.add_argument("env_id", help="environment id")
+    p.add_argument("--episodes", type=int, default=8, help="episodes per (candidate, condition)")
+    p.add_argument("--seed", type=int, default=block.start + 100,
+                   help=f"first episode seed, inside the policy-validation block {block.start}..{block.stop - 1}")
+    p.add_argument("--workers", type=int, default=0, help="study workers (0: all cores)")
+    p.add_argument("--out", required=True, help="folder for the candidates' study (results, episodes)")
+    p.add_argument("--weights", default=None, help="weights directory whose calibration_loop.json gets k "
+                   "(default: the shipped weights of the environment)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``uno-gym choose-link``."""
+    from uno_gym import conditions as cond_lib
+    from uno_gym.perception.weights import shipped_dir
+
+    from .run import EvalConfig, run_study
+
+    entry = catalog.env_entry(args.env_id)
+    block = catalog.seed_block("policy_validation")
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be positive, got {args.episodes}")
+    if args.seed not in block or args.seed + args.episodes - 1 not in block:
+        raise ValueError(f"seeds {args.seed}..{args.seed + args.episodes - 1} leave the policy-validation block "
+                         f"{block.start}..{block.stop - 1}")
+    plugins.load_plugins(PLUGIN)  # remembered, so every worker registers the candidates too
+    conds = validation_conditions()
+    names = tuple(candidate_name(k) for k in CANDIDATES)
+    cfg = EvalConfig(env_id=entry.id, episodes=args.episodes, conditions=conds, front_ends=names, seed=args.seed,
+                     workers=args.workers, video=False)
+    results = run_study(cfg, Path(args.out), resume=args.resume)
+    table = success_table(results)
+    train = tuple(c.name for c in cond_lib.TRAIN_CONDITIONS)
+    validation = tuple(c for c in conds if c not in train)
+    k, summary = choose(table, CANDIDATES, train, validation)
+    selection = {"rule": choose.__doc__.split("\n\n")[0].replace("\n", " ").replace("``", ""),
+                 "front_end": FRONT_END, "candidates": list(CANDIDATES), "chosen": k, "summary": summary,
+                 "success": {f"{c:g}": table[candidate_name(c)] for c in CANDIDATES},
+                 "episodes": args.episodes, "seeds": [args.seed, args.seed + args.episodes - 1],
+                 "conditions": list(conds), "study": str(args.out),
+                 "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "choose_link"}
+    weights = Path(args.weights) if args.weights else shipped_dir(entry.id)
+    path = write_choice(weights, k, selection)
+    print(f"relative link power k = {k:g} (wrote {path})")
+    for c in CANDIDATES:
+        s = summary[f"{c:g}"]
+        print(f"  k = {c:>4g}: in distribution {s['in_distribution']:.3f}, validation {s['validation']:.3f}")
+    return 0
