@@ -166,3 +166,31 @@ def test_link_power_is_chosen_on_validation_degradations(tiny_study):
         assert k == best
     else:
         assert k == 0.0
+
+
+def test_link_choice_runs_on_validation_conditions_only():
+    from uno_gym.agents.study.choose_link import success_table, validation_conditions
+
+    conds = validation_conditions()
+    assert conds[:2] == ("fog_0", "fog_50")
+    assert set(conds[2:]) == {*catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES}
+    study = set(conditions.names()) | set(conditions.SCHEDULES)
+    assert not study & set(conds[2:])
+    eps = [{"front_end": "a", "condition": "fog_0", "success": s} for s in (True, False, True, True)]
+    assert success_table({"pairs": {"x": {"episodes": eps}}}) == {"a": {"fog_0": 0.75}}
+
+
+def test_link_candidates_plugin_registers_every_candidate():
+    import uno_gym.agents.study.link_candidates as cand  # registers on import
+    from uno_gym.agents.study import choose_link
+
+    try:
+        for k in choose_link.CANDIDATES:
+            entry = catalog.front_end(choose_link.candidate_name(k))
+            assert entry.kind == "plugin" and entry.factory == f"{cand.__name__}:candidate_{k:g}"
+            assert getattr(cand, f"candidate_{k:g}").k == k
+        with pytest.raises(AttributeError):
+            cand.something_else  # noqa: B018
+    finally:
+        for k in choose_link.CANDIDATES:
+            catalog.remove_front_end(choose_link.candidate_name(k))

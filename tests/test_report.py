@@ -152,3 +152,29 @@ def test_single_condition_study_footnotes_name_mcnemar_only(tmp_path):
     assert "| uno++ | ssma | clean | 4 x 1 | 0.25 " in md and "| exact McNemar |" in md
     assert "sign-flip" not in md and "p treats the scope's conditions as fixed" not in md
     assert "*One condition* (per-condition rows, and a pooled scope holding one condition): n = 4 seeds" in md
+
+
+def test_degradation_table_compares_the_subject_with_the_healthy_sensor(tmp_path):
+    outcomes = {
+        ("fog_0", "rgb"): [1, 1, 1, 1], ("fog_0", "depth"): [1, 1, 1, 1],
+        ("fog_0", "uno++"): [1, 1, 1, 1], ("fog_0", "new"): [1, 1, 1, 1],
+        ("blackout", "rgb"): [0, 0, 0, 0], ("blackout", "depth"): [1, 1, 1, 1],  # RGB dead, depth healthy
+        ("blackout", "uno++"): [1, 0, 0, 0], ("blackout", "new"): [1, 1, 1, 1],
+        ("depth_shot_noise", "rgb"): [1, 1, 1, 1], ("depth_shot_noise", "depth"): [0, 0, 0, 0],
+        ("depth_shot_noise", "uno++"): [1, 1, 1, 1], ("depth_shot_noise", "new"): [1, 1, 1, 0],
+        ("fog_rolling_in", "rgb"): [0, 0, 0, 0], ("fog_rolling_in", "depth"): [1, 1, 1, 1],
+        ("fog_rolling_in", "uno++"): [1, 1, 0, 0], ("fog_rolling_in", "new"): [1, 0, 0, 0],
+    }
+    rep = report.build_report(make_results(outcomes), a="new", n_boot=50)
+    rows = {r["condition"]: r for r in report.degradation_rows(rep, "new")}
+    assert set(rows) == {"blackout", "depth_shot_noise", "fog_rolling_in"}  # fog_0 degrades nothing
+    assert rows["blackout"]["sensor"] == "rgb" and rows["depth_shot_noise"]["sensor"] == "depth"
+    assert rows["blackout"]["meets_share"] and rows["blackout"]["meets_reference"]
+    assert rows["depth_shot_noise"]["share_of_best_single"] == pytest.approx(0.75)
+    assert not rows["depth_shot_noise"]["meets_share"] and not rows["depth_shot_noise"]["meets_reference"]
+    assert not rows["fog_rolling_in"]["meets_reference"]
+    md = "\n".join(report.degradation_table(rep, "new"))
+    assert "under 1 of 3 one-sensor conditions and uno++'s success under 1 of 3" in md
+    assert report.degradation_rows(rep, "uno++") == []  # the paper's method is the reference, not a subject
+    report.write_report(make_results(outcomes), tmp_path, a="new", n_boot=50)
+    assert "## Graceful degradation: new" in (tmp_path / "results.md").read_text()

@@ -159,8 +159,7 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("uno++-cl", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", link=True),
                   study_rank=9),
     FrontEndEntry("uno-gd", "uno", recipe=Recipe(uncertainty=True, calibration="loop", relative_link=True)),
-    FrontEndEntry("uno++-gd", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True),
-                  study_rank=11),
+    FrontEndEntry("uno++-gd", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True)),
 )
 """The built-in front-ends in the perception tables' order (Table II)."""
 

@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym import conditions as cond_lib
+from uno_gym.catalog import TRAIN_FOGS
 from uno_gym.readme import markers, replace_block
 
 from . import stats
@@ -152,6 +154,68 @@ def _order(report: dict) -> tuple[list[str], list[str]]:
 
 def _row_map(report: dict) -> dict[tuple[str, str], dict]:
     return {(r["condition"], r["front_end"]): r for r in report.get("rows") or []}
+
+
+def degraded_sensor(name: str) -> str | None:
+    """The one sensor an OOD condition or schedule degrades (``"rgb"`` / ``"depth"``), else None.
+
+    In-simulation fog beyond the training levels degrades RGB only (depth is geometric); a corruption degrades
+    its modality; training stages (fog 0 / 50) degrade nothing."""
+    hit: set[str] = set()
+    for _, c in cond_lib.stages(name):
+        if c.in_distribution and c.corruption is None:
+            continue
+        if c.fog not in TRAIN_FOGS:
+            hit.add("rgb")
+        if c.corruption is not None:
+            hit.add(c.modality)
+    return hit.pop() if len(hit) == 1 else None
+
+
+DEGRADATION_SHARE = 0.9
+"""Graceful degradation: success at least this fraction of the better single expert's under a one-sensor failure."""
+
+
+def degradation_rows(report: dict, subject: str, reference: str = catalog.HEADLINE) -> list[dict]:
+    """Per OOD condition that degrades one sensor: success of each single expert, ``reference`` and ``subject``,
+    and whether ``subject`` reaches ``DEGRADATION_SHARE`` of the better single expert and ``reference``.
+    Empty unless the study has ``rgb``, ``depth``, ``subject`` and ``reference``."""
+    _, fes = _order(report)
+    if not {"rgb", "depth", subject, reference} <= set(fes) or subject == reference:
+        return []
+    rows = _row_map(report)
+    out = []
+    for cond in _order(report)[0]:
+        sensor = degraded_sensor(cond) if stats.condition_kind(cond) == "ood" else None
+        rate = {fe: rows[(cond, fe)]["success_rate"] for fe in ("rgb", "depth", subject, reference)
+                if (cond, fe) in rows}
+        if sensor is None or len(rate) < 4:
+            continue
+        best = max(rate["rgb"], rate["depth"])
+        out.append({"condition": cond, "sensor": sensor, "rgb": rate["rgb"], "depth": rate["depth"],
+                    "reference": rate[reference], "subject": rate[subject],
+                    "share_of_best_single": rate[subject] / best if best > 0 else math.nan,
+                    "meets_share": rate[subject] >= DEGRADATION_SHARE * best - 1e-12,
+                    "meets_reference": rate[subject] >= rate[reference] - 1e-12})
+    return out
+
+
+def degradation_table(report: dict, subject: str, reference: str = catalog.HEADLINE) -> list[str]:
+    """Markdown of ``degradation_rows`` with a count of the conditions met (empty list if there are none)."""
+    rows = degradation_rows(report, subject, reference)
+    if not rows:
+        return []
+    share = f"{DEGRADATION_SHARE:g}"
+    md = [f"| condition | degrades | rgb alone | depth alone | {reference} | {subject} | {subject} / better single "
+          f"| >= {share}x better single | >= {reference} |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['condition']} | {r['sensor']} | {_f(r['rgb'])} | {_f(r['depth'])} | {_f(r['reference'])} | "
+                  f"**{_f(r['subject'])}** | {_f(r['share_of_best_single'])} | {'met' if r['meets_share'] else 'missed'} "
+                  f"| {'met' if r['meets_reference'] else 'missed'} |")
+    n = len(rows)
+    md += ["", f"{subject} reaches {share}x the better single expert under {sum(r['meets_share'] for r in rows)} of "
+           f"{n} one-sensor conditions and {reference}'s success under {sum(r['meets_reference'] for r in rows)} of {n}."]
+    return md
 
 
 def success_table(report: dict) -> list[str]:
@@ -292,6 +356,8 @@ def render_markdown(report: dict) -> str:
                f"and FuseNet on pooled OOD success).\n",
                *comparison_table(report, ("ood", "clean")), "", *counting_notes(report), "",
                "## Paired comparisons per condition\n", *comparison_table(report, tuple(_order(report)[0])), ""]
+    if deg := degradation_table(report, a):
+        md += [f"## Graceful degradation: {a} when one sensor fails\n", *deg, ""]
     md += ["## Collision rate and mean return\n", "| condition | front-end | episodes | collision | return | reused |",
            "|---|---|---|---|---|---|"]
     conds, fes = _order(report)
@@ -413,6 +479,8 @@ def readme_section(report: dict, results_dir: Path, readme: Path, block: str | N
     if report.get("comparisons"):
         lines += [f"Paired comparisons of {a} (seed = unit; 95% paired-bootstrap intervals):", "",
                   *comparison_table(report, ("ood", "clean")), "", *counting_notes(report), ""]
+    if deg := degradation_table(report, a):
+        lines += [f"Graceful degradation of {a} when one sensor fails (success rates):", "", *deg, ""]
     lines += ["Success rate (95% Wilson interval):", "", *success_table(report), "", _reuse_note(report), "",
               _pooled_note(), ""]
     for name, alt in (("success_heatmap.png", "success per condition and front-end"),

@@ -1,0 +1,33 @@
+"""Smoke tests of the cheap benchmark scripts (the timed ones run outside CI, see README "Benchmarks")."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from torch import nn
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_conv_macs_counts_every_convolution():
+    macs = _module("model_macs").conv_macs
+    net = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2), nn.Conv2d(8, 4, 1, groups=2))
+    expected = 16 * 16 * 8 * 3 * 9 + 8 * 8 * 4 * 4 * 1
+    assert macs(net, torch.zeros(1, 3, 16, 16)) == expected
+
+
+def test_model_macs_script_reports_the_tempnet_share():
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "model_macs.py"), "--env", "Navigate"],
+                         capture_output=True, text=True, check=True, timeout=300).stdout
+    assert "| tempnet_rgb |" in out and "TempNets / experts" in out
