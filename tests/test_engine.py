@@ -94,12 +94,13 @@ def test_same_seed_same_scene_and_noise_whatever_the_actions():
 
 
 def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(tiny_study, tiny_policy):
+    from uno_gym.agents.policy.actor import PolicyActor
     from uno_gym.agents.policy.load import load_policy
     from uno_gym.perception import load_front_end
     from uno_gym.wrappers import PerceptionObservation
 
     root, _, _ = tiny_study
-    policy = load_policy(tiny_policy)
+    policy = PolicyActor(load_policy(tiny_policy))
     fe = load_front_end("uno", env="Navigate", weights=root / "weights")
     task = plan.Task("snow", "uno", 11, 0)
     records = []
@@ -213,3 +214,30 @@ def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):
                 pass
     with store.OutputLock(tmp_path):  # released on exit
         pass
+
+
+def test_policy_actor_acts_exactly_as_predict(tiny_study, tiny_policy):
+    """The workers' PolicyActor skips predict's per-call eval switch; its actions must be bit-identical."""
+    from uno_gym.agents.policy.actor import PolicyActor
+    from uno_gym.agents.policy.load import load_policy
+    from uno_gym.perception import load_front_end
+    from uno_gym.wrappers import PerceptionObservation
+
+    root, _, _ = tiny_study
+    model = load_policy(tiny_policy)
+    actor = PolicyActor(model)
+    env = PerceptionObservation(gym.make(ENV, **SMALL), load_front_end("uno", env="Navigate", weights=root / "weights"),
+                                (16, 16))
+    obs, _ = env.reset(seed=3)
+    for _ in range(25):
+        expected = model.predict(obs, deterministic=True)[0]
+        model.policy.set_training_mode(True)  # predict resets it each call; the actor set it once at creation
+        model.policy.set_training_mode(False)
+        got = actor.act(obs)
+        assert got.dtype == expected.dtype and np.array_equal(got, expected)
+        batched = {k: v[None] for k, v in obs.items()}
+        assert np.array_equal(actor.act(batched), model.predict(batched, deterministic=True)[0])
+        obs, _, term, trunc, _ = env.step(got)
+        if term or trunc:
+            obs, _ = env.reset()
+    env.close()

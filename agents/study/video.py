@@ -18,8 +18,10 @@ def record_video(cfg: Any, policy: Any, front_ends: dict, path: Path, condition:
     import imageio.v2 as imageio
 
     import uno_gym  # noqa: F401
+    from uno_gym.agents.policy.actor import PolicyActor
     from uno_gym.wrappers import PerceptionObservation
 
+    actor = PolicyActor(policy)
     panels = []
     for name, fe in front_ends.items():
         env = PerceptionObservation(gym.make(cfg.env_id, render_mode="rgb_array", render_size=128, **cfg.env_kwargs), fe,
@@ -27,8 +29,7 @@ def record_video(cfg: Any, policy: Any, front_ends: dict, path: Path, condition:
         obs, _ = env.reset(seed=cfg.seed, options={"condition": condition})
         frames = []
         for _ in range(cfg.video_steps):
-            action, _ = policy.predict(obs, deterministic=True)
-            obs, _, term, trunc, info = env.step(action)
+            obs, _, term, trunc, info = env.step(actor.act(obs))
             frame = env.render().copy()
             belief = env.unwrapped.class_colors[obs["semantic"].argmax(0)]  # what the policy is told it sees
             frame[:48, -48:] = cv2.resize(belief, (48, 48), interpolation=cv2.INTER_NEAREST)

@@ -42,14 +42,14 @@ def scene_hash(env: Any) -> str:
 
 
 def run_episode(env: Any, policy: Any, task: Task) -> dict:
-    """Run one episode of ``task`` on a ``PerceptionObservation`` env; the per-episode record."""
+    """Run one episode of ``task`` on a ``PerceptionObservation`` env with ``policy`` (a ``PolicyActor``); the
+    per-episode record."""
     obs, _ = env.reset(seed=task.seed, options={"condition": task.condition})
     record = {"condition": task.condition, "front_end": task.front_end, "seed": task.seed, "episode": task.index,
               "scene_hash": scene_hash(env)}
     ret, steps, dev = 0.0, 0, {}
     while True:
-        action, _ = policy.predict(obs, deterministic=True)
-        obs, reward, term, trunc, info = env.step(action)
+        obs, reward, term, trunc, info = env.step(policy.act(obs))
         ret += float(reward)
         steps += 1
         for name, v in info.get("deviation", {}).items():
@@ -69,6 +69,7 @@ class EpisodeWorker:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         import torch
 
+        from uno_gym.agents.policy.actor import PolicyActor
         from uno_gym.agents.policy.load import load_policy
         from uno_gym.plugins import load_plugins
 
@@ -76,7 +77,7 @@ class EpisodeWorker:
 
         torch.set_num_threads(1)
         self.spec = spec
-        self.policy = load_policy(spec.policy)
+        self.policy = PolicyActor(load_policy(spec.policy))
         self._envs: dict[str, Any] = {}
         self._front_ends: dict[str, Any] = {}
 
