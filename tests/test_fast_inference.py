@@ -65,7 +65,7 @@ def tiny():
 
 def _front_end(name, tiny, backend):
     models, stats, temperatures, _, _ = tiny
-    loop = LoopCalibration(stats, 2.0)  # the -cl recipes: the same statistics, link power 2
+    loop = LoopCalibration(stats, 2.0, 6.0)  # -cl: the same statistics, link power 2; -gd: relative link power 6
     return LearnedFrontEnd(name, compose(name, models, stats, temperatures, loop=loop), C, 50.0, tuple("abcde"),
                            frame_size=(16, 16), backend=backend)
 

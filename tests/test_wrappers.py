@@ -93,7 +93,7 @@ def test_unknown_front_end_raises_before_any_work():
     for name in catalog.front_ends():
         assert name in str(err.value)
     assert set(catalog.front_ends()) == {"oracle", "rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t",
-                                         "fusenet", "ssma", "uno", "uno++", "uno-cl", "uno++-cl"}
+                                         "fusenet", "ssma", "uno", "uno++", "uno-cl", "uno++-cl", "uno-gd", "uno++-gd"}
     with pytest.raises(ValueError, match="valid"):
         VectorPerceptionObservation(object(), "no-such-net")
 
@@ -221,6 +221,6 @@ def test_bad_env_and_front_end_values():
         PerceptionObservation(object(), "oracle")
     with pytest.raises(ValueError, match="wraps a gymnasium.vector.VectorEnv"):
         VectorPerceptionObservation(make(), "oracle")
-    with pytest.raises(ValueError, match="front_end must be one of oracle, rgb, .*uno\\+\\+-cl or an object with predict"):
+    with pytest.raises(ValueError, match="front_end must be one of oracle, rgb, .*uno\\+\\+-gd or an object with predict"):
         PerceptionObservation(make(), 3)  # neither a name nor a front-end object
     assert PerceptionObservation(make(), "oracle", size=np.int64(8)).size == (8, 8)
