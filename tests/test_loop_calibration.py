@@ -171,11 +171,11 @@ def test_link_power_is_chosen_on_validation_degradations(tiny_study):
 def test_link_choice_runs_on_validation_conditions_only():
     from uno_gym.agents.study.choose_link import success_table, validation_conditions
 
-    conds = validation_conditions()
-    assert conds[:2] == ("fog_0", "fog_50")
-    assert set(conds[2:]) == {*catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES}
+    train, validation = validation_conditions()
+    assert train == ("fog_0", "fog_50")
+    assert set(validation) == {*catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES}
     study = set(conditions.names()) | set(conditions.SCHEDULES)
-    assert not study & set(conds[2:])
+    assert not study & set(validation)
     eps = [{"front_end": "a", "condition": "fog_0", "success": s} for s in (True, False, True, True)]
     assert success_table({"pairs": {"x": {"episodes": eps}}}) == {"a": {"fog_0": 0.75}}
 

@@ -365,7 +365,7 @@ class UNOFusion(nn.Module):
         names = list(names)
         fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
                                 self._inv_temperature(names, leak_logits is not None), self.fusion, self.link_power,
-                        self.link_relative)
+                                self.link_relative)
         keys = [*names, *((LEAK,) if leak_logits is not None else ())]
         return fused, dict(zip(keys, delta.unbind(0)))
 

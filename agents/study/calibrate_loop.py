@@ -128,8 +128,9 @@ def write_loop_calibration(out: Path, stats, link_power: float, selection: dict,
     return path
 
 
-def update_manifest_hash(weights: Path, path: Path, command: str | None = None) -> None:
-    """Record ``path``'s sha256 in the weights' manifest (as for every shipped file), and the command if given."""
+def update_manifest_hash(weights: Path, path: Path, command: str | None = None, key: str = "loop_calibration") -> None:
+    """Record ``path``'s sha256 in the weights' manifest (as for every shipped file), and under ``key`` the command
+    that wrote it, if given."""
     manifest_path = weights / "manifest.json"
     if not manifest_path.is_file():
         return
@@ -138,7 +139,7 @@ def update_manifest_hash(weights: Path, path: Path, command: str | None = None) 
     manifest = json.loads(manifest_path.read_text())
     manifest.setdefault("sha256", {})[path.name] = sha256_file(path)
     if command is not None:
-        manifest["loop_calibration"] = command
+        manifest[key] = command
     manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
 
 

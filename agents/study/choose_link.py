@@ -36,12 +36,12 @@ def candidate_name(k: float) -> str:
     return f"{FRONT_END}-k{k:g}"
 
 
-def validation_conditions() -> tuple[str, ...]:
-    """The conditions of the choice: training fogs, validation degradations, validation sensor failures."""
+def validation_conditions() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The conditions of the choice: (training fogs, validation degradations + validation sensor failures)."""
     from uno_gym import conditions as cond_lib
 
-    train = tuple(c.name for c in cond_lib.TRAIN_CONDITIONS)
-    return (*train, *catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES)
+    return (tuple(c.name for c in cond_lib.TRAIN_CONDITIONS),
+            (*catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES))
 
 
 def success_table(results: dict) -> dict[str, dict[str, float]]:
@@ -80,7 +80,7 @@ def write_choice(weights: Path, k: float, selection: dict) -> Path:
     data["relative_link_power"] = float(k)
     data["relative_link_selection"] = selection
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    update_manifest_hash(weights, path)
+    update_manifest_hash(weights, path, command=selection.get("command"), key="relative_link")
     return path
 
 
@@ -100,7 +100,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym choose-link``."""
-    from uno_gym import conditions as cond_lib
     from uno_gym.perception.weights import shipped_dir
 
     from .run import EvalConfig, run_study
@@ -113,14 +112,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"seeds {args.seed}..{args.seed + args.episodes - 1} leave the policy-validation block "
                          f"{block.start}..{block.stop - 1}")
     plugins.load_plugins(PLUGIN)  # remembered, so every worker registers the candidates too
-    conds = validation_conditions()
+    train, validation = validation_conditions()
+    conds = (*train, *validation)
     names = tuple(candidate_name(k) for k in CANDIDATES)
     cfg = EvalConfig(env_id=entry.id, episodes=args.episodes, conditions=conds, front_ends=names, seed=args.seed,
                      workers=args.workers, video=False)
     results = run_study(cfg, Path(args.out), resume=args.resume)
     table = success_table(results)
-    train = tuple(c.name for c in cond_lib.TRAIN_CONDITIONS)
-    validation = tuple(c for c in conds if c not in train)
     k, summary = choose(table, CANDIDATES, train, validation)
     selection = {"rule": choose.__doc__.split("\n\n")[0].replace("\n", " ").replace("``", ""),
                  "front_end": FRONT_END, "candidates": list(CANDIDATES), "chosen": k, "summary": summary,

@@ -163,8 +163,6 @@ def degraded_sensor(name: str) -> str | None:
     its modality; training stages (fog 0 / 50) degrade nothing."""
     hit: set[str] = set()
     for _, c in cond_lib.stages(name):
-        if c.in_distribution and c.corruption is None:
-            continue
         if c.fog not in TRAIN_FOGS:
             hit.add("rgb")
         if c.corruption is not None:
@@ -180,12 +178,12 @@ def degradation_rows(report: dict, subject: str, reference: str = catalog.HEADLI
     """Per OOD condition that degrades one sensor: success of each single expert, ``reference`` and ``subject``,
     and whether ``subject`` reaches ``DEGRADATION_SHARE`` of the better single expert and ``reference``.
     Empty unless the study has ``rgb``, ``depth``, ``subject`` and ``reference``."""
-    _, fes = _order(report)
+    conds, fes = _order(report)
     if not {"rgb", "depth", subject, reference} <= set(fes) or subject == reference:
         return []
     rows = _row_map(report)
     out = []
-    for cond in _order(report)[0]:
+    for cond in conds:
         sensor = degraded_sensor(cond) if stats.condition_kind(cond) == "ood" else None
         rate = {fe: rows[(cond, fe)]["success_rate"] for fe in ("rgb", "depth", subject, reference)
                 if (cond, fe) in rows}
