@@ -191,6 +191,12 @@ def test_link_candidates_plugin_registers_every_candidate():
             assert getattr(cand, f"candidate_{k:g}").k == k
         with pytest.raises(AttributeError):
             cand.something_else  # noqa: B018
+        for k in choose_link.CANDIDATES:  # the -gdc front-end's candidates, from their own factories
+            entry = catalog.front_end(choose_link.candidate_name(k, "uno++-gdc"))
+            assert entry.factory == f"{cand.__name__}:consistency_candidate_{k:g}"
+            built = getattr(cand, f"consistency_candidate_{k:g}")
+            assert (built.front_end, built.k) == ("uno++-gdc", k)
     finally:
-        for k in choose_link.CANDIDATES:
-            catalog.remove_front_end(choose_link.candidate_name(k))
+        for fe in choose_link.LINK_KEYS:
+            for k in choose_link.CANDIDATES:
+                catalog.remove_front_end(choose_link.candidate_name(k, fe))

@@ -112,6 +112,10 @@ class Recipe:
     """The link is ``(δ_i / max_j δ_j)^k`` (the most trusted expert keeps 1), k chosen by closed-loop validation
     episodes under validation degradations and sensor failures (``relative_link_power`` in
     ``calibration_loop.json``; the ``-gd`` front-ends; not in the paper). Needs ``calibration="loop"``."""
+    consistency: bool = False
+    """The trust behind the relative link is also scaled by the deviation ratio of each expert's disagreement with
+    the leak (in-loop statistics: ``consistency`` in ``calibration_loop.json``), k chosen as for ``-gd``
+    (``consistency_link_power``); the ``-gdc`` front-end, not in the paper. Needs ``leak`` and ``relative_link``."""
 
 
 @dataclass(frozen=True)
@@ -160,6 +164,8 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
                   study_rank=9),
     FrontEndEntry("uno-gd", "uno", recipe=Recipe(uncertainty=True, calibration="loop", relative_link=True)),
     FrontEndEntry("uno++-gd", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True)),
+    FrontEndEntry("uno++-gdc", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True,
+                                                   consistency=True)),
 )
 """The built-in front-ends in the perception tables' order (Table II)."""
 

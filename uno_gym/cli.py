@@ -19,8 +19,10 @@ COMMANDS: dict[str, str] = {
     "report": "uno_gym.agents.study.report",
     "diagnose": "uno_gym.agents.study.diagnose",
     "calibrate-loop": "uno_gym.agents.study.calibrate_loop",
+    "calibrate-consistency": "uno_gym.agents.study.calibrate_consistency",
     "choose-link": "uno_gym.agents.study.choose_link",
     "merge-studies": "uno_gym.agents.study.merge",
+    "delta-profile": "uno_gym.agents.study.delta_profile",
 }
 PLUGIN_HELP = ("comma-separated modules to import first, in this process and every worker; they register front-ends "
                "and degradations (uno_gym.register_front_end / register_degradation)")

@@ -23,8 +23,13 @@ METRIC_DIRECTION: dict[str, str] = {
     "entropy": "rises",
     "predictive_entropy": "rises",
     "mutual_information": "rises",
+    "leak_disagreement": "rises",
 }
 """How each metric moves under degradation: "rises" (more uncertain) or "falls" (TempNet's t)."""
+
+CONSISTENCY_METRIC = "leak_disagreement"
+"""The cross-modal consistency metric (``leak_disagreement``): not an expert's own uncertainty, so UNO's δ never
+min-combines it; only the ``-gdc`` front-ends' link reads its deviation ratio."""
 
 MC_METRICS: frozenset[str] = frozenset({"predictive_entropy", "mutual_information"})
 """Metrics that need Monte-Carlo dropout samples (T stochastic passes: expensive)."""
@@ -90,6 +95,19 @@ def mutual_information(samples: torch.Tensor) -> torch.Tensor:
     logp = torch.log_softmax(samples, dim=2)
     mean_entropy = -(logp.exp() * logp).sum(dim=2).mean(dim=0)
     return (predictive_entropy(samples) - mean_entropy).clamp_min(0.0)
+
+
+def leak_disagreement(logits: torch.Tensor, leak_logits: torch.Tensor) -> torch.Tensor:
+    """Per expert and image, the share of pixels whose top class differs from the leak expert's ``(E, B)``.
+
+    ``logits``: stacked modality experts ``(E, B, C, H, W)``; ``leak_logits``: the multimodal expert ``(B, C, H, W)``.
+    A sensor that fails confidently (fog hiding far objects from the camera) can leave its expert's entropy near
+    the clean range while it contradicts the expert that sees both sensors; the contradiction rises for the
+    failing modality's expert (measured: ``uno-gym delta-profile``).
+    """
+    _check_ndim(logits, 5, "logits")
+    _check_ndim(leak_logits, 4, "leak_logits")
+    return (logits.argmax(dim=2) != leak_logits.argmax(dim=1)[None]).to(logits.dtype).mean(dim=(-2, -1))
 
 
 def image_mean(x: torch.Tensor) -> torch.Tensor:

@@ -21,11 +21,13 @@ from .fusion import combine_average, combine_noisy_or, combine_soft_mult, get_fu
 from .models.inference import FusionGraph, inference_copy
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
+    CONSISTENCY_METRIC,
     MC_METRICS,
     METRIC_DIRECTION,
     CalibrationStats,
     DeltaCalibrator,
     image_mean,
+    leak_disagreement,
     mean_entropy,
     mean_entropy_with_probs,
     mutual_information,
@@ -38,9 +40,10 @@ LEAK = "leak"
 
 
 def _check_metrics(metrics: Sequence[str]) -> tuple[str, ...]:
-    unknown = [m for m in metrics if m not in METRIC_DIRECTION]
+    known = sorted(m for m in METRIC_DIRECTION if m != CONSISTENCY_METRIC)
+    unknown = [m for m in metrics if m not in known]
     if unknown:
-        raise ValueError(f"unknown uncertainty metric(s) {unknown}; known: {sorted(METRIC_DIRECTION)}")
+        raise ValueError(f"unknown uncertainty metric(s) {unknown}; known: {known}")
     return tuple(dict.fromkeys(metrics))
 
 
@@ -90,6 +93,7 @@ def uno_fuse(
     rule: str = "noisy_or",
     link_power: float = 0.0,
     link_relative: bool = False,
+    consistency: DeltaCalibrator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """UNO's own work in one branch-free pass: entropy, δ_min, ``softmax(logits · δ / T)`` and the fusion.
 
@@ -102,8 +106,11 @@ def uno_fuse(
     δ falls towards 0 drops out of the product instead of adding uniform evidence to every class (k = 0: the
     paper's rule). ``link_relative`` (the ``-gd`` front-ends): the link is ``(δ_i / max_j δ_j)^k`` instead, so the
     most trusted expert keeps link 1 and the others fade relative to it: a soft choice of the healthy sensor
-    that leaves frames where all experts agree on δ as the paper fuses them.
-    Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
+    that leaves frames where all experts agree on δ as the paper fuses them. ``consistency`` (the ``-gdc``
+    front-ends; needs the leak and a link): the trust behind each link is δ times the deviation ratio of the
+    expert's disagreement with the leak (``leak_disagreement``, in-loop statistics), so an expert that contradicts
+    the multimodal expert far beyond the clean range loses its link even where its own uncertainty hardly moves;
+    the softmax scaling keeps the paper's δ. Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
     data-dependent Python branches and no host syncs: every frame takes the same path. The rules are
     ``uno_gym.fusion``'s ``combine_*`` functions, the same ones ``noisy_or`` / ``soft_mult`` / ``soft_average``
     run on probabilities (SoftMult gets ``log_softmax`` directly, for stability).
@@ -136,9 +143,13 @@ def uno_fuse(
     elif rule in ("noisy_or", "soft_average"):
         ps = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
         if link_power and rule == "noisy_or":  # δ^k as each expert's link probability
-            links = (delta if leak_delta is None else torch.cat([delta, leak_delta[None]])).clamp(0.0, 1.0)
-            if link_relative:  # relative to the most trusted modality expert (the leak's δ is their min)
-                top = (delta.amax(dim=0) if e else leak_delta).clamp_min(torch.finfo(delta.dtype).tiny)
+            trust = delta
+            if consistency is not None and leak_logits is not None and e:  # the -gdc front-ends
+                trust = delta * consistency(leak_disagreement(logits, leak_logits)[:, None].to(delta.dtype))
+            leak_trust = None if leak_delta is None else (trust.amin(dim=0) if e else leak_delta)
+            links = (trust if leak_trust is None else torch.cat([trust, leak_trust[None]])).clamp(0.0, 1.0)
+            if link_relative:  # relative to the most trusted modality expert (the leak's trust is their min)
+                top = (trust.amax(dim=0) if e else leak_trust).clamp_min(torch.finfo(delta.dtype).tiny)
                 links = (links / top).clamp(0.0, 1.0)
             ps = [p * w[:, None, None, None] for p, w in zip(ps, links.pow(float(link_power)).unbind(0))]
         fused = combine_noisy_or(ps, safe=False) if rule == "noisy_or" else combine_average(ps)
@@ -171,6 +182,7 @@ class UNOFusion(nn.Module):
     ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
     TempNets always run on the expert's full-resolution input (paper §III-B), in calibration as in fusion.
     ``link_power`` / ``link_relative``: the Noisy-Or link of each expert (``uno_fuse``; 0: the paper's rule).
+    ``consistency``: in-loop statistics of each expert's ``leak_disagreement`` (the ``-gdc`` link, ``uno_fuse``).
 
     The networks run in one place, ``run_networks`` (used by ``forward``, ``collect`` and
     ``fit_calibration``); δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
@@ -189,6 +201,7 @@ class UNOFusion(nn.Module):
         temperatures: Mapping[str, float] | None = None,
         link_power: float = 0.0,
         link_relative: bool = False,
+        consistency: CalibrationStats | None = None,
     ) -> None:
         super().__init__()
         if not experts and leak is None:
@@ -209,6 +222,13 @@ class UNOFusion(nn.Module):
             raise ValueError(f"link_power must be a number in [0, 100), got {link_power!r}")
         self.link_power = float(link_power)
         self.link_relative = bool(link_relative)
+        if consistency is not None:
+            if leak is None or not self.link_power:
+                raise ValueError("consistency (the -gdc link) needs a leak expert and link_power > 0")
+            for name in experts:
+                consistency.get(name, CONSISTENCY_METRIC)  # ValueError naming what is missing
+        self.consistency = consistency
+        self._consistency: dict[tuple[str, ...], DeltaCalibrator] = {}
         self.mc_samples = int(mc_samples)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
@@ -270,6 +290,15 @@ class UNOFusion(nn.Module):
         if key not in self._calibrators:
             self._calibrators[key] = DeltaCalibrator(self.stats, key, self.metrics)
         return self._calibrators[key]
+
+    def _consistency_calibrator(self, names: Sequence[str]) -> DeltaCalibrator | None:
+        """The cached ratio of each expert's disagreement with the leak (None without ``consistency``)."""
+        if self.consistency is None or not names:
+            return None
+        key = tuple(names)
+        if key not in self._consistency:
+            self._consistency[key] = DeltaCalibrator(self.consistency, key, (CONSISTENCY_METRIC,))
+        return self._consistency[key]
 
     def _inv_temperature(self, names: Sequence[str], leak: bool) -> torch.Tensor | None:
         """Cached 1/T per expert (leak last); None without fixed temperatures."""
@@ -365,7 +394,7 @@ class UNOFusion(nn.Module):
         names = list(names)
         fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
                                 self._inv_temperature(names, leak_logits is not None), self.fusion, self.link_power,
-                                self.link_relative)
+                                self.link_relative, self._consistency_calibrator(names))
         keys = [*names, *((LEAK,) if leak_logits is not None else ())]
         return fused, dict(zip(keys, delta.unbind(0)))
 
@@ -439,7 +468,7 @@ class UNOFusion(nn.Module):
             stacked = leak.new_zeros((0, *leak.shape))
         return uno_fuse(stacked, values, self._calibrator(names), leak,
                         self._inv_temperature(names, leak is not None), self.fusion, self.link_power,
-                        self.link_relative)
+                        self.link_relative, self._consistency_calibrator(names))
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()

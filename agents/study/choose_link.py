@@ -24,16 +24,26 @@ from uno_gym import catalog, plugins
 CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
 """Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
 FRONT_END = "uno++-gd"
-"""The front-end whose k is chosen (``uno-gd`` uses the same k)."""
+"""The default front-end whose k is chosen (``uno-gd`` uses the same k)."""
+LINK_KEYS: dict[str, str] = {"uno++-gd": "relative_link", "uno++-gdc": "consistency_link"}
+"""Front-ends whose k this job chooses -> the key stem in ``calibration_loop.json`` (``<stem>_power`` holds k,
+``<stem>_selection`` the table) and in the weights' manifest (the command)."""
 PLUGIN = "uno_gym.agents.study.link_candidates"
 """The plugin module that registers the candidates, imported by every study worker too."""
 IN_DIST_SLACK = 0.95
 """A candidate is eligible if its in-distribution success is at least this fraction of k = 0's."""
 
 
-def candidate_name(k: float) -> str:
-    """The plugin front-end name of candidate ``k`` (registered by ``link_candidates``)."""
-    return f"{FRONT_END}-k{k:g}"
+def candidate_name(k: float, front_end: str = FRONT_END) -> str:
+    """The plugin front-end name of ``front_end``'s candidate ``k`` (registered by ``link_candidates``)."""
+    return f"{front_end}-k{k:g}"
+
+
+def check_front_end(name: str) -> str:
+    """``name`` if its k is chosen here, else ValueError naming the valid ones."""
+    if name not in LINK_KEYS:
+        raise ValueError(f"choose-link chooses k for {list(LINK_KEYS)}, not {name!r}")
+    return name
 
 
 def validation_conditions() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -54,12 +64,12 @@ def success_table(results: dict) -> dict[str, dict[str, float]]:
 
 
 def choose(table: dict[str, dict[str, float]], candidates: tuple[float, ...], in_dist: tuple[str, ...],
-           validation: tuple[str, ...]) -> tuple[float, dict]:
+           validation: tuple[str, ...], front_end: str = FRONT_END) -> tuple[float, dict]:
     """The k with the best mean success over ``validation`` among those whose mean in-distribution success is at
     least ``IN_DIST_SLACK`` times k = 0's (ties: the smaller k); returns it with a per-candidate summary."""
     summary = {}
     for k in candidates:
-        row = table[candidate_name(k)]
+        row = table[candidate_name(k, front_end)]
         summary[f"{k:g}"] = {"in_distribution": sum(row[c] for c in in_dist) / len(in_dist),
                              "validation": sum(row[c] for c in validation) / len(validation)}
     base = summary[f"{candidates[0]:g}"]["in_distribution"]
@@ -68,19 +78,21 @@ def choose(table: dict[str, dict[str, float]], candidates: tuple[float, ...], in
     return float(best), summary
 
 
-def write_choice(weights: Path, k: float, selection: dict) -> Path:
-    """Add ``relative_link_power`` and its selection record to ``calibration_loop.json`` (and its sha256 to the
-    weights' manifest)."""
+def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRONT_END) -> Path:
+    """Add ``front_end``'s k (``relative_link_power`` for ``uno++-gd``, ``consistency_link_power`` for
+    ``uno++-gdc``) and its selection record to ``calibration_loop.json`` (and its sha256 to the weights'
+    manifest)."""
     from .calibrate_loop import FILE, update_manifest_hash
 
     path = weights / FILE
     if not path.is_file():
         raise ValueError(f"{path} is missing: run `uno-gym calibrate-loop` first (the -gd front-ends build on it)")
     data = json.loads(path.read_text())
-    data["relative_link_power"] = float(k)
-    data["relative_link_selection"] = selection
+    stem = LINK_KEYS[check_front_end(front_end)]
+    data[f"{stem}_power"] = float(k)
+    data[f"{stem}_selection"] = selection
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
-    update_manifest_hash(weights, path, command=selection.get("command"), key="relative_link")
+    update_manifest_hash(weights, path, command=selection.get("command"), key=stem)
     return path
 
 
@@ -88,6 +100,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym choose-link``."""
     block = catalog.seed_block("policy_validation")
     p.add_argument("env_id", help="environment id")
+    p.add_argument("--front-end", default=FRONT_END, help=f"whose k to choose: one of {list(LINK_KEYS)}")
     p.add_argument("--episodes", type=int, default=8, help="episodes per (candidate, condition)")
     p.add_argument("--seed", type=int, default=block.start + 100,
                    help=f"first episode seed, inside the policy-validation block {block.start}..{block.stop - 1}")
@@ -105,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     from .run import EvalConfig, run_study
 
     entry = catalog.env_entry(args.env_id)
+    front_end = check_front_end(args.front_end)
     block = catalog.seed_block("policy_validation")
     if args.episodes < 1:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
@@ -114,21 +128,21 @@ def run(args: argparse.Namespace) -> int:
     plugins.load_plugins(PLUGIN)  # remembered, so every worker registers the candidates too
     train, validation = validation_conditions()
     conds = (*train, *validation)
-    names = tuple(candidate_name(k) for k in CANDIDATES)
+    names = tuple(candidate_name(k, front_end) for k in CANDIDATES)
     cfg = EvalConfig(env_id=entry.id, episodes=args.episodes, conditions=conds, front_ends=names, seed=args.seed,
                      workers=args.workers, video=False)
     results = run_study(cfg, Path(args.out), resume=args.resume)
     table = success_table(results)
-    k, summary = choose(table, CANDIDATES, train, validation)
+    k, summary = choose(table, CANDIDATES, train, validation, front_end)
     selection = {"rule": choose.__doc__.split("\n\n")[0].replace("\n", " ").replace("``", ""),
-                 "front_end": FRONT_END, "candidates": list(CANDIDATES), "chosen": k, "summary": summary,
-                 "success": {f"{c:g}": table[candidate_name(c)] for c in CANDIDATES},
+                 "front_end": front_end, "candidates": list(CANDIDATES), "chosen": k, "summary": summary,
+                 "success": {f"{c:g}": table[candidate_name(c, front_end)] for c in CANDIDATES},
                  "episodes": args.episodes, "seeds": [args.seed, args.seed + args.episodes - 1],
                  "conditions": list(conds), "study": str(args.out),
                  "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "choose_link"}
     weights = Path(args.weights) if args.weights else shipped_dir(entry.id)
-    path = write_choice(weights, k, selection)
-    print(f"relative link power k = {k:g} (wrote {path})")
+    path = write_choice(weights, k, selection, front_end)
+    print(f"{front_end}: link power k = {k:g} (wrote {path})")
     for c in CANDIDATES:
         s = summary[f"{c:g}"]
         print(f"  k = {c:>4g}: in distribution {s['in_distribution']:.3f}, validation {s['validation']:.3f}")

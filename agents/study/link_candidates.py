@@ -1,4 +1,4 @@
-"""Plugin: the candidate relative link powers of ``uno-gym choose-link`` as front-ends ``uno++-gd-k<k>``.
+"""Plugin: the candidate link powers of ``uno-gym choose-link`` as front-ends ``uno++-gd-k<k>``, ``uno++-gdc-k<k>``.
 
 Imported (``load_plugins``) by ``choose-link`` and by each of its study workers; importing it registers the
 candidates, so nothing else imports it.
@@ -8,27 +8,35 @@ from __future__ import annotations
 
 from uno_gym import plugins
 
-from .choose_link import CANDIDATES, FRONT_END, candidate_name
+from .choose_link import CANDIDATES, LINK_KEYS, candidate_name
 
 
 class Candidate:
-    """``factory(env_family)`` of one candidate: the shipped ``uno++-gd`` with its k overridden."""
+    """``factory(env_family)`` of one candidate: a shipped front-end with its k overridden."""
 
-    def __init__(self, k: float) -> None:
-        self.k = float(k)
+    def __init__(self, front_end: str, k: float) -> None:
+        self.front_end, self.k = front_end, float(k)
 
     def __call__(self, env_family: str):
         from uno_gym.perception.loader import load_front_end
 
-        return load_front_end(FRONT_END, env_family, link_power=self.k)
+        return load_front_end(self.front_end, env_family, link_power=self.k)
+
+
+_ATTR = {"candidate_": "uno++-gd", "consistency_candidate_": "uno++-gdc"}
+"""Factory attribute prefix -> the front-end whose candidates it builds."""
 
 
 def __getattr__(attr: str):
-    """``candidate_<k>`` factories, so a ``"module:attr"`` string rebuilds each candidate in any process."""
-    if attr.startswith("candidate_"):
-        return Candidate(float(attr[len("candidate_"):]))
+    """``candidate_<k>`` / ``consistency_candidate_<k>`` factories, so a ``"module:attr"`` string rebuilds each
+    candidate in any process."""
+    for prefix, front_end in _ATTR.items():
+        if attr.startswith(prefix):
+            return Candidate(front_end, float(attr[len(prefix):]))
     raise AttributeError(attr)
 
 
-for _k in CANDIDATES:
-    plugins.register_front_end(candidate_name(_k), f"{__name__}:candidate_{_k:g}")
+for _prefix, _fe in _ATTR.items():
+    assert _fe in LINK_KEYS
+    for _k in CANDIDATES:
+        plugins.register_front_end(candidate_name(_k, _fe), f"{__name__}:{_prefix}{_k:g}")

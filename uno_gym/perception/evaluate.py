@@ -52,10 +52,15 @@ COST_FRAMES = 30
 
 
 def available(spec, loop) -> bool:
-    """Whether a recipe can be built: ``-cl`` needs the loop calibration, ``-gd`` also its chosen relative k."""
+    """Whether a recipe can be built: ``-cl`` needs the loop calibration, ``-gd`` also its chosen relative k,
+    ``-gdc`` the consistency statistics and its own k."""
     if spec.calibration != "loop":
         return True
-    return loop is not None and (not spec.relative_link or loop.relative_link_power is not None)
+    if loop is None:
+        return False
+    if spec.consistency:
+        return loop.consistency is not None and loop.consistency_link_power is not None
+    return not spec.relative_link or loop.relative_link_power is not None
 
 
 class _Evaluator:

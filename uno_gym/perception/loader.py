@@ -164,6 +164,11 @@ class LoopCalibration:
     relative_link_power: float | None = None
     """k of the ``-gd`` front-ends' link (δ_i / max_j δ_j)^k (chosen by closed-loop validation episodes;
     None until ``uno-gym choose-link`` has written it)."""
+    consistency: CalibrationStats | None = None
+    """In-loop statistics of each expert's disagreement with the leak (the ``-gdc`` link; ``uno-gym
+    calibrate-consistency``), None until written."""
+    consistency_link_power: float | None = None
+    """k of the ``-gdc`` front-end's link (``uno-gym choose-link --front-end uno++-gdc``), None until chosen."""
 
 
 def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopCalibration | None:
@@ -179,12 +184,15 @@ def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopC
         link = float(data["link_power"])
         rel = data.get("relative_link_power")
         rel = None if rel is None else float(rel)
+        cons = CalibrationStats.from_dict(data["consistency"]) if data.get("consistency") else None
+        cons_k = data.get("consistency_link_power")
+        cons_k = None if cons_k is None else float(cons_k)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise ValueError(f"corrupted loop calibration {file}: {err!r}") from err
     if stats.num_classes != num_classes or any(e not in stats.mean for e in EXPERT_INPUTS):
         raise ValueError(f"loop calibration {file} does not fit these weights ({num_classes} classes, experts "
                          f"{list(EXPERT_INPUTS)})")
-    return LoopCalibration(stats, link, rel)
+    return LoopCalibration(stats, link, rel, cons, cons_k)
 
 
 def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationStats | None, temperatures: dict,
@@ -201,11 +209,15 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
         raise ValueError(f"front-end {name!r} needs the loop calibration ({LOOP_CALIBRATION})")
     experts = {k: models[k] for k in EXPERT_INPUTS}
     link = 0.0
+    if spec.consistency and loop.consistency is None:
+        raise ValueError(f"front-end {name!r} needs the consistency statistics in {LOOP_CALIBRATION} "
+                         "(`uno-gym calibrate-consistency ENV` fits them)")
     if spec.relative_link:
-        link = loop.relative_link_power if link_power is None else float(link_power)
+        key = "consistency_link_power" if spec.consistency else "relative_link_power"
+        link = getattr(loop, key) if link_power is None else float(link_power)
         if link is None:
-            raise ValueError(f"front-end {name!r} needs relative_link_power in {LOOP_CALIBRATION} "
-                             "(`uno-gym choose-link ENV` chooses it)")
+            raise ValueError(f"front-end {name!r} needs {key} in {LOOP_CALIBRATION} "
+                             f"(`uno-gym choose-link ENV --front-end {name}` chooses it)")
     elif spec.link:
         link = loop.link_power if link_power is None else float(link_power)
     return UNOFusion(
@@ -218,6 +230,7 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
         temperatures={k: temperatures[k] for k in EXPERT_INPUTS} if spec.scaled else None,
         link_power=link,
         link_relative=spec.relative_link,
+        consistency=loop.consistency if spec.consistency else None,
     ).eval()
 
 

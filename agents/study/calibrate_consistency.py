@@ -1,0 +1,105 @@
+"""In-loop statistics of cross-modal consistency: how often each expert contradicts the leak on clean frames.
+
+The ``-gdc`` front-end (``uno++-gdc``; not in the paper) discounts the link of an expert that disagrees with the
+multimodal leak expert far beyond what it does in distribution. That needs the in-distribution mean and spread
+of the disagreement, fitted like every other deviation-ratio statistic on the deployment distribution: the
+shipped policy's episodes under the training conditions (fog 0 / 50) on policy-validation seeds, replaying the
+plan that ``uno-gym calibrate-loop`` recorded in ``calibration_loop.json`` (same seeds, front-end mix and
+stride). No study condition, seed or result enters. Writes ``consistency`` into that file.
+
+``uno-gym calibrate-consistency uno_gym/Drive-v0 --out uno_gym/weights/drive``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from uno_gym import catalog
+
+
+def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, np.ndarray]:
+    """Expert -> per-frame share of pixels whose top class differs from the leak's (``leak_disagreement``)."""
+    import torch
+
+    from uno_gym.perception.loader import EXPERT_INPUTS
+    from uno_gym.perception.weights import load_models
+    from uno_gym.preprocess import to_tensors
+    from uno_gym.uncertainty import leak_disagreement
+
+    models, manifest = load_models(weights)
+    names = list(EXPERT_INPUTS)
+    out: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    with torch.no_grad():
+        for i in range(0, len(rgb), batch):
+            r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
+            inputs = {"rgb": r, "depth": d}
+            logits = torch.stack([models[n](inputs[EXPERT_INPUTS[n]]) for n in names])
+            for n, v in zip(names, leak_disagreement(logits, models["ssma"](r, d)).unbind(0)):
+                out[n].append(v.numpy())
+    return {n: np.concatenate(v) for n, v in out.items()}
+
+
+def fit_consistency(values: dict[str, np.ndarray], num_classes: int):
+    """``CalibrationStats`` of the metric ``leak_disagreement`` per expert from per-frame values."""
+    import torch
+
+    from uno_gym.uncertainty import CONSISTENCY_METRIC, CalibrationStats
+
+    return CalibrationStats.fit([{e: {CONSISTENCY_METRIC: torch.from_numpy(v)} for e, v in values.items()}],
+                                num_classes=num_classes)
+
+
+def write_consistency(weights: Path, stats, source: dict) -> Path:
+    """Add ``consistency`` (and its source) to ``calibration_loop.json``; record the file's new sha256."""
+    from .calibrate_loop import FILE, update_manifest_hash
+
+    path = weights / FILE
+    data = json.loads(path.read_text())
+    data["consistency"] = stats.to_dict()
+    data["consistency_source"] = source
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    update_manifest_hash(weights, path, command=source.get("command"), key="consistency")
+    return path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``uno-gym calibrate-consistency``."""
+    p.add_argument("env_id", help="environment id")
+    p.add_argument("--out", default=None, help="weights directory whose calibration_loop.json gets the statistics "
+                   "(default: the shipped weights of the environment)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``uno-gym calibrate-consistency``."""
+    from uno_gym.perception.weights import shipped_dir
+
+    from .calibrate_loop import FILE, collect_loop_frames
+
+    entry = catalog.env_entry(args.env_id)
+    weights = Path(args.out) if args.out else shipped_dir(entry.id)
+    path = weights / FILE
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: run `uno-gym calibrate-loop` first (its plan is replayed here)")
+    plan = json.loads(path.read_text())["source"]
+    seeds = list(range(plan["seeds"][0], plan["seeds"][1] + 1))
+    block = catalog.seed_block("policy_validation")
+    if any(s not in block for s in seeds):
+        raise ValueError(f"the recorded seeds {plan['seeds']} leave the policy-validation block")
+    rgb, depth, episodes = collect_loop_frames(entry.id, seeds, tuple(plan["front_ends"]), int(plan["stride"]))
+    values = frame_disagreement(weights, rgb, depth)
+    stats = fit_consistency(values, json.loads(path.read_text())["num_classes"])
+    source = {"command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "calibrate_consistency",
+              "env_id": entry.id, "seeds": plan["seeds"], "stride": plan["stride"], "front_ends": plan["front_ends"],
+              "frames": int(len(rgb)), "episodes": len(episodes)}
+    write_consistency(weights, stats, source)
+    print(f"wrote consistency into {path}: {len(rgb)} frames from {len(episodes)} episodes")
+    for e in stats.experts:
+        mu, sd = stats.get(e, "leak_disagreement")
+        print(f"  {e}: leak disagreement {mu:.4f} ± {sd:.4f}")
+    return 0

@@ -1,0 +1,226 @@
+"""Where each degradation puts the experts' deviation ratios: what the ``-cl`` / ``-gd`` front-ends can see.
+
+The oracle drives (so every condition sees the same kind of scenes); on its frames each expert's per-image δ is
+computed with the shipped in-loop statistics (``calibration_loop.json``), and the ``-gd`` relative link
+``(δ_i / max_j δ_j)^k`` at the shipped k. Conditions are grouped by role (training, study, validation, other):
+a free parameter chosen on the validation group can only act on what separates the groups here. A second,
+exploratory column asks whether a regional signal would separate them better: δ of the *peak* 4x4-region
+entropy, against statistics of this run's own training-condition frames.
+
+``uno-gym delta-profile uno_gym/Drive-v0 --out docs/results/diagnosis/Drive-v0`` writes ``delta_profile.json``,
+``delta_profile.md`` and ``delta_profile.png``. Seeds default to the development block, never the confirmatory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from uno_gym import catalog
+from uno_gym.cli import comma_list
+
+GRID = 4
+"""Regions per side for the peak-region entropy (exploratory column)."""
+ROLES = ("training", "study", "validation", "other")
+"""Condition groups, in table order."""
+
+
+def condition_role(name: str) -> str:
+    """``training`` (fog 0 / 50), ``study`` (the 14-condition grid), ``validation`` or ``other``."""
+    from uno_gym import conditions as cond_lib
+
+    from .run import STUDY_SCHEDULES
+
+    if name in {c.name for c in cond_lib.TRAIN_CONDITIONS}:
+        return "training"
+    if name in (*cond_lib.names(), *STUDY_SCHEDULES):
+        return "study"
+    if name in (*catalog.VALIDATION_DEGRADATIONS, *catalog.VALIDATION_SENSOR_FAILURES):
+        return "validation"
+    return "other"
+
+
+def default_conditions() -> tuple[str, ...]:
+    """Training fogs, the study's degrading conditions, the validation degradations and sensor failures."""
+    from uno_gym import conditions as cond_lib
+
+    from .run import STUDY_SCHEDULES
+
+    return (*cond_lib.names(), *STUDY_SCHEDULES, *catalog.VALIDATION_DEGRADATIONS,
+            *catalog.VALIDATION_SENSOR_FAILURES)
+
+
+def relative_link(deltas: np.ndarray, k: float) -> np.ndarray:
+    """The ``-gd`` link ``(δ_i / max_j δ_j)^k`` per expert (rows) and frame (columns) of δ ``(E, N)``."""
+    top = np.maximum(deltas.max(axis=0, keepdims=True), np.finfo(np.float64).tiny)
+    return np.clip(deltas / top, 0.0, 1.0) ** float(k)
+
+
+def region_peak(pixel_map: np.ndarray, grid: int = GRID) -> np.ndarray:
+    """Per frame, the largest mean over a ``grid`` x ``grid`` partition of a per-pixel map ``(N, H, W)``."""
+    n, h, w = pixel_map.shape
+    if h % grid or w % grid:
+        raise ValueError(f"a {h}x{w} map does not split into {grid}x{grid} regions")
+    cells = pixel_map.reshape(n, grid, h // grid, grid, w // grid).mean(axis=(2, 4))
+    return cells.reshape(n, -1).max(axis=1)
+
+
+def rises_ratio(values: np.ndarray, mean: float, std: float) -> np.ndarray:
+    """The paper's deviation ratio for a metric that rises out of distribution (``uncertainty.deviation_ratio``)."""
+    from uno_gym.uncertainty import deviation_ratio
+
+    return deviation_ratio(np.asarray(values, np.float64), mean, std, "rises").numpy()
+
+
+def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, np.ndarray]:
+    """Per frame: δ_min of each expert under the loop statistics (keys ``rgb``, ``depth``) and its peak-region
+    entropy (``rgb_peak``, ``depth_peak``)."""
+    import torch
+
+    from uno_gym.perception.loader import load_loop_calibration
+    from uno_gym.perception.weights import load_models
+    from uno_gym.preprocess import to_tensors
+    from uno_gym.uncertainty import DeltaCalibrator, entropy, image_mean
+    from uno_gym.uno import MODALITIES
+
+    models, manifest = load_models(weights)
+    loop = load_loop_calibration(weights, len(manifest["class_names"]), required=True)
+    metrics = ("entropy", "temperature")
+    cal = DeltaCalibrator(loop.stats, MODALITIES, metrics)
+    out: dict[str, list[np.ndarray]] = {}
+    with torch.no_grad():
+        for i in range(0, len(rgb), batch):
+            r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
+            values, peaks = [], {}
+            for name, x in ((m, {"rgb": r, "depth": d}[m]) for m in MODALITIES):
+                h = entropy(models[name](x))
+                values.append(torch.stack([image_mean(h), image_mean(models[f"tempnet_{name}"](x))]))
+                peaks[name] = region_peak(h.numpy())
+            delta = cal(torch.stack(values)).numpy()  # (E, B)
+            for j, name in enumerate(MODALITIES):
+                out.setdefault(name, []).append(delta[j])
+                out.setdefault(f"{name}_peak", []).append(peaks[name])
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float) -> list[dict]:
+    """One row per condition: its role, the modality it degrades, mean δ and mean ``-gd`` link (at ``k``) per
+    expert, and the mean peak-region δ against the training conditions' frames."""
+    from uno_gym.uno import MODALITIES
+
+    from .report import degraded_sensor
+
+    train = [c for c in per_condition if condition_role(c) == "training"]
+    if not train:
+        raise ValueError("the profile needs a training condition (fog_0 or fog_50) as its reference")
+    ref = {m: np.concatenate([per_condition[c][f"{m}_peak"] for c in train]) for m in MODALITIES}
+    rows = []
+    for cond, d in per_condition.items():
+        deltas = np.stack([d[m] for m in MODALITIES]).astype(np.float64)
+        links = relative_link(deltas, k)
+        modality = degraded_sensor(cond)
+        rows.append({
+            "condition": cond, "role": condition_role(cond), "degrades": modality or "-", "frames": int(deltas.shape[1]),
+            "delta": {m: float(deltas[i].mean()) for i, m in enumerate(MODALITIES)},
+            "link": {m: float(links[i].mean()) for i, m in enumerate(MODALITIES)},
+            "peak_delta": {m: float(rises_ratio(d[f"{m}_peak"], ref[m].mean(), ref[m].std()).mean())
+                           for m in MODALITIES},
+        })
+    order = {r: i for i, r in enumerate(ROLES)}
+    return sorted(rows, key=lambda r: (order[r["role"]], r["degrades"], r["delta"].get(r["degrades"], 1.0)))
+
+
+def render(report: dict) -> str:
+    """The profile as a Markdown table, grouped by role."""
+    lines = [f"# Deviation-ratio profile: {report['env_id']}, seeds {report['seeds'][0]}-{report['seeds'][-1]}", "",
+             f"Generated by `{report['command']}`; do not edit by hand. The oracle drives; {report['frames']} frames "
+             f"in all (every {report['stride']}th step). δ: each expert's δ_min (entropy and TempNet temperature) "
+             f"under the shipped in-loop statistics; link: the `-gd` relative link at the shipped k = "
+             f"{report['k']:g}; peak δ (exploratory): δ of the highest {GRID}x{GRID}-region mean entropy against "
+             "this run's training-condition frames.", "",
+             "| role | condition | degrades | δ rgb | δ depth | link rgb | link depth | peak δ rgb | peak δ depth |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in report["rows"]:
+        lines.append(f"| {r['role']} | {r['condition']} | {r['degrades']} | {r['delta']['rgb']:.2f} | "
+                     f"{r['delta']['depth']:.2f} | {r['link']['rgb']:.2f} | {r['link']['depth']:.2f} | "
+                     f"{r['peak_delta']['rgb']:.2f} | {r['peak_delta']['depth']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(report: dict, path: Path) -> None:
+    """Each degrading condition's δ of the expert it degrades, coloured by role: what a validation set spans."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in report["rows"] if r["degrades"] in r["delta"]]
+    colors = {"study": "tab:red", "validation": "tab:blue", "other": "tab:green", "training": "0.5"}
+    fig, ax = plt.subplots(figsize=(7, 0.28 * len(rows) + 1.2))
+    for y, r in enumerate(rows):
+        ax.plot([r["delta"][r["degrades"]]], [y], "o", color=colors[r["role"]])
+        ax.plot([r["link"][r["degrades"]]], [y], "x", color=colors[r["role"]])
+    ax.set_yticks(range(len(rows)), [f"{r['condition']} ({r['degrades']})" for r in rows], fontsize=7)
+    ax.set_xlim(0, 1.02)
+    ax.set_xlabel(f"o: δ of the degraded expert    x: its -gd link at k = {report['k']:g}")
+    ax.set_title(f"{report['env_id']}: " + ", ".join(f"{k} = {v}" for k, v in colors.items() if k != "training"),
+                 fontsize=8)
+    ax.grid(axis="x", color="0.9")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``uno-gym delta-profile``."""
+    p.add_argument("env_id", help="environment id")
+    p.add_argument("--conditions", default=None,
+                   help="comma-separated conditions (default: training fogs, the study grid, the validation set)")
+    p.add_argument("--seeds", default="1000-1002", help="episode seeds, A-B inclusive (development block)")
+    p.add_argument("--stride", type=int, default=5, help="keep every STRIDE-th step's frame")
+    p.add_argument("--out", default=None, help="output directory (default docs/results/diagnosis/<env>)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``uno-gym delta-profile``."""
+    import shlex
+    import sys
+
+    from tqdm import tqdm
+
+    from uno_gym import conditions as cond_lib
+    from uno_gym.agents.policy.load import load_policy
+    from uno_gym.agents.study.run import policy_path
+    from uno_gym.perception.loader import LOOP_CALIBRATION
+    from uno_gym.perception.weights import shipped_dir
+
+    from .diagnose import rollout_frames
+
+    entry = catalog.env_entry(args.env_id)
+    seeds = catalog.seed_block("development_study").parse(args.seeds)
+    if args.stride < 1:
+        raise ValueError(f"--stride must be a positive integer, got {args.stride}")
+    conds = comma_list(args.conditions, default_conditions())
+    for c in conds:
+        cond_lib.check_name(c)
+    weights = shipped_dir(entry.id)
+    k = float(json.loads((weights / LOOP_CALIBRATION).read_text()).get("relative_link_power") or 0.0)
+    policy = load_policy(policy_path(entry.id))
+    per_condition = {}
+    for cond in tqdm(conds, desc="delta-profile", unit="condition"):
+        rgb, depth, _ = rollout_frames(entry.id, policy, [(s, catalog.ORACLE, cond) for s in seeds], stride=args.stride)
+        per_condition[cond] = frame_deltas(weights, rgb, depth)
+    report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride, "k": k,
+              "frames": int(sum(len(v["rgb"]) for v in per_condition.values())),
+              "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "delta-profile",
+              "rows": summarise(per_condition, k)}
+    out = Path(args.out or f"docs/results/diagnosis/{entry.id.split('/')[-1]}")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "delta_profile.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "delta_profile.md").write_text(render(report))
+    plot(report, out / "delta_profile.png")
+    print((out / "delta_profile.md").read_text())
+    return 0

@@ -1,0 +1,171 @@
+"""The -gdc front-end: cross-modal consistency (disagreement with the leak) in the relative link; its statistics,
+its k, and the deviation-ratio profile that motivated it."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uno_gym.uncertainty import CONSISTENCY_METRIC, CalibrationStats, DeltaCalibrator, leak_disagreement
+from uno_gym.uno import UNOFusion, uno_fuse
+
+
+def _onehot_logits(classes: torch.Tensor, c: int = 4) -> torch.Tensor:
+    """Confident logits ``(B, C, H, W)`` whose top class is ``classes`` ``(B, H, W)``."""
+    return torch.nn.functional.one_hot(classes, c).permute(0, 3, 1, 2).float() * 6.0
+
+
+def _consistency(mean: float = 0.1, std: float = 0.05) -> DeltaCalibrator:
+    stats = CalibrationStats(num_classes=4, mean={e: {CONSISTENCY_METRIC: mean} for e in ("rgb", "depth")},
+                             std={e: {CONSISTENCY_METRIC: std} for e in ("rgb", "depth")})
+    return DeltaCalibrator(stats, ("rgb", "depth"), (CONSISTENCY_METRIC,))
+
+
+class _Delta(torch.nn.Module):
+    """A calibrator stand-in returning fixed δ ``(E, B)``."""
+
+    metrics = ("entropy",)
+
+    def __init__(self, delta):
+        super().__init__()
+        self.delta = torch.as_tensor(delta, dtype=torch.float32)
+
+    def forward(self, values):
+        return self.delta
+
+
+def _scene():
+    """Leak and depth agree on a 4x4 map; RGB contradicts them on ``share`` of the pixels."""
+    g = torch.Generator().manual_seed(0)
+    truth = torch.randint(0, 4, (1, 4, 4), generator=g)
+    wrong = truth.clone()
+    wrong[0, :2] = (truth[0, :2] + 1) % 4  # half the map
+    return truth, wrong
+
+
+def test_leak_disagreement_counts_contradicted_pixels():
+    truth, wrong = _scene()
+    logits = torch.stack([_onehot_logits(wrong), _onehot_logits(truth)])  # (E=2, B=1, C, H, W)
+    d = leak_disagreement(logits, _onehot_logits(truth))
+    torch.testing.assert_close(d, torch.tensor([[0.5], [0.0]]))
+    with pytest.raises(ValueError, match="5 dimensions"):
+        leak_disagreement(logits[0], _onehot_logits(truth))
+
+
+def test_consistency_mutes_a_confidently_wrong_expert_whose_delta_barely_moved():
+    truth, wrong = _scene()
+    z = torch.stack([_onehot_logits(wrong), _onehot_logits(truth)])
+    leak = _onehot_logits(truth)
+    delta = _Delta([[0.8], [1.0]])  # fog-like: RGB's own uncertainty hardly rises
+    plain, _ = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True)
+    checked, d = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True, consistency=_consistency())
+    torch.testing.assert_close(d, torch.tensor([[0.8], [1.0], [0.8]]))  # δ itself stays the paper's
+    top = _onehot_logits(truth).argmax(1)
+    # RGB's contradiction (0.5 against a clean 0.1 ± 0.05) sends its link and the leak's towards 0
+    assert float((checked.argmax(1) == top).float().mean()) == 1.0
+    wrong_mass = lambda p: float(p.gather(1, wrong[:, None])[:, :, :2].mean())  # noqa: E731
+    assert wrong_mass(checked) < 0.2 * wrong_mass(plain)
+
+
+def test_consistency_within_the_clean_band_changes_nothing():
+    g = torch.Generator().manual_seed(1)
+    z, leak = torch.randn(2, 3, 4, 5, 5, generator=g), torch.randn(3, 4, 5, 5, generator=g)
+    delta = _Delta([[0.6, 1.0, 0.9], [1.0, 0.7, 0.9]])
+    plain, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True)
+    wide = _consistency(mean=0.5, std=1.0)  # every disagreement lies inside mean + std: ratio 1
+    same, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True, consistency=wide)
+    torch.testing.assert_close(same, plain)
+    # and without a link (k = 0: the paper's rule) consistency is never read
+    paper, _ = uno_fuse(z, {}, delta, leak)
+    torch.testing.assert_close(uno_fuse(z, {}, delta, leak, consistency=_consistency())[0], paper)
+
+
+def test_unofusion_checks_what_consistency_needs():
+    experts = {"rgb": torch.nn.Conv2d(3, 4, 1), "depth": torch.nn.Conv2d(1, 4, 1)}
+    inputs = {"rgb": "rgb", "depth": "depth"}
+    stats = CalibrationStats(num_classes=4, mean={"rgb": {CONSISTENCY_METRIC: 0.1}}, std={"rgb": {CONSISTENCY_METRIC: 0.1}})
+    with pytest.raises(ValueError, match="leak expert and link_power"):
+        UNOFusion(experts, inputs, metrics=(), consistency=stats, link_power=2.0)
+    with pytest.raises(ValueError, match="no expert 'depth'"):
+        UNOFusion(experts, inputs, metrics=(), consistency=stats, link_power=2.0, leak=lambda r, d: r)
+    with pytest.raises(ValueError, match="unknown uncertainty metric"):  # not an expert's own uncertainty
+        UNOFusion(experts, inputs, metrics=(CONSISTENCY_METRIC,))
+
+
+def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
+    import shutil
+
+    from uno_gym.agents.study.calibrate_loop import update_manifest_hash
+    from uno_gym.perception import load_front_end
+
+    root, _, results = tiny_study
+    assert "uno++-gdc" in json.dumps(results)  # in the perception tables
+    weights = tmp_path / "w"
+    shutil.copytree(root / "weights", weights)
+    fe = load_front_end("uno++-gdc", env="Navigate", weights=weights)
+    assert fe.module.link_power == 2.0 and fe.module.consistency is not None and fe.module.link_relative
+    assert load_front_end("uno++-gd", env="Navigate", weights=weights).module.consistency is None
+    rgb = np.zeros((1, 32, 32, 3), np.uint8)
+    probs, deltas = fe.predict(rgb, np.ones((1, 32, 32, 1), np.float32))
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)
+    path = weights / "calibration_loop.json"
+    data = json.loads(path.read_text())
+    del data["consistency"]
+    path.write_text(json.dumps(data))
+    update_manifest_hash(weights, path)
+    with pytest.raises(ValueError, match="calibrate-consistency"):
+        load_front_end("uno++-gdc", env="Navigate", weights=weights)
+
+
+def test_consistency_statistics_and_choice_are_written_beside_the_loop_calibration(tmp_path):
+    from uno_gym.agents.study.calibrate_consistency import fit_consistency, write_consistency
+    from uno_gym.agents.study.choose_link import check_front_end, write_choice
+
+    (tmp_path / "calibration_loop.json").write_text(json.dumps({"link_power": 0.0, "relative_link_power": 2.0}))
+    (tmp_path / "manifest.json").write_text(json.dumps({"sha256": {}}))
+    stats = fit_consistency({"rgb": np.array([0.1, 0.3]), "depth": np.array([0.2, 0.2])}, num_classes=4)
+    assert stats.get("rgb", CONSISTENCY_METRIC) == pytest.approx((0.2, 0.1))
+    write_consistency(tmp_path, stats, {"command": "uno-gym calibrate-consistency X"})
+    write_choice(tmp_path, 6.0, {"command": "uno-gym choose-link X --front-end uno++-gdc"}, "uno++-gdc")
+    data = json.loads((tmp_path / "calibration_loop.json").read_text())
+    assert data["consistency_link_power"] == 6.0 and data["relative_link_power"] == 2.0  # -gd's k untouched
+    assert CalibrationStats.from_dict(data["consistency"]).get("depth", CONSISTENCY_METRIC) == pytest.approx((0.2, 0.0))
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["consistency"].startswith("uno-gym calibrate-consistency")
+    assert manifest["consistency_link"].endswith("--front-end uno++-gdc") and "calibration_loop.json" in manifest["sha256"]
+    with pytest.raises(ValueError, match="uno\\+\\+-gdc"):
+        check_front_end("uno++")
+
+
+def test_delta_profile_pure_parts(tmp_path):
+    from uno_gym.agents.study import delta_profile as dp
+
+    deltas = np.array([[0.5, 1.0], [1.0, 0.25]])
+    np.testing.assert_allclose(dp.relative_link(deltas, 2.0), [[0.25, 1.0], [1.0, 0.0625]])
+    m = np.zeros((2, 8, 8))
+    m[0, :2, :2] = 4.0  # one hot corner region on frame 0
+    np.testing.assert_allclose(dp.region_peak(m, 4), [4.0, 0.0])
+    with pytest.raises(ValueError, match="regions"):
+        dp.region_peak(np.zeros((1, 6, 6)), 4)
+    assert [dp.condition_role(c) for c in ("fog_50", "fog_100", "blackout", "contrast", "signal_loss", "pixelate")] == [
+        "training", "study", "study", "validation", "validation", "other"]
+    assert "fog_rolling_in" in dp.default_conditions()
+    frames = {"rgb": np.ones(3), "depth": np.ones(3), "rgb_peak": np.array([0.1, 0.2, 0.3]),
+              "depth_peak": np.array([0.1, 0.1, 0.1])}
+    foggy = {**frames, "rgb": np.array([0.7, 0.8, 0.9]), "rgb_peak": np.array([2.0, 2.0, 2.0])}
+    rows = dp.summarise({"fog_0": frames, "fog_100": foggy}, k=2.0)
+    fog = next(r for r in rows if r["condition"] == "fog_100")
+    assert fog["role"] == "study" and fog["degrades"] == "rgb"
+    assert fog["delta"]["rgb"] == pytest.approx(0.8) and fog["link"]["rgb"] == pytest.approx(np.mean([0.49, 0.64, 0.81]))
+    assert fog["peak_delta"]["rgb"] < 0.2 and fog["peak_delta"]["depth"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="training condition"):
+        dp.summarise({"fog_100": foggy}, k=2.0)
+    report = {"env_id": "uno_gym/Drive-v0", "seeds": [1000, 1002], "stride": 5, "k": 2.0, "frames": 6,
+              "command": "uno-gym delta-profile uno_gym/Drive-v0", "rows": rows}
+    text = dp.render(report)
+    assert "| study | fog_100 | rgb | 0.80 | 1.00 | 0.65 |" in text
+    dp.plot(report, tmp_path / "p.png")
+    assert (tmp_path / "p.png").stat().st_size > 1000
