@@ -108,6 +108,7 @@ def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     fe = load_front_end("uno++-gdc", env="Navigate", weights=weights)
     assert fe.module.link_power == 2.0 and fe.module.consistency is not None and fe.module.link_relative
     assert load_front_end("uno++-gd", env="Navigate", weights=weights).module.consistency is None
+    assert load_front_end("uno++-gdc", env="Navigate", weights=weights, link_power=0.0).module.consistency is None
     rgb = np.zeros((1, 32, 32, 3), np.uint8)
     probs, deltas = fe.predict(rgb, np.ones((1, 32, 32, 1), np.float32))
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)
@@ -163,9 +164,20 @@ def test_delta_profile_pure_parts(tmp_path):
     assert fog["peak_delta"]["rgb"] < 0.2 and fog["peak_delta"]["depth"] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="training condition"):
         dp.summarise({"fog_100": foggy}, k=2.0)
-    report = {"env_id": "uno_gym/Drive-v0", "seeds": [1000, 1002], "stride": 5, "k": 2.0, "frames": 6,
+    report = {"env_id": "uno_gym/Drive-v0", "seeds": [1000, 1002], "stride": 5, "k": 2.0, "k_gdc": None, "frames": 6,
               "command": "uno-gym delta-profile uno_gym/Drive-v0", "rows": rows}
     text = dp.render(report)
-    assert "| study | fog_100 | rgb | 0.80 | 1.00 | 0.65 |" in text
+    assert "| study | fog_100 | rgb | 0.80 | 1.00 | 0.65 | 1.00 |" in text and "gdc link" not in text
     dp.plot(report, tmp_path / "p.png")
     assert (tmp_path / "p.png").stat().st_size > 1000
+    # with consistency ratios: the contradicted RGB expert's -gdc link falls far below its -gd link
+    cons = {"rgb_consistency": np.full(3, 1.0), "depth_consistency": np.full(3, 1.0)}
+    rows = dp.summarise({"fog_0": {**frames, **cons}, "fog_100": {**foggy, **cons, "rgb_consistency": np.full(3, 0.2)}},
+                        k=2.0, k_gdc=2.0)
+    fog = next(r for r in rows if r["condition"] == "fog_100")
+    assert fog["consistency"]["rgb"] == pytest.approx(0.2)
+    assert fog["gdc_link"]["rgb"] == pytest.approx(np.mean([(0.2 * v) ** 2 for v in (0.7, 0.8, 0.9)]))
+    assert fog["gdc_link"]["depth"] == pytest.approx(1.0)
+    text = dp.render({**report, "k_gdc": 2.0, "rows": rows})
+    assert "gdc link rgb" in text and "| study | fog_100 | rgb | 0.80 |" in text
+    dp.plot({**report, "k_gdc": 2.0, "rows": rows}, tmp_path / "q.png")

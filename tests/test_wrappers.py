@@ -222,6 +222,6 @@ def test_bad_env_and_front_end_values():
         PerceptionObservation(object(), "oracle")
     with pytest.raises(ValueError, match="wraps a gymnasium.vector.VectorEnv"):
         VectorPerceptionObservation(make(), "oracle")
-    with pytest.raises(ValueError, match="front_end must be one of oracle, rgb, .*uno\\+\\+-gd or an object with predict"):
+    with pytest.raises(ValueError, match="front_end must be one of oracle, rgb, .*uno\\+\\+-gdc or an object with predict"):
         PerceptionObservation(make(), 3)  # neither a name nor a front-end object
     assert PerceptionObservation(make(), "oracle", size=np.int64(8)).size == (8, 8)

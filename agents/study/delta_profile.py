@@ -5,7 +5,9 @@ computed with the shipped in-loop statistics (``calibration_loop.json``), and th
 ``(δ_i / max_j δ_j)^k`` at the shipped k. Conditions are grouped by role (training, study, validation, other):
 a free parameter chosen on the validation group can only act on what separates the groups here. A second,
 exploratory column asks whether a regional signal would separate them better: δ of the *peak* 4x4-region
-entropy, against statistics of this run's own training-condition frames.
+entropy, against statistics of this run's own training-condition frames. Where the shipped loop calibration
+has them, the ``uno++-gdc`` columns add each expert's consistency ratio (its disagreement with the leak) and
+the link it gets from the relative trust δ x consistency.
 
 ``uno-gym delta-profile uno_gym/Drive-v0 --out docs/results/diagnosis/Drive-v0`` writes ``delta_profile.json``,
 ``delta_profile.md`` and ``delta_profile.png``. Seeds default to the development block, never the confirmatory.
@@ -76,39 +78,47 @@ def rises_ratio(values: np.ndarray, mean: float, std: float) -> np.ndarray:
 
 
 def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, np.ndarray]:
-    """Per frame: δ_min of each expert under the loop statistics (keys ``rgb``, ``depth``) and its peak-region
-    entropy (``rgb_peak``, ``depth_peak``)."""
+    """Per frame: δ_min of each expert under the loop statistics (keys ``rgb``, ``depth``), its peak-region
+    entropy (``rgb_peak``, ``depth_peak``) and, where the shipped loop calibration has them, the deviation ratio
+    of its disagreement with the leak (``rgb_consistency``, ``depth_consistency``: what ``uno++-gdc`` reads)."""
     import torch
 
     from uno_gym.perception.loader import load_loop_calibration
     from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
-    from uno_gym.uncertainty import DeltaCalibrator, entropy, image_mean
+    from uno_gym.uncertainty import CONSISTENCY_METRIC, DeltaCalibrator, entropy, image_mean, leak_disagreement
     from uno_gym.uno import MODALITIES
 
     models, manifest = load_models(weights)
     loop = load_loop_calibration(weights, len(manifest["class_names"]), required=True)
-    metrics = ("entropy", "temperature")
-    cal = DeltaCalibrator(loop.stats, MODALITIES, metrics)
+    cal = DeltaCalibrator(loop.stats, MODALITIES, ("entropy", "temperature"))
+    cons = None if loop.consistency is None else DeltaCalibrator(loop.consistency, MODALITIES, (CONSISTENCY_METRIC,))
     out: dict[str, list[np.ndarray]] = {}
     with torch.no_grad():
         for i in range(0, len(rgb), batch):
             r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
-            values, peaks = [], {}
-            for name, x in ((m, {"rgb": r, "depth": d}[m]) for m in MODALITIES):
-                h = entropy(models[name](x))
+            values, peaks, logits = [], {}, []
+            for name in MODALITIES:
+                x = {"rgb": r, "depth": d}[name]
+                z = models[name](x)
+                h = entropy(z)
+                logits.append(z)
                 values.append(torch.stack([image_mean(h), image_mean(models[f"tempnet_{name}"](x))]))
                 peaks[name] = region_peak(h.numpy())
             delta = cal(torch.stack(values)).numpy()  # (E, B)
+            ratio = None if cons is None else cons(leak_disagreement(torch.stack(logits), models["ssma"](r, d))[:, None])
             for j, name in enumerate(MODALITIES):
                 out.setdefault(name, []).append(delta[j])
                 out.setdefault(f"{name}_peak", []).append(peaks[name])
+                if ratio is not None:
+                    out.setdefault(f"{name}_consistency", []).append(ratio[j].numpy())
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float) -> list[dict]:
-    """One row per condition: its role, the modality it degrades, mean δ and mean ``-gd`` link (at ``k``) per
-    expert, and the mean peak-region δ against the training conditions' frames."""
+def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float, k_gdc: float | None = None) -> list[dict]:
+    """One row per condition: its role, the sensor it degrades, mean δ and mean ``-gd`` link (at ``k``) per
+    expert, the mean peak-region δ against the training conditions' frames and, where the frames carry them, the
+    mean consistency ratio and ``-gdc`` link (trust δ x consistency, at ``k_gdc``)."""
     from uno_gym.uno import MODALITIES
 
     from .report import degraded_sensor
@@ -120,38 +130,49 @@ def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float) -> list
     rows = []
     for cond, d in per_condition.items():
         deltas = np.stack([d[m] for m in MODALITIES]).astype(np.float64)
-        links = relative_link(deltas, k)
-        modality = degraded_sensor(cond)
-        rows.append({
-            "condition": cond, "role": condition_role(cond), "degrades": modality or "-", "frames": int(deltas.shape[1]),
+        row = {
+            "condition": cond, "role": condition_role(cond), "degrades": degraded_sensor(cond) or "-",
+            "frames": int(deltas.shape[1]),
             "delta": {m: float(deltas[i].mean()) for i, m in enumerate(MODALITIES)},
-            "link": {m: float(links[i].mean()) for i, m in enumerate(MODALITIES)},
+            "link": dict(zip(MODALITIES, map(float, relative_link(deltas, k).mean(axis=1)))),
             "peak_delta": {m: float(rises_ratio(d[f"{m}_peak"], ref[m].mean(), ref[m].std()).mean())
                            for m in MODALITIES},
-        })
+        }
+        if k_gdc is not None and all(f"{m}_consistency" in d for m in MODALITIES):
+            ratio = np.stack([d[f"{m}_consistency"] for m in MODALITIES]).astype(np.float64)
+            row["consistency"] = dict(zip(MODALITIES, map(float, ratio.mean(axis=1))))
+            row["gdc_link"] = dict(zip(MODALITIES, map(float, relative_link(deltas * ratio, k_gdc).mean(axis=1))))
+        rows.append(row)
     order = {r: i for i, r in enumerate(ROLES)}
     return sorted(rows, key=lambda r: (order[r["role"]], r["degrades"], r["delta"].get(r["degrades"], 1.0)))
 
 
 def render(report: dict) -> str:
     """The profile as a Markdown table, grouped by role."""
+    gdc = all("gdc_link" in r for r in report["rows"])
     lines = [f"# Deviation-ratio profile: {report['env_id']}, seeds {report['seeds'][0]}-{report['seeds'][-1]}", "",
              f"Generated by `{report['command']}`; do not edit by hand. The oracle drives; {report['frames']} frames "
              f"in all (every {report['stride']}th step). δ: each expert's δ_min (entropy and TempNet temperature) "
              f"under the shipped in-loop statistics; link: the `-gd` relative link at the shipped k = "
              f"{report['k']:g}; peak δ (exploratory): δ of the highest {GRID}x{GRID}-region mean entropy against "
-             "this run's training-condition frames.", "",
-             "| role | condition | degrades | δ rgb | δ depth | link rgb | link depth | peak δ rgb | peak δ depth |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "this run's training-condition frames."
+             + (f" c: the deviation ratio of the expert's disagreement with the leak (in-loop statistics); gdc link: "
+                f"`uno++-gdc`'s link, relative trust δ·c at k = {report['k_gdc']:g}." if gdc else ""), "",
+             "| role | condition | degrades | δ rgb | δ depth | link rgb | link depth | peak δ rgb | peak δ depth |"
+             + (" c rgb | c depth | gdc link rgb | gdc link depth |" if gdc else ""),
+             "|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if gdc else "")]
     for r in report["rows"]:
-        lines.append(f"| {r['role']} | {r['condition']} | {r['degrades']} | {r['delta']['rgb']:.2f} | "
-                     f"{r['delta']['depth']:.2f} | {r['link']['rgb']:.2f} | {r['link']['depth']:.2f} | "
-                     f"{r['peak_delta']['rgb']:.2f} | {r['peak_delta']['depth']:.2f} |")
+        cells = [r["role"], r["condition"], r["degrades"], *(f"{r[key][m]:.2f}" for key in ("delta", "link", "peak_delta")
+                                                             for m in ("rgb", "depth"))]
+        if gdc:
+            cells += [f"{r[key][m]:.2f}" for key in ("consistency", "gdc_link") for m in ("rgb", "depth")]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def plot(report: dict, path: Path) -> None:
-    """Each degrading condition's δ of the expert it degrades, coloured by role: what a validation set spans."""
+    """Each degrading condition's δ of the expert it degrades and its links, coloured by role: what a validation
+    set spans, and where a front-end mutes the failing sensor."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,13 +180,19 @@ def plot(report: dict, path: Path) -> None:
 
     rows = [r for r in report["rows"] if r["degrades"] in r["delta"]]
     colors = {"study": "tab:red", "validation": "tab:blue", "other": "tab:green", "training": "0.5"}
-    fig, ax = plt.subplots(figsize=(7, 0.28 * len(rows) + 1.2))
+    fig, ax = plt.subplots(figsize=(7, 0.28 * len(rows) + 1.4))
     for y, r in enumerate(rows):
-        ax.plot([r["delta"][r["degrades"]]], [y], "o", color=colors[r["role"]])
-        ax.plot([r["link"][r["degrades"]]], [y], "x", color=colors[r["role"]])
+        m, c = r["degrades"], colors[r["role"]]
+        ax.plot([r["delta"][m]], [y], "o", color=c)
+        ax.plot([r["link"][m]], [y], "x", color=c)
+        if "gdc_link" in r:
+            ax.plot([r["gdc_link"][m]], [y], "^", color=c, mfc="none")
     ax.set_yticks(range(len(rows)), [f"{r['condition']} ({r['degrades']})" for r in rows], fontsize=7)
     ax.set_xlim(0, 1.02)
-    ax.set_xlabel(f"o: δ of the degraded expert    x: its -gd link at k = {report['k']:g}")
+    label = f"o: δ of the degraded expert   x: its -gd link (k = {report['k']:g})"
+    if report.get("k_gdc") is not None:
+        label += f"   △: its -gdc link (k = {report['k_gdc']:g})"
+    ax.set_xlabel(label, fontsize=8)
     ax.set_title(f"{report['env_id']}: " + ", ".join(f"{k} = {v}" for k, v in colors.items() if k != "training"),
                  fontsize=8)
     ax.grid(axis="x", color="0.9")
@@ -207,16 +234,18 @@ def run(args: argparse.Namespace) -> int:
     for c in conds:
         cond_lib.check_name(c)
     weights = shipped_dir(entry.id)
-    k = float(json.loads((weights / LOOP_CALIBRATION).read_text()).get("relative_link_power") or 0.0)
+    loop = json.loads((weights / LOOP_CALIBRATION).read_text())
+    k = float(loop.get("relative_link_power") or 0.0)
+    k_gdc = loop.get("consistency_link_power")
     policy = load_policy(policy_path(entry.id))
     per_condition = {}
     for cond in tqdm(conds, desc="delta-profile", unit="condition"):
         rgb, depth, _ = rollout_frames(entry.id, policy, [(s, catalog.ORACLE, cond) for s in seeds], stride=args.stride)
         per_condition[cond] = frame_deltas(weights, rgb, depth)
-    report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride, "k": k,
+    report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride, "k": k, "k_gdc": k_gdc,
               "frames": int(sum(len(v["rgb"]) for v in per_condition.values())),
               "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "delta-profile",
-              "rows": summarise(per_condition, k)}
+              "rows": summarise(per_condition, k, k_gdc)}
     out = Path(args.out or f"docs/results/diagnosis/{entry.id.split('/')[-1]}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "delta_profile.json").write_text(json.dumps(report, indent=2) + "\n")

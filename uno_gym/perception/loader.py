@@ -230,7 +230,7 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
         temperatures={k: temperatures[k] for k in EXPERT_INPUTS} if spec.scaled else None,
         link_power=link,
         link_relative=spec.relative_link,
-        consistency=loop.consistency if spec.consistency else None,
+        consistency=loop.consistency if spec.consistency and link else None,  # k = 0: no link to scale
     ).eval()
 
 
