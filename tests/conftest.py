@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
 import pytest
 
 ENV = "uno_gym/Navigate-v0"
@@ -75,7 +74,7 @@ def tiny_study(tmp_path_factory):
     # the -gdc front-end's consistency statistics (normally `uno-gym calibrate-consistency`) and its k
     from uno_gym.agents.study.calibrate_consistency import fit_consistency, write_consistency
 
-    spread = {"rgb": np.array([0.05, 0.1, 0.15]), "depth": np.array([0.1, 0.2, 0.3])}
+    spread = np.array([0.05, 0.1, 0.15])  # the experts' clean disagreement
     write_consistency(root / "weights", fit_consistency(spread, split.num_classes), {"command": "test"})
     write_choice(root / "weights", 2.0, {"rule": "test"}, "uno++-gdc")
     manifest = json.loads((root / "weights" / "manifest.json").read_text())

@@ -1,5 +1,5 @@
-"""The -gdc front-end: cross-modal consistency (disagreement with the leak) in the relative link; its statistics,
-its k, and the deviation-ratio profile that motivated it."""
+"""The -gdc front-end: the experts' disagreement (cross-modal consistency) sharpens the relative link; its
+statistics, its k, and the deviation-ratio profile that motivated it."""
 
 from __future__ import annotations
 
@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from uno_gym.uncertainty import CONSISTENCY_METRIC, CalibrationStats, DeltaCalibrator, leak_disagreement
+from uno_gym.uncertainty import (
+    CONSISTENCY_KEY,
+    CONSISTENCY_METRIC,
+    CalibrationStats,
+    DeltaCalibrator,
+    expert_disagreement,
+)
 from uno_gym.uno import UNOFusion, uno_fuse
 
 
@@ -18,10 +24,13 @@ def _onehot_logits(classes: torch.Tensor, c: int = 4) -> torch.Tensor:
     return torch.nn.functional.one_hot(classes, c).permute(0, 3, 1, 2).float() * 6.0
 
 
+def _stats(mean: float = 0.1, std: float = 0.05) -> CalibrationStats:
+    return CalibrationStats(num_classes=4, mean={CONSISTENCY_KEY: {CONSISTENCY_METRIC: mean}},
+                            std={CONSISTENCY_KEY: {CONSISTENCY_METRIC: std}})
+
+
 def _consistency(mean: float = 0.1, std: float = 0.05) -> DeltaCalibrator:
-    stats = CalibrationStats(num_classes=4, mean={e: {CONSISTENCY_METRIC: mean} for e in ("rgb", "depth")},
-                             std={e: {CONSISTENCY_METRIC: std} for e in ("rgb", "depth")})
-    return DeltaCalibrator(stats, ("rgb", "depth"), (CONSISTENCY_METRIC,))
+    return DeltaCalibrator(_stats(mean, std), (CONSISTENCY_KEY,), (CONSISTENCY_METRIC,))
 
 
 class _Delta(torch.nn.Module):
@@ -38,36 +47,41 @@ class _Delta(torch.nn.Module):
 
 
 def _scene():
-    """Leak and depth agree on a 4x4 map; RGB contradicts them on ``share`` of the pixels."""
+    """A 4x4 map and a copy wrong on its top half."""
     g = torch.Generator().manual_seed(0)
     truth = torch.randint(0, 4, (1, 4, 4), generator=g)
     wrong = truth.clone()
-    wrong[0, :2] = (truth[0, :2] + 1) % 4  # half the map
+    wrong[0, :2] = (truth[0, :2] + 1) % 4
     return truth, wrong
 
 
-def test_leak_disagreement_counts_contradicted_pixels():
+def test_expert_disagreement_counts_contradicted_pixels():
     truth, wrong = _scene()
     logits = torch.stack([_onehot_logits(wrong), _onehot_logits(truth)])  # (E=2, B=1, C, H, W)
-    d = leak_disagreement(logits, _onehot_logits(truth))
-    torch.testing.assert_close(d, torch.tensor([[0.5], [0.0]]))
+    torch.testing.assert_close(expert_disagreement(logits), torch.tensor([0.5]))
+    three = torch.stack([_onehot_logits(wrong), _onehot_logits(truth), _onehot_logits(truth)])
+    torch.testing.assert_close(expert_disagreement(three), torch.tensor([(0.5 + 0.5 + 0.0) / 3]))  # mean over pairs
+    torch.testing.assert_close(expert_disagreement(logits[:1]), torch.zeros(1))  # one expert: nobody to contradict
     with pytest.raises(ValueError, match="5 dimensions"):
-        leak_disagreement(logits[0], _onehot_logits(truth))
+        expert_disagreement(logits[0])
 
 
-def test_consistency_mutes_a_confidently_wrong_expert_whose_delta_barely_moved():
+def test_conflict_sharpens_the_choice_of_the_more_trusted_expert():
     truth, wrong = _scene()
     z = torch.stack([_onehot_logits(wrong), _onehot_logits(truth)])
-    leak = _onehot_logits(truth)
-    delta = _Delta([[0.8], [1.0]])  # fog-like: RGB's own uncertainty hardly rises
+    leak = _onehot_logits(wrong)  # the leak, fed the failing camera, sides with it
+    delta = _Delta([[0.8], [1.0]])  # fog-like: the camera expert's own uncertainty hardly rises
     plain, _ = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True)
     checked, d = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True, consistency=_consistency())
     torch.testing.assert_close(d, torch.tensor([[0.8], [1.0], [0.8]]))  # δ itself stays the paper's
-    top = _onehot_logits(truth).argmax(1)
-    # RGB's contradiction (0.5 against a clean 0.1 ± 0.05) sends its link and the leak's towards 0
-    assert float((checked.argmax(1) == top).float().mean()) == 1.0
+    # disagreement 0.5 against a clean 0.1 ± 0.05: c = 0.1 / 0.45, power 2 / c = 9, link 0.8^9 = 0.13 (not 0.64)
+    assert float((checked.argmax(1) == truth).float().mean()) == 1.0
     wrong_mass = lambda p: float(p.gather(1, wrong[:, None])[:, :, :2].mean())  # noqa: E731
-    assert wrong_mass(checked) < 0.2 * wrong_mass(plain)
+    assert wrong_mass(checked) < 0.5 * wrong_mass(plain)
+    # equal δ: nothing tells which sensor fails, so nothing is chosen whatever the conflict
+    same = _Delta([[0.9], [0.9]])
+    sharp, _ = uno_fuse(z, {}, same, leak, link_power=2.0, link_relative=True, consistency=_consistency())
+    torch.testing.assert_close(sharp, uno_fuse(z, {}, same, leak)[0])
 
 
 def test_consistency_within_the_clean_band_changes_nothing():
@@ -75,7 +89,7 @@ def test_consistency_within_the_clean_band_changes_nothing():
     z, leak = torch.randn(2, 3, 4, 5, 5, generator=g), torch.randn(3, 4, 5, 5, generator=g)
     delta = _Delta([[0.6, 1.0, 0.9], [1.0, 0.7, 0.9]])
     plain, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True)
-    wide = _consistency(mean=0.5, std=1.0)  # every disagreement lies inside mean + std: ratio 1
+    wide = _consistency(mean=0.5, std=1.0)  # every disagreement lies inside mean + std: c = 1
     same, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True, consistency=wide)
     torch.testing.assert_close(same, plain)
     # and without a link (k = 0: the paper's rule) consistency is never read
@@ -86,11 +100,14 @@ def test_consistency_within_the_clean_band_changes_nothing():
 def test_unofusion_checks_what_consistency_needs():
     experts = {"rgb": torch.nn.Conv2d(3, 4, 1), "depth": torch.nn.Conv2d(1, 4, 1)}
     inputs = {"rgb": "rgb", "depth": "depth"}
-    stats = CalibrationStats(num_classes=4, mean={"rgb": {CONSISTENCY_METRIC: 0.1}}, std={"rgb": {CONSISTENCY_METRIC: 0.1}})
-    with pytest.raises(ValueError, match="leak expert and link_power"):
-        UNOFusion(experts, inputs, metrics=(), consistency=stats, link_power=2.0)
-    with pytest.raises(ValueError, match="no expert 'depth'"):
-        UNOFusion(experts, inputs, metrics=(), consistency=stats, link_power=2.0, leak=lambda r, d: r)
+    with pytest.raises(ValueError, match="relative link"):
+        UNOFusion(experts, inputs, metrics=(), consistency=_stats(), link_power=2.0)
+    with pytest.raises(ValueError, match="two experts"):
+        UNOFusion({"rgb": experts["rgb"]}, inputs, metrics=(), consistency=_stats(), link_power=2.0,
+                  link_relative=True)
+    empty = CalibrationStats(num_classes=4, mean={"rgb": {"entropy": 0.1}}, std={"rgb": {"entropy": 0.1}})
+    with pytest.raises(ValueError, match="no expert 'experts'"):
+        UNOFusion(experts, inputs, metrics=(), consistency=empty, link_power=2.0, link_relative=True)
     with pytest.raises(ValueError, match="unknown uncertainty metric"):  # not an expert's own uncertainty
         UNOFusion(experts, inputs, metrics=(CONSISTENCY_METRIC,))
 
@@ -127,13 +144,14 @@ def test_consistency_statistics_and_choice_are_written_beside_the_loop_calibrati
 
     (tmp_path / "calibration_loop.json").write_text(json.dumps({"link_power": 0.0, "relative_link_power": 2.0}))
     (tmp_path / "manifest.json").write_text(json.dumps({"sha256": {}}))
-    stats = fit_consistency({"rgb": np.array([0.1, 0.3]), "depth": np.array([0.2, 0.2])}, num_classes=4)
-    assert stats.get("rgb", CONSISTENCY_METRIC) == pytest.approx((0.2, 0.1))
+    stats = fit_consistency(np.array([0.1, 0.3]), num_classes=4)
+    assert stats.get(CONSISTENCY_KEY, CONSISTENCY_METRIC) == pytest.approx((0.2, 0.1))
     write_consistency(tmp_path, stats, {"command": "uno-gym calibrate-consistency X"})
     write_choice(tmp_path, 6.0, {"command": "uno-gym choose-link X --front-end uno++-gdc"}, "uno++-gdc")
     data = json.loads((tmp_path / "calibration_loop.json").read_text())
     assert data["consistency_link_power"] == 6.0 and data["relative_link_power"] == 2.0  # -gd's k untouched
-    assert CalibrationStats.from_dict(data["consistency"]).get("depth", CONSISTENCY_METRIC) == pytest.approx((0.2, 0.0))
+    assert CalibrationStats.from_dict(data["consistency"]).get(CONSISTENCY_KEY, CONSISTENCY_METRIC) == pytest.approx(
+        (0.2, 0.1))
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["consistency"].startswith("uno-gym calibrate-consistency")
     assert manifest["consistency_link"].endswith("--front-end uno++-gdc") and "calibration_loop.json" in manifest["sha256"]
@@ -170,13 +188,12 @@ def test_delta_profile_pure_parts(tmp_path):
     assert "| study | fog_100 | rgb | 0.80 | 1.00 | 0.65 | 1.00 |" in text and "gdc link" not in text
     dp.plot(report, tmp_path / "p.png")
     assert (tmp_path / "p.png").stat().st_size > 1000
-    # with consistency ratios: the contradicted RGB expert's -gdc link falls far below its -gd link
-    cons = {"rgb_consistency": np.full(3, 1.0), "depth_consistency": np.full(3, 1.0)}
-    rows = dp.summarise({"fog_0": {**frames, **cons}, "fog_100": {**foggy, **cons, "rgb_consistency": np.full(3, 0.2)}},
-                        k=2.0, k_gdc=2.0)
+    # with the consistency ratio: under conflict the camera expert's -gdc link falls far below its -gd link
+    rows = dp.summarise({"fog_0": {**frames, "consistency": np.ones(3)},
+                         "fog_100": {**foggy, "consistency": np.full(3, 0.2)}}, k=2.0, k_gdc=2.0)
     fog = next(r for r in rows if r["condition"] == "fog_100")
-    assert fog["consistency"]["rgb"] == pytest.approx(0.2)
-    assert fog["gdc_link"]["rgb"] == pytest.approx(np.mean([(0.2 * v) ** 2 for v in (0.7, 0.8, 0.9)]))
+    assert fog["consistency"] == pytest.approx(0.2)
+    assert fog["gdc_link"]["rgb"] == pytest.approx(np.mean([v ** 10 for v in (0.7, 0.8, 0.9)]))
     assert fog["gdc_link"]["depth"] == pytest.approx(1.0)
     text = dp.render({**report, "k_gdc": 2.0, "rows": rows})
     assert "gdc link rgb" in text and "| study | fog_100 | rgb | 0.80 |" in text

@@ -65,10 +65,10 @@ def tiny():
 
 def _front_end(name, tiny, backend):
     models, stats, temperatures, _, _ = tiny
-    # -cl: the same statistics, link power 2; -gd: relative link power 6; -gdc: a consistency band that the tiny
-    # random experts leave on some images (their disagreement with the leak varies), link power 3
-    consistency = CalibrationStats(num_classes=C, mean={k: {"leak_disagreement": 0.3} for k in ("rgb", "depth")},
-                                   std={k: {"leak_disagreement": 0.05} for k in ("rgb", "depth")})
+    # -cl: the same statistics, link power 2; -gd: relative link power 6; -gdc: a consistency band below what the
+    # tiny random experts disagree on (c < 1: a sharpened power), link power 3
+    consistency = CalibrationStats(num_classes=C, mean={"experts": {"expert_disagreement": 0.3}},
+                                   std={"experts": {"expert_disagreement": 0.05}})
     loop = LoopCalibration(stats, 2.0, 6.0, consistency, 3.0)
     return LearnedFrontEnd(name, compose(name, models, stats, temperatures, loop=loop), C, 50.0, tuple("abcde"),
                            frame_size=(16, 16), backend=backend)

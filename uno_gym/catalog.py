@@ -113,9 +113,10 @@ class Recipe:
     episodes under validation degradations and sensor failures (``relative_link_power`` in
     ``calibration_loop.json``; the ``-gd`` front-ends; not in the paper). Needs ``calibration="loop"``."""
     consistency: bool = False
-    """The trust behind the relative link is also scaled by the deviation ratio of each expert's disagreement with
-    the leak (in-loop statistics: ``consistency`` in ``calibration_loop.json``), k chosen as for ``-gd``
-    (``consistency_link_power``); the ``-gdc`` front-end, not in the paper. Needs ``leak`` and ``relative_link``."""
+    """The relative link's power is ``k / c``, c the deviation ratio of the RGB and depth experts' disagreement
+    (in-loop statistics: ``consistency`` in ``calibration_loop.json``): where the experts contradict each other
+    far beyond the clean range, the choice of the more trusted one sharpens. k chosen as for ``-gd``
+    (``consistency_link_power``); the ``-gdc`` front-end, not in the paper. Needs ``relative_link``."""
 
 
 @dataclass(frozen=True)

@@ -23,13 +23,15 @@ METRIC_DIRECTION: dict[str, str] = {
     "entropy": "rises",
     "predictive_entropy": "rises",
     "mutual_information": "rises",
-    "leak_disagreement": "rises",
+    "expert_disagreement": "rises",
 }
 """How each metric moves under degradation: "rises" (more uncertain) or "falls" (TempNet's t)."""
 
-CONSISTENCY_METRIC = "leak_disagreement"
-"""The cross-modal consistency metric (``leak_disagreement``): not an expert's own uncertainty, so UNO's δ never
-min-combines it; only the ``-gdc`` front-ends' link reads its deviation ratio."""
+CONSISTENCY_METRIC = "expert_disagreement"
+"""The cross-modal consistency metric (``expert_disagreement``): not an expert's own uncertainty, so UNO's δ never
+min-combines it; only the ``-gdc`` front-end's link reads its deviation ratio."""
+CONSISTENCY_KEY = "experts"
+"""The name its statistics are stored under in ``CalibrationStats`` (one value per image, not per expert)."""
 
 MC_METRICS: frozenset[str] = frozenset({"predictive_entropy", "mutual_information"})
 """Metrics that need Monte-Carlo dropout samples (T stochastic passes: expensive)."""
@@ -97,17 +99,21 @@ def mutual_information(samples: torch.Tensor) -> torch.Tensor:
     return (predictive_entropy(samples) - mean_entropy).clamp_min(0.0)
 
 
-def leak_disagreement(logits: torch.Tensor, leak_logits: torch.Tensor) -> torch.Tensor:
-    """Per expert and image, the share of pixels whose top class differs from the leak expert's ``(E, B)``.
+def expert_disagreement(logits: torch.Tensor) -> torch.Tensor:
+    """Per image, the share of pixels where the modality experts' top classes differ ``(B,)`` (mean over pairs).
 
-    ``logits``: stacked modality experts ``(E, B, C, H, W)``; ``leak_logits``: the multimodal expert ``(B, C, H, W)``.
-    A sensor that fails confidently (fog hiding far objects from the camera) can leave its expert's entropy near
-    the clean range while it contradicts the expert that sees both sensors; the contradiction rises for the
-    failing modality's expert (measured: ``uno-gym delta-profile``).
+    ``logits``: stacked modality experts ``(E, B, C, H, W)``; fewer than two experts disagree nowhere (zeros). A
+    sensor that fails confidently (fog hiding far objects from the camera) can leave its expert's own entropy
+    near the clean range while the two experts contradict each other on many pixels (measured: ``uno-gym
+    delta-profile``); the disagreement says *that* a sensor fails, each expert's δ says *which*.
     """
     _check_ndim(logits, 5, "logits")
-    _check_ndim(leak_logits, 4, "leak_logits")
-    return (logits.argmax(dim=2) != leak_logits.argmax(dim=1)[None]).to(logits.dtype).mean(dim=(-2, -1))
+    top = logits.argmax(dim=2)  # (E, B, H, W)
+    e = top.shape[0]
+    if e < 2:
+        return logits.new_zeros(top.shape[1])
+    pairs = [(top[i] != top[j]).to(logits.dtype).mean(dim=(-2, -1)) for i in range(e) for j in range(i + 1, e)]
+    return torch.stack(pairs).mean(dim=0)
 
 
 def image_mean(x: torch.Tensor) -> torch.Tensor:

@@ -21,13 +21,14 @@ from .fusion import combine_average, combine_noisy_or, combine_soft_mult, get_fu
 from .models.inference import FusionGraph, inference_copy
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
+    CONSISTENCY_KEY,
     CONSISTENCY_METRIC,
     MC_METRICS,
     METRIC_DIRECTION,
     CalibrationStats,
     DeltaCalibrator,
+    expert_disagreement,
     image_mean,
-    leak_disagreement,
     mean_entropy,
     mean_entropy_with_probs,
     mutual_information,
@@ -107,10 +108,11 @@ def uno_fuse(
     paper's rule). ``link_relative`` (the ``-gd`` front-ends): the link is ``(δ_i / max_j δ_j)^k`` instead, so the
     most trusted expert keeps link 1 and the others fade relative to it: a soft choice of the healthy sensor
     that leaves frames where all experts agree on δ as the paper fuses them. ``consistency`` (the ``-gdc``
-    front-ends; needs the leak and a link): the trust behind each link is δ times the deviation ratio of the
-    expert's disagreement with the leak (``leak_disagreement``, in-loop statistics), so an expert that contradicts
-    the multimodal expert far beyond the clean range loses its link even where its own uncertainty hardly moves;
-    the softmax scaling keeps the paper's δ. Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
+    front-end; needs a relative link and two experts): the power becomes ``k / c``, c the deviation ratio of the
+    experts' disagreement with each other (``expert_disagreement``, in-loop statistics), so where the experts
+    contradict each other far beyond the clean range the choice of the more trusted one sharpens, even when its
+    δ lead is small (c = 1 in distribution: ``-gd``'s link).
+    Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
     data-dependent Python branches and no host syncs: every frame takes the same path. The rules are
     ``uno_gym.fusion``'s ``combine_*`` functions, the same ones ``noisy_or`` / ``soft_mult`` / ``soft_average``
     run on probabilities (SoftMult gets ``log_softmax`` directly, for stability).
@@ -143,15 +145,14 @@ def uno_fuse(
     elif rule in ("noisy_or", "soft_average"):
         ps = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
         if link_power and rule == "noisy_or":  # δ^k as each expert's link probability
-            trust = delta
-            if consistency is not None and leak_logits is not None and e:  # the -gdc front-ends
-                trust = delta * consistency(leak_disagreement(logits, leak_logits)[:, None].to(delta.dtype))
-            leak_trust = None if leak_delta is None else (trust.amin(dim=0) if e else leak_delta)
-            links = (trust if leak_trust is None else torch.cat([trust, leak_trust[None]])).clamp(0.0, 1.0)
-            if link_relative:  # relative to the most trusted modality expert (the leak's trust is their min)
-                top = (trust.amax(dim=0) if e else leak_trust).clamp_min(torch.finfo(delta.dtype).tiny)
+            links = (delta if leak_delta is None else torch.cat([delta, leak_delta[None]])).clamp(0.0, 1.0)
+            if link_relative:  # relative to the most trusted modality expert (the leak's δ is their min)
+                top = (delta.amax(dim=0) if e else leak_delta).clamp_min(torch.finfo(delta.dtype).tiny)
                 links = (links / top).clamp(0.0, 1.0)
-            ps = [p * w[:, None, None, None] for p, w in zip(ps, links.pow(float(link_power)).unbind(0))]
+            power = logits.new_full((b,), float(link_power), dtype=links.dtype)
+            if consistency is not None and link_relative and e >= 2:  # the -gdc front-end: conflict sharpens
+                power = power / consistency(expert_disagreement(logits)[None, None].to(delta.dtype))[0]
+            ps = [p * w[:, None, None, None] for p, w in zip(ps, links.pow(power[None]).unbind(0))]
         fused = combine_noisy_or(ps, safe=False) if rule == "noisy_or" else combine_average(ps)
     else:
         raise ValueError(f"unknown fusion rule {rule!r}; known: noisy_or, soft_mult, soft_average")
@@ -182,7 +183,7 @@ class UNOFusion(nn.Module):
     ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
     TempNets always run on the expert's full-resolution input (paper §III-B), in calibration as in fusion.
     ``link_power`` / ``link_relative``: the Noisy-Or link of each expert (``uno_fuse``; 0: the paper's rule).
-    ``consistency``: in-loop statistics of each expert's ``leak_disagreement`` (the ``-gdc`` link, ``uno_fuse``).
+    ``consistency``: in-loop statistics of the experts' ``expert_disagreement`` (the ``-gdc`` link, ``uno_fuse``).
 
     The networks run in one place, ``run_networks`` (used by ``forward``, ``collect`` and
     ``fit_calibration``); δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
@@ -223,12 +224,12 @@ class UNOFusion(nn.Module):
         self.link_power = float(link_power)
         self.link_relative = bool(link_relative)
         if consistency is not None:
-            if leak is None or not self.link_power:
-                raise ValueError("consistency (the -gdc link) needs a leak expert and link_power > 0")
-            for name in experts:
-                consistency.get(name, CONSISTENCY_METRIC)  # ValueError naming what is missing
+            if not (self.link_power and self.link_relative and len(experts) >= 2):
+                raise ValueError("consistency (the -gdc link) needs a relative link (link_power > 0) and two experts")
+            consistency.get(CONSISTENCY_KEY, CONSISTENCY_METRIC)  # ValueError naming what is missing
         self.consistency = consistency
-        self._consistency: dict[tuple[str, ...], DeltaCalibrator] = {}
+        self._consistency_cal = (None if consistency is None else
+                                 DeltaCalibrator(consistency, (CONSISTENCY_KEY,), (CONSISTENCY_METRIC,)))
         self.mc_samples = int(mc_samples)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
@@ -292,13 +293,8 @@ class UNOFusion(nn.Module):
         return self._calibrators[key]
 
     def _consistency_calibrator(self, names: Sequence[str]) -> DeltaCalibrator | None:
-        """The cached ratio of each expert's disagreement with the leak (None without ``consistency``)."""
-        if self.consistency is None or not names:
-            return None
-        key = tuple(names)
-        if key not in self._consistency:
-            self._consistency[key] = DeltaCalibrator(self.consistency, key, (CONSISTENCY_METRIC,))
-        return self._consistency[key]
+        """The ratio of the experts' disagreement (None without ``consistency`` or with fewer than two present)."""
+        return self._consistency_cal if len(names) >= 2 else None
 
     def _inv_temperature(self, names: Sequence[str], leak: bool) -> torch.Tensor | None:
         """Cached 1/T per expert (leak last); None without fixed temperatures."""

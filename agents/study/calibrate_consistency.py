@@ -1,8 +1,8 @@
-"""In-loop statistics of cross-modal consistency: how often each expert contradicts the leak on clean frames.
+"""In-loop statistics of cross-modal consistency: how often the RGB and depth experts contradict each other.
 
-The ``-gdc`` front-end (``uno++-gdc``; not in the paper) discounts the link of an expert that disagrees with the
-multimodal leak expert far beyond what it does in distribution. That needs the in-distribution mean and spread
-of the disagreement, fitted like every other deviation-ratio statistic on the deployment distribution: the
+The ``-gdc`` front-end (``uno++-gdc``; not in the paper) sharpens its relative link where the two experts
+disagree far beyond what they do in distribution. That needs the in-distribution mean and spread of the
+disagreement, fitted like every other deviation-ratio statistic on the deployment distribution: the
 shipped policy's episodes under the training conditions (fog 0 / 50) on policy-validation seeds, replaying the
 plan that ``uno-gym calibrate-loop`` recorded in ``calibration_loop.json`` (same seeds, front-end mix and
 stride). No study condition, seed or result enters. Writes ``consistency`` into that file.
@@ -23,35 +23,33 @@ import numpy as np
 from uno_gym import catalog
 
 
-def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, np.ndarray]:
-    """Expert -> per-frame share of pixels whose top class differs from the leak's (``leak_disagreement``)."""
+def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> np.ndarray:
+    """Per frame, the share of pixels where the RGB and depth experts' top classes differ (``expert_disagreement``)."""
     import torch
 
     from uno_gym.perception.loader import EXPERT_INPUTS
     from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
-    from uno_gym.uncertainty import leak_disagreement
+    from uno_gym.uncertainty import expert_disagreement
 
     models, manifest = load_models(weights)
-    names = list(EXPERT_INPUTS)
-    out: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    out: list[np.ndarray] = []
     with torch.no_grad():
         for i in range(0, len(rgb), batch):
             r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
             inputs = {"rgb": r, "depth": d}
-            logits = torch.stack([models[n](inputs[EXPERT_INPUTS[n]]) for n in names])
-            for n, v in zip(names, leak_disagreement(logits, models["ssma"](r, d)).unbind(0)):
-                out[n].append(v.numpy())
-    return {n: np.concatenate(v) for n, v in out.items()}
+            logits = torch.stack([models[n](inputs[m]) for n, m in EXPERT_INPUTS.items()])
+            out.append(expert_disagreement(logits).numpy())
+    return np.concatenate(out)
 
 
-def fit_consistency(values: dict[str, np.ndarray], num_classes: int):
-    """``CalibrationStats`` of the metric ``leak_disagreement`` per expert from per-frame values."""
+def fit_consistency(values: np.ndarray, num_classes: int):
+    """``CalibrationStats`` of ``expert_disagreement`` (stored under ``CONSISTENCY_KEY``) from per-frame values."""
     import torch
 
-    from uno_gym.uncertainty import CONSISTENCY_METRIC, CalibrationStats
+    from uno_gym.uncertainty import CONSISTENCY_KEY, CONSISTENCY_METRIC, CalibrationStats
 
-    return CalibrationStats.fit([{e: {CONSISTENCY_METRIC: torch.from_numpy(v)} for e, v in values.items()}],
+    return CalibrationStats.fit([{CONSISTENCY_KEY: {CONSISTENCY_METRIC: torch.from_numpy(np.asarray(values))}}],
                                 num_classes=num_classes)
 
 
@@ -99,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
               "frames": int(len(rgb)), "episodes": len(episodes)}
     write_consistency(weights, stats, source)
     print(f"wrote consistency into {path}: {len(rgb)} frames from {len(episodes)} episodes")
-    for e in stats.experts:
-        mu, sd = stats.get(e, "leak_disagreement")
-        print(f"  {e}: leak disagreement {mu:.4f} ± {sd:.4f}")
+    from uno_gym.uncertainty import CONSISTENCY_KEY, CONSISTENCY_METRIC
+
+    mu, sd = stats.get(CONSISTENCY_KEY, CONSISTENCY_METRIC)
+    print(f"  RGB vs depth expert disagreement: {mu:.4f} ± {sd:.4f}")
     return 0

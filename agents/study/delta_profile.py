@@ -6,8 +6,8 @@ computed with the shipped in-loop statistics (``calibration_loop.json``), and th
 a free parameter chosen on the validation group can only act on what separates the groups here. A second,
 exploratory column asks whether a regional signal would separate them better: δ of the *peak* 4x4-region
 entropy, against statistics of this run's own training-condition frames. Where the shipped loop calibration
-has them, the ``uno++-gdc`` columns add each expert's consistency ratio (its disagreement with the leak) and
-the link it gets from the relative trust δ x consistency.
+has them, the ``uno++-gdc`` columns add the consistency ratio c (of the two experts' disagreement) and the
+link each expert gets from the sharpened power k / c.
 
 ``uno-gym delta-profile uno_gym/Drive-v0 --out docs/results/diagnosis/Drive-v0`` writes ``delta_profile.json``,
 ``delta_profile.md`` and ``delta_profile.png``. Seeds default to the development block, never the confirmatory.
@@ -55,10 +55,11 @@ def default_conditions() -> tuple[str, ...]:
             *catalog.VALIDATION_SENSOR_FAILURES)
 
 
-def relative_link(deltas: np.ndarray, k: float) -> np.ndarray:
-    """The ``-gd`` link ``(δ_i / max_j δ_j)^k`` per expert (rows) and frame (columns) of δ ``(E, N)``."""
+def relative_link(deltas: np.ndarray, k: float | np.ndarray) -> np.ndarray:
+    """The ``-gd`` link ``(δ_i / max_j δ_j)^k`` per expert (rows) and frame (columns) of δ ``(E, N)``; ``k`` a
+    number or per-frame powers ``(1, N)`` (the ``-gdc`` link's ``k / c``)."""
     top = np.maximum(deltas.max(axis=0, keepdims=True), np.finfo(np.float64).tiny)
-    return np.clip(deltas / top, 0.0, 1.0) ** float(k)
+    return np.clip(deltas / top, 0.0, 1.0) ** np.asarray(k, np.float64)
 
 
 def region_peak(pixel_map: np.ndarray, grid: int = GRID) -> np.ndarray:
@@ -80,19 +81,27 @@ def rises_ratio(values: np.ndarray, mean: float, std: float) -> np.ndarray:
 def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, np.ndarray]:
     """Per frame: δ_min of each expert under the loop statistics (keys ``rgb``, ``depth``), its peak-region
     entropy (``rgb_peak``, ``depth_peak``) and, where the shipped loop calibration has them, the deviation ratio
-    of its disagreement with the leak (``rgb_consistency``, ``depth_consistency``: what ``uno++-gdc`` reads)."""
+    of the two experts' disagreement (``consistency``: what ``uno++-gdc`` reads)."""
     import torch
 
     from uno_gym.perception.loader import load_loop_calibration
     from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
-    from uno_gym.uncertainty import CONSISTENCY_METRIC, DeltaCalibrator, entropy, image_mean, leak_disagreement
+    from uno_gym.uncertainty import (
+        CONSISTENCY_KEY,
+        CONSISTENCY_METRIC,
+        DeltaCalibrator,
+        entropy,
+        expert_disagreement,
+        image_mean,
+    )
     from uno_gym.uno import MODALITIES
 
     models, manifest = load_models(weights)
     loop = load_loop_calibration(weights, len(manifest["class_names"]), required=True)
     cal = DeltaCalibrator(loop.stats, MODALITIES, ("entropy", "temperature"))
-    cons = None if loop.consistency is None else DeltaCalibrator(loop.consistency, MODALITIES, (CONSISTENCY_METRIC,))
+    cons = (None if loop.consistency is None
+            else DeltaCalibrator(loop.consistency, (CONSISTENCY_KEY,), (CONSISTENCY_METRIC,)))
     out: dict[str, list[np.ndarray]] = {}
     with torch.no_grad():
         for i in range(0, len(rgb), batch):
@@ -106,19 +115,19 @@ def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int =
                 values.append(torch.stack([image_mean(h), image_mean(models[f"tempnet_{name}"](x))]))
                 peaks[name] = region_peak(h.numpy())
             delta = cal(torch.stack(values)).numpy()  # (E, B)
-            ratio = None if cons is None else cons(leak_disagreement(torch.stack(logits), models["ssma"](r, d))[:, None])
+            if cons is not None:
+                out.setdefault("consistency", []).append(cons(expert_disagreement(torch.stack(logits))[None, None])[0]
+                                                         .numpy())
             for j, name in enumerate(MODALITIES):
                 out.setdefault(name, []).append(delta[j])
                 out.setdefault(f"{name}_peak", []).append(peaks[name])
-                if ratio is not None:
-                    out.setdefault(f"{name}_consistency", []).append(ratio[j].numpy())
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
 def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float, k_gdc: float | None = None) -> list[dict]:
     """One row per condition: its role, the sensor it degrades, mean δ and mean ``-gd`` link (at ``k``) per
     expert, the mean peak-region δ against the training conditions' frames and, where the frames carry them, the
-    mean consistency ratio and ``-gdc`` link (trust δ x consistency, at ``k_gdc``)."""
+    mean consistency ratio and ``-gdc`` link (power ``k_gdc / c``)."""
     from uno_gym.uno import MODALITIES
 
     from .report import degraded_sensor
@@ -138,10 +147,10 @@ def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float, k_gdc: 
             "peak_delta": {m: float(rises_ratio(d[f"{m}_peak"], ref[m].mean(), ref[m].std()).mean())
                            for m in MODALITIES},
         }
-        if k_gdc is not None and all(f"{m}_consistency" in d for m in MODALITIES):
-            ratio = np.stack([d[f"{m}_consistency"] for m in MODALITIES]).astype(np.float64)
-            row["consistency"] = dict(zip(MODALITIES, map(float, ratio.mean(axis=1))))
-            row["gdc_link"] = dict(zip(MODALITIES, map(float, relative_link(deltas * ratio, k_gdc).mean(axis=1))))
+        if k_gdc is not None and "consistency" in d:
+            c = np.asarray(d["consistency"], np.float64)
+            row["consistency"] = float(c.mean())
+            row["gdc_link"] = dict(zip(MODALITIES, map(float, relative_link(deltas, k_gdc / c[None]).mean(axis=1))))
         rows.append(row)
     order = {r: i for i, r in enumerate(ROLES)}
     return sorted(rows, key=lambda r: (order[r["role"]], r["degrades"], r["delta"].get(r["degrades"], 1.0)))
@@ -156,16 +165,17 @@ def render(report: dict) -> str:
              f"under the shipped in-loop statistics; link: the `-gd` relative link at the shipped k = "
              f"{report['k']:g}; peak δ (exploratory): δ of the highest {GRID}x{GRID}-region mean entropy against "
              "this run's training-condition frames."
-             + (f" c: the deviation ratio of the expert's disagreement with the leak (in-loop statistics); gdc link: "
-                f"`uno++-gdc`'s link, relative trust δ·c at k = {report['k_gdc']:g}." if gdc else ""), "",
+             + (f" c: the deviation ratio of the two experts' disagreement (in-loop statistics); gdc link: "
+                f"`uno++-gdc`'s link, the relative δ to the power k / c with k = {report['k_gdc']:g}." if gdc else ""),
+             "",
              "| role | condition | degrades | δ rgb | δ depth | link rgb | link depth | peak δ rgb | peak δ depth |"
-             + (" c rgb | c depth | gdc link rgb | gdc link depth |" if gdc else ""),
-             "|---|---|---|---|---|---|---|---|---|" + ("---|---|---|---|" if gdc else "")]
+             + (" c | gdc link rgb | gdc link depth |" if gdc else ""),
+             "|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if gdc else "")]
     for r in report["rows"]:
         cells = [r["role"], r["condition"], r["degrades"], *(f"{r[key][m]:.2f}" for key in ("delta", "link", "peak_delta")
                                                              for m in ("rgb", "depth"))]
         if gdc:
-            cells += [f"{r[key][m]:.2f}" for key in ("consistency", "gdc_link") for m in ("rgb", "depth")]
+            cells += [f"{r['consistency']:.2f}", *(f"{r['gdc_link'][m]:.2f}" for m in ("rgb", "depth"))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

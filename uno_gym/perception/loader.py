@@ -165,7 +165,7 @@ class LoopCalibration:
     """k of the ``-gd`` front-ends' link (δ_i / max_j δ_j)^k (chosen by closed-loop validation episodes;
     None until ``uno-gym choose-link`` has written it)."""
     consistency: CalibrationStats | None = None
-    """In-loop statistics of each expert's disagreement with the leak (the ``-gdc`` link; ``uno-gym
+    """In-loop statistics of the RGB and depth experts' disagreement (the ``-gdc`` link; ``uno-gym
     calibrate-consistency``), None until written."""
     consistency_link_power: float | None = None
     """k of the ``-gdc`` front-end's link (``uno-gym choose-link --front-end uno++-gdc``), None until chosen."""
