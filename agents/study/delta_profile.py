@@ -203,7 +203,8 @@ def plot(report: dict, path: Path) -> None:
     if report.get("k_gdc") is not None:
         label += f"   △: its -gdc link (k = {report['k_gdc']:g})"
     ax.set_xlabel(label, fontsize=8)
-    ax.set_title(f"{report['env_id']}: " + ", ".join(f"{k} = {v}" for k, v in colors.items() if k != "training"),
+    ax.set_title(f"{report['env_id']}: " + ", ".join(f"{k} = {v.split(':')[-1]}" for k, v in colors.items()
+                                                     if k != "training") + " (one row per degrading condition)",
                  fontsize=8)
     ax.grid(axis="x", color="0.9")
     fig.tight_layout()
