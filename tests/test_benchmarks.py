@@ -31,3 +31,19 @@ def test_model_macs_script_reports_the_tempnet_share():
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "model_macs.py"), "--env", "Navigate"],
                          capture_output=True, text=True, check=True, timeout=300).stdout
     assert "| tempnet_rgb |" in out and "TempNets / experts" in out
+
+
+def test_perception_cost_retimes_the_cost_column_only(tiny_study, tmp_path, capsys):
+    import json
+    import shutil
+
+    root, _, _ = tiny_study
+    out = tmp_path / "eval"
+    shutil.copytree(root / "eval", out)
+    before = json.loads((out / "results.json").read_text())
+    _module("perception_cost").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--results", str(out),
+                                     "--weights", str(root / "weights")])
+    after = json.loads((out / "results.json").read_text())
+    assert after["miou"] == before["miou"] and set(after["cost"]) == set(before["cost"])
+    assert all(c["ms_per_frame"] > 0 for c in after["cost"].values())
+    assert "uno++-gdc" in capsys.readouterr().out and "uno++-gdc" in (out / "tables.md").read_text()
