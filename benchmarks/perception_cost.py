@@ -45,6 +45,7 @@ def main(argv: list[str] | None = None) -> None:
     missing = set(ev.comparison) - set(results["miou"][results["conditions"][0]])
     if missing:
         raise SystemExit(f"{out} has no mIoU for {sorted(missing)}: run `uno-gym perception-eval` first")
+    front_end_costs(ev, test, meta.max_depth, frames=2)  # warm-up: first calls pay one-time set-up
     results["cost"] = front_end_costs(ev, test, meta.max_depth)
     write_tables(results, out)
     for name, c in results["cost"].items():
