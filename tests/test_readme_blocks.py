@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from uno_gym.degrade import registry as degrade_registry
+
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 BLOCK = re.compile(r"<!-- (?P<key>[\w.+-]+:[\w.+-]+):start -->\n(?P<body>.*?)<!-- (?P=key):end -->", re.S)
@@ -24,6 +26,36 @@ def test_readme_has_generated_blocks():
     assert {"perception:Drive-v0", "perception:Navigate-v0", "study:Drive-v0", "study:Navigate-v0"} <= set(keys)
 
 
+EXAMPLE_DEGRADATIONS = {"rain": ("rain_streaks", "rgb"), "depth_bias": ("depth_miscalibration", "depth"),
+                        "depth_smear": ("depth_miscalibration", "depth")}
+"""Conditions of committed studies that come from ``examples/`` plugins (the held-out check): name -> (module, modality)."""
+
+
+def _register_example_degradations(results: dict) -> list[str]:
+    """Register the example degradations a study used (as its ``--plugins`` did), so its conditions resolve; returns
+    the names registered here, to remove afterwards."""
+    import importlib.util
+
+    import uno_gym
+
+    added = []
+    for name in sorted(set(results["config"]["conditions"]) & set(EXAMPLE_DEGRADATIONS)):
+        if degrade_registry.plugin_modality(name) is not None:
+            continue
+        module, modality = EXAMPLE_DEGRADATIONS[name]
+        spec = importlib.util.spec_from_file_location(f"_example_{module}", ROOT / "examples" / f"{module}.py")
+        mod = importlib.util.module_from_spec(spec)
+        register = uno_gym.register_degradation
+        uno_gym.register_degradation = lambda *a, **k: None  # import without registering everything it defines
+        try:
+            spec.loader.exec_module(mod)
+        finally:
+            uno_gym.register_degradation = register
+        register(name, getattr(mod, name), modality=modality)
+        added.append(name)
+    return added
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("key, body", _blocks(), ids=[k for k, _ in _blocks()])
 def test_block_regenerates_from_committed_results(key, body):
@@ -38,7 +70,12 @@ def test_block_regenerates_from_committed_results(key, body):
     else:
         from uno_gym.agents.study.report import build_report, readme_section
 
-        report = build_report(results) if m["a"] is None else build_report(results, a=m["a"])
-        section = readme_section(report, results_dir, README, m["block"])
+        extra = _register_example_degradations(results)
+        try:
+            report = build_report(results) if m["a"] is None else build_report(results, a=m["a"])
+            section = readme_section(report, results_dir, README, m["block"])
+        finally:
+            for name in extra:
+                degrade_registry.remove_plugin(name)
         assert (m["block"] or f"study:{results['config']['env_id'].split('/')[-1]}") == key
     assert section == body, f"README block {key} differs from what `uno-gym {m['cmd']} {m['dir']}` generates"
