@@ -30,6 +30,26 @@ def _one_torch_thread():
     torch.set_num_threads(threads)
 
 
+class FixedDelta:
+    """A calibrator stand-in returning given δ (E, B), whatever the metrics (what ``uno_fuse`` calls)."""
+
+    metrics = ("entropy",)
+
+    def __init__(self, delta):
+        import torch
+
+        self.delta = torch.as_tensor(delta, dtype=torch.float32)
+
+    def __call__(self, values):
+        return self.delta
+
+
+@pytest.fixture
+def fixed_delta():
+    """``fixed_delta([[δ_rgb], [δ_depth]])``: a calibrator whose δ is fixed, to test the fusion rules alone."""
+    return FixedDelta
+
+
 TINY_POLICY = {"n_envs": 1, "vec_env": "dummy", "n_steps": 64, "batch_size": 32, "n_epochs": 1, "checkpoint_freq": 64,
                "semantic_size": 16, "env_kwargs": {"width": 32, "height": 32}, "net_arch": (16,), "cnn_dim": 16,
                "state_dim": 8, "bc_steps": 64, "bc_epochs": 1}

@@ -33,19 +33,6 @@ def _consistency(mean: float = 0.1, std: float = 0.05) -> DeltaCalibrator:
     return DeltaCalibrator(_stats(mean, std), (CONSISTENCY_KEY,), (CONSISTENCY_METRIC,))
 
 
-class _Delta(torch.nn.Module):
-    """A calibrator stand-in returning fixed δ ``(E, B)``."""
-
-    metrics = ("entropy",)
-
-    def __init__(self, delta):
-        super().__init__()
-        self.delta = torch.as_tensor(delta, dtype=torch.float32)
-
-    def forward(self, values):
-        return self.delta
-
-
 def _scene():
     """A 4x4 map and a copy wrong on its top half."""
     g = torch.Generator().manual_seed(0)
@@ -66,11 +53,11 @@ def test_expert_disagreement_counts_contradicted_pixels():
         expert_disagreement(logits[0])
 
 
-def test_conflict_sharpens_the_choice_of_the_more_trusted_expert():
+def test_conflict_sharpens_the_choice_of_the_more_trusted_expert(fixed_delta):
     truth, wrong = _scene()
     z = torch.stack([_onehot_logits(wrong), _onehot_logits(truth)])
     leak = _onehot_logits(wrong)  # the leak, fed the failing camera, sides with it
-    delta = _Delta([[0.8], [1.0]])  # fog-like: the camera expert's own uncertainty hardly rises
+    delta = fixed_delta([[0.8], [1.0]])  # fog-like: the camera expert's own uncertainty hardly rises
     plain, _ = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True)
     checked, d = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True, consistency=_consistency())
     torch.testing.assert_close(d, torch.tensor([[0.8], [1.0], [0.8]]))  # δ itself stays the paper's
@@ -79,15 +66,15 @@ def test_conflict_sharpens_the_choice_of_the_more_trusted_expert():
     wrong_mass = lambda p: float(p.gather(1, wrong[:, None])[:, :, :2].mean())  # noqa: E731
     assert wrong_mass(checked) < 0.5 * wrong_mass(plain)
     # equal δ: nothing tells which sensor fails, so nothing is chosen whatever the conflict
-    same = _Delta([[0.9], [0.9]])
+    same = fixed_delta([[0.9], [0.9]])
     sharp, _ = uno_fuse(z, {}, same, leak, link_power=2.0, link_relative=True, consistency=_consistency())
     torch.testing.assert_close(sharp, uno_fuse(z, {}, same, leak)[0])
 
 
-def test_consistency_within_the_clean_band_changes_nothing():
+def test_consistency_within_the_clean_band_changes_nothing(fixed_delta):
     g = torch.Generator().manual_seed(1)
     z, leak = torch.randn(2, 3, 4, 5, 5, generator=g), torch.randn(3, 4, 5, 5, generator=g)
-    delta = _Delta([[0.6, 1.0, 0.9], [1.0, 0.7, 0.9]])
+    delta = fixed_delta([[0.6, 1.0, 0.9], [1.0, 0.7, 0.9]])
     plain, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True)
     wide = _consistency(mean=0.5, std=1.0)  # every disagreement lies inside mean + std: c = 1
     same, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True, consistency=wide)

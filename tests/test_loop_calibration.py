@@ -12,49 +12,36 @@ from uno_gym.fusion import noisy_or
 from uno_gym.uno import uno_fuse
 
 
-class _FixedDelta(torch.nn.Module):
-    """A calibrator stand-in returning given δ (E, B), whatever the metrics."""
-
-    metrics = ("entropy",)
-
-    def __init__(self, delta):
-        super().__init__()
-        self.delta = torch.as_tensor(delta, dtype=torch.float32)
-
-    def forward(self, values):
-        return self.delta
-
-
 def _logits():
     g = torch.Generator().manual_seed(0)
     return torch.randn(2, 1, 4, 3, 3, generator=g) * 3  # (E=2 experts, B=1, C=4, 3x3)
 
 
-def test_link_power_zero_is_the_papers_rule():
+def test_link_power_zero_is_the_papers_rule(fixed_delta):
     z = _logits()
-    paper, _ = uno_fuse(z, {}, _FixedDelta([[0.3], [1.0]]))
-    same, _ = uno_fuse(z, {}, _FixedDelta([[0.3], [1.0]]), link_power=0.0)
+    paper, _ = uno_fuse(z, {}, fixed_delta([[0.3], [1.0]]))
+    same, _ = uno_fuse(z, {}, fixed_delta([[0.3], [1.0]]), link_power=0.0)
     torch.testing.assert_close(paper, same)
 
 
-def test_a_dead_expert_drops_out_instead_of_adding_uniform_evidence():
+def test_a_dead_expert_drops_out_instead_of_adding_uniform_evidence(fixed_delta):
     z = _logits()
     depth_only = torch.softmax(z[1], dim=1)
     # the paper's rule: δ -> 0 makes the RGB expert uniform, which Noisy-Or still adds to every class
-    paper, _ = uno_fuse(z, {}, _FixedDelta([[1e-4], [1.0]]))
+    paper, _ = uno_fuse(z, {}, fixed_delta([[1e-4], [1.0]]))
     uniform = torch.full_like(depth_only, 0.25)
     torch.testing.assert_close(paper, noisy_or({"rgb": uniform, "depth": depth_only}), atol=1e-3, rtol=0)
     assert float((paper - depth_only).abs().max()) > 0.05
     # with links, its weight δ^k -> 0: the fused map is the healthy expert's
-    linked, _ = uno_fuse(z, {}, _FixedDelta([[1e-4], [1.0]]), link_power=2.0)
+    linked, _ = uno_fuse(z, {}, fixed_delta([[1e-4], [1.0]]), link_power=2.0)
     torch.testing.assert_close(linked, depth_only, atol=1e-4, rtol=0)
     torch.testing.assert_close(linked.sum(1), torch.ones(1, 3, 3))
 
 
-def test_healthy_experts_are_untouched_by_links():
+def test_healthy_experts_are_untouched_by_links(fixed_delta):
     z = _logits()
-    torch.testing.assert_close(uno_fuse(z, {}, _FixedDelta([[1.0], [1.0]]), link_power=3.0)[0],
-                               uno_fuse(z, {}, _FixedDelta([[1.0], [1.0]]))[0])
+    torch.testing.assert_close(uno_fuse(z, {}, fixed_delta([[1.0], [1.0]]), link_power=3.0)[0],
+                               uno_fuse(z, {}, fixed_delta([[1.0], [1.0]]))[0])
 
 
 def test_validation_degradations_are_disjoint_from_every_study_condition():
@@ -67,32 +54,32 @@ def test_validation_degradations_are_disjoint_from_every_study_condition():
         assert cond.corruption is not None and (cond.modality, cond.corruption) not in corruptions
 
 
-def test_relative_link_leaves_agreeing_experts_as_the_paper_fuses_them():
+def test_relative_link_leaves_agreeing_experts_as_the_paper_fuses_them(fixed_delta):
     z = _logits()
     for d in (1.0, 0.5, 0.2):  # equal δ: every relative link is 1, whatever k
-        paper, _ = uno_fuse(z, {}, _FixedDelta([[d], [d]]))
-        rel, _ = uno_fuse(z, {}, _FixedDelta([[d], [d]]), link_power=20.0, link_relative=True)
+        paper, _ = uno_fuse(z, {}, fixed_delta([[d], [d]]))
+        rel, _ = uno_fuse(z, {}, fixed_delta([[d], [d]]), link_power=20.0, link_relative=True)
         torch.testing.assert_close(rel, paper)
     # the absolute link δ^k would fade both experts alike and move the result away from the paper's
-    absolute, _ = uno_fuse(z, {}, _FixedDelta([[0.5], [0.5]]), link_power=4.0)
-    assert float((absolute - uno_fuse(z, {}, _FixedDelta([[0.5], [0.5]]))[0]).abs().max()) > 1e-3
+    absolute, _ = uno_fuse(z, {}, fixed_delta([[0.5], [0.5]]), link_power=4.0)
+    assert float((absolute - uno_fuse(z, {}, fixed_delta([[0.5], [0.5]]))[0]).abs().max()) > 1e-3
 
 
-def test_relative_link_hands_the_map_to_the_trusted_expert():
+def test_relative_link_hands_the_map_to_the_trusted_expert(fixed_delta):
     z = _logits()
     depth = torch.softmax(z[1] * 0.9, dim=1)  # the trusted expert, calibrated by its own δ
-    rel, delta = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]), link_power=20.0, link_relative=True)
+    rel, delta = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), link_power=20.0, link_relative=True)
     torch.testing.assert_close(rel, depth, atol=1e-6, rtol=0)
     torch.testing.assert_close(delta, torch.tensor([[0.3], [0.9]]))  # δ itself is reported unchanged
-    mild, _ = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]), link_power=2.0, link_relative=True)
-    paper, _ = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]))
+    mild, _ = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), link_power=2.0, link_relative=True)
+    paper, _ = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]))
     assert float((mild - depth).abs().max()) < float((paper - depth).abs().max())  # k moves it monotonically
 
 
-def test_relative_link_mutes_the_leak_with_the_failing_expert():
+def test_relative_link_mutes_the_leak_with_the_failing_expert(fixed_delta):
     z = _logits()
     leak = torch.randn(1, 4, 3, 3, generator=torch.Generator().manual_seed(3)) * 3
-    rel, delta = uno_fuse(z, {}, _FixedDelta([[0.3], [0.9]]), leak_logits=leak, link_power=20.0, link_relative=True)
+    rel, delta = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), leak_logits=leak, link_power=20.0, link_relative=True)
     assert torch.allclose(delta[2], torch.tensor([0.3]))  # the leak's δ is the experts' min
     torch.testing.assert_close(rel, torch.softmax(z[1] * 0.9, dim=1), atol=1e-6, rtol=0)
 

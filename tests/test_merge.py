@@ -21,6 +21,14 @@ def test_merge_joins_pairs_and_front_ends():
     assert m["config"]["front_ends"] == ["oracle", "uno++", "uno++-cl"]
     assert set(m["pairs"]) == {"fog_0|oracle", "fog_0|uno++", "fog_0|uno++-cl"}
     assert "comparisons" not in m and m["seconds"] == 20.0 and len(m["merged_from"]) == 2
+    assert "plugins" not in m
+
+
+def test_merge_keeps_both_studies_plugins_once():
+    a, b = _study(["oracle"]), _study(["maxconf"])
+    a["plugins"], b["plugins"] = ["examples/rain_streaks.py"], ["examples/max_confidence_fusion.py",
+                                                                "examples/rain_streaks.py"]
+    assert merge_results(a, b)["plugins"] == ["examples/rain_streaks.py", "examples/max_confidence_fusion.py"]
 
 
 @pytest.mark.parametrize("b, match", [

@@ -232,6 +232,7 @@ def test_shipped_examples_run_end_to_end_through_the_cli(tmp_path):
     assert set(results["pairs"]) == {"fog_0|maxconf", "fog_0|uno++", "rain|maxconf", "rain|uno++"}
     assert all(p["reused_from"] is None for p in results["pairs"].values())
     assert set(results["pairs"]["rain|maxconf"]["mean_deviation"]) == {"rgb_share"}
+    assert results["plugins"] == ["examples/max_confidence_fusion.py", "examples/rain_streaks.py"]  # portable
     res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "report", str(out)], capture_output=True, text=True,
                          cwd=ROOT, timeout=300)
     assert res.returncode == 0 and "maxconf" in (out / "results.md").read_text()
@@ -255,3 +256,31 @@ def test_example_degradation_changes_the_image_and_keeps_its_type(monkeypatch):
         assert np.abs(stronger.astype(int) - img).mean() > np.abs(out.astype(int) - img).mean()
     finally:
         unregister("rain")
+
+
+def test_recorded_plugin_paths_are_relative_to_the_working_directory(tmp_path):
+    from uno_gym.plugins import recorded_refs
+
+    inside, outside = tmp_path / "repo" / "examples" / "p.py", tmp_path / "elsewhere" / "q.py"
+    refs = recorded_refs([str(inside), str(outside), "mypkg.fusion"], root=tmp_path / "repo")
+    assert refs == ["examples/p.py", str(outside), "mypkg.fusion"]
+
+
+def test_report_reloads_the_plugins_a_study_recorded(tmp_path, monkeypatch):
+    from uno_gym import plugins
+    from uno_gym.agents.study.report import _load_study_plugins
+
+    monkeypatch.setattr(plugins, "_LOADED", [])
+    (tmp_path / "examples").mkdir()
+    (tmp_path / "examples" / "wet.py").write_text(
+        "import uno_gym\nuno_gym.register_degradation('wet_lens', lambda img, severity, rng, **kw: img, modality='rgb')\n")
+    monkeypatch.chdir(tmp_path)
+    results = {"config": {"conditions": ["fog_0", "wet_lens"]}, "plugins": ["examples/wet.py"]}
+    try:
+        _load_study_plugins(results)
+        assert conditions.resolve("wet_lens").corruption == "wet_lens"
+    finally:
+        unregister("wet_lens")
+    with pytest.raises(ValueError, match=r"\['wet_lens'\].*--plugins"):  # the file is gone: say what is missing
+        _load_study_plugins({**results, "plugins": ["gone/wet.py"]})
+    _load_study_plugins({"config": {"conditions": ["fog_0"]}, "plugins": ["gone/wet.py"]})  # not needed: no error

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -26,34 +28,25 @@ def test_readme_has_generated_blocks():
     assert {"perception:Drive-v0", "perception:Navigate-v0", "study:Drive-v0", "study:Navigate-v0"} <= set(keys)
 
 
-EXAMPLE_DEGRADATIONS = {"rain": ("rain_streaks", "rgb"), "depth_bias": ("depth_miscalibration", "depth"),
-                        "depth_smear": ("depth_miscalibration", "depth")}
-"""Conditions of committed studies that come from ``examples/`` plugins (the held-out check): name -> (module, modality)."""
+@contextlib.contextmanager
+def _study_plugins(results: dict):
+    """The plugins the study recorded, imported as `uno-gym report` does, and unregistered afterwards."""
+    from uno_gym import catalog
+    from uno_gym.plugins import load_recorded_plugins, unregister
 
-
-def _register_example_degradations(results: dict) -> list[str]:
-    """Register the example degradations a study used (as its ``--plugins`` did), so its conditions resolve; returns
-    the names registered here, to remove afterwards."""
-    import importlib.util
-
-    import uno_gym
-
-    added = []
-    for name in sorted(set(results["config"]["conditions"]) & set(EXAMPLE_DEGRADATIONS)):
-        if degrade_registry.plugin_modality(name) is not None:
-            continue
-        module, modality = EXAMPLE_DEGRADATIONS[name]
-        spec = importlib.util.spec_from_file_location(f"_example_{module}", ROOT / "examples" / f"{module}.py")
-        mod = importlib.util.module_from_spec(spec)
-        register = uno_gym.register_degradation
-        uno_gym.register_degradation = lambda *a, **k: None  # import without registering everything it defines
-        try:
-            spec.loader.exec_module(mod)
-        finally:
-            uno_gym.register_degradation = register
-        register(name, getattr(mod, name), modality=modality)
-        added.append(name)
-    return added
+    before = set(catalog.front_ends()) | {n for m in catalog.MODALITIES for n in degrade_registry.names(m)}
+    files = {str((ROOT / ref).resolve()) for ref in results.get("plugins") or () if ref.endswith(".py")}
+    for name, module in list(sys.modules.items()):  # another test imported and unregistered it: import it anew
+        if getattr(module, "__file__", None) in files:
+            del sys.modules[name]
+    _, missing = load_recorded_plugins(results.get("plugins"), root=ROOT)
+    assert not missing, f"the study's recorded plugins {missing} are not in the repository"
+    try:
+        yield
+    finally:
+        after = set(catalog.front_ends()) | {n for m in catalog.MODALITIES for n in degrade_registry.names(m)}
+        for name in after - before:
+            unregister(name)
 
 
 @pytest.mark.slow
@@ -70,12 +63,8 @@ def test_block_regenerates_from_committed_results(key, body):
     else:
         from uno_gym.agents.study.report import build_report, readme_section
 
-        extra = _register_example_degradations(results)
-        try:
+        with _study_plugins(results):
             report = build_report(results) if m["a"] is None else build_report(results, a=m["a"])
             section = readme_section(report, results_dir, README, m["block"])
-        finally:
-            for name in extra:
-                degrade_registry.remove_plugin(name)
         assert (m["block"] or f"study:{results['config']['env_id'].split('/')[-1]}") == key
     assert section == body, f"README block {key} differs from what `uno-gym {m['cmd']} {m['dir']}` generates"

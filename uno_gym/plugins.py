@@ -221,6 +221,35 @@ def loaded_modules() -> tuple[str, ...]:
     return tuple(_LOADED)
 
 
+def recorded_refs(refs: Sequence[str], root: Path | None = None) -> list[str]:
+    """How a results file records the plugins it ran with: a ``.py`` path under ``root`` (default: the working
+    directory) relative to it, so a clone at another path finds it again; module names unchanged."""
+    base = (Path.cwd() if root is None else Path(root)).resolve()
+    out = []
+    for ref in refs:
+        if ref.endswith(".py") and Path(ref).is_absolute() and Path(ref).resolve().is_relative_to(base):
+            ref = Path(ref).resolve().relative_to(base).as_posix()
+        out.append(ref)
+    return out
+
+
+def load_recorded_plugins(refs: Sequence[str] | None, root: Path | None = None) -> tuple[tuple[str, ...], list[str]]:
+    """Import the plugins a results file recorded (``recorded_refs``; relative paths against ``root``, default the
+    working directory). Returns (what was loaded, the ``.py`` files not found here): a caller that needs what they
+    register says so, naming ``--plugins``; one that does not can go on without them."""
+    base = Path.cwd() if root is None else Path(root)
+    loaded, missing = [], []
+    for ref in refs or ():
+        if ref.endswith(".py"):
+            path = Path(ref) if Path(ref).is_absolute() else base / ref
+            if not path.is_file():
+                missing.append(ref)
+                continue
+            ref = str(path)
+        loaded.extend(load_plugins([ref]))
+    return tuple(loaded), missing
+
+
 def load_entry_point_plugins() -> None:
     """Import every installed package's ``uno_gym.plugins`` entry point (a failing one warns, never breaks)."""
     from importlib.metadata import entry_points

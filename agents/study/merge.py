@@ -39,6 +39,9 @@ def merge_results(a: dict, b: dict) -> dict:
     out["config"] = {**ca, "front_ends": [*ca["front_ends"], *cb["front_ends"]]}
     out["pairs"] = {**a["pairs"], **b["pairs"]}
     out["reused"] = {**a.get("reused", {}), **b.get("reused", {})}
+    plugins = list(dict.fromkeys([*a.get("plugins", ()), *b.get("plugins", ())]))  # both studies' plugins, once
+    if plugins:
+        out["plugins"] = plugins
     out["merged_from"] = [{"config_hash": r.get("config_hash"), "front_ends": list(r["config"]["front_ends"]),
                            "seconds": r.get("seconds")} for r in (a, b)]
     out["seconds"] = sum(float(r.get("seconds") or 0.0) for r in (a, b))

@@ -505,6 +505,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
 
 
+def _load_study_plugins(results: dict) -> None:
+    """Import the plugins the study ran with (its ``plugins`` record), so its plugin conditions resolve as they did
+    then; ValueError naming the missing files if a condition needs one."""
+    from uno_gym.plugins import load_recorded_plugins
+
+    _, missing = load_recorded_plugins(results.get("plugins"))
+    if not missing:
+        return
+    unknown = []
+    for name in results.get("config", {}).get("conditions", ()):
+        try:
+            cond_lib.stages(name)
+        except ValueError:
+            unknown.append(name)
+    if unknown:
+        raise ValueError(f"conditions {unknown} come from plugins {missing} that the study ran with and that are "
+                         "not found from here; run from the directory the study ran in, or pass --plugins PATH")
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym report``."""
     path = Path(args.results_dir) / "results.json"
@@ -519,6 +538,7 @@ def run(args: argparse.Namespace) -> int:
     if not isinstance(results, dict) or not isinstance(results.get("pairs"), dict):
         raise ValueError(f"{path} has no 'pairs' mapping: not a study's results.json")
     stats.check_seeds(results)
+    _load_study_plugins(results)
     _, fes, _ = stats.study_grid(results)
     if args.a not in fes:
         raise ValueError(f"--a {args.a!r} is not in the results; valid: {fes}")

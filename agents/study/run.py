@@ -27,7 +27,7 @@ from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
 from uno_gym.cli import comma_list
 from uno_gym.intervals import wilson_interval
-from uno_gym.plugins import loaded_modules
+from uno_gym.plugins import loaded_modules, recorded_refs
 from uno_gym.provenance import config_hash, short_file_hash, write_json_atomic
 
 from .backends import BACKENDS, default_workers, run_tasks
@@ -210,8 +210,8 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                       "episodes_run": len(todo), "episodes_resumed": len(tasks) - len(todo),
                       "episodes_reused": sum(p["n_episodes"] for p in results["pairs"].values() if p["reused_from"])}
     results["seconds"] = results["run"]["seconds"]
-    if spec.plugins:
-        results["plugins"] = list(spec.plugins)
+    if spec.plugins:  # so `uno-gym report` imports them again (paths under the working directory kept relative)
+        results["plugins"] = recorded_refs(spec.plugins)
     write_json_atomic(out / "results.json", results)
     from .report import write_report
 
