@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from torch import nn
 
@@ -47,3 +48,21 @@ def test_perception_cost_retimes_the_cost_column_only(tiny_study, tmp_path, caps
     assert after["miou"] == before["miou"] and set(after["cost"]) == set(before["cost"])
     assert all(c["ms_per_frame"] > 0 for c in after["cost"].values())
     assert "uno++-gdc" in capsys.readouterr().out and "uno++-gdc" in (out / "tables.md").read_text()
+
+
+def test_backend_agreement_compares_eager_and_fast_frame_by_frame(tiny_study, tmp_path, capsys):
+    import json
+
+    root, _, _ = tiny_study
+    out = tmp_path / "agreement.json"
+    report = _module("backend_agreement").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--frames", "2",
+                                                "--front-ends", "depth,uno++", "--weights", str(root / "weights"),
+                                                "--out", str(out)])
+    assert set(report) == {"depth", "uno++"} and json.loads(out.read_text())["results"] == report
+    for per_fog in report.values():
+        for s in per_fog.values():
+            assert s["frames"] == 2 and 0.0 <= s["argmax_agree_min"] <= s["argmax_agree_mean"] <= 1.0
+    assert {"max_dd_rgb", "max_dd_depth"} <= set(next(iter(report["uno++"].values())))
+    assert "| uno++ (" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="--frames"):
+        _module("backend_agreement").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--frames", "0"])

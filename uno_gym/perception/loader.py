@@ -91,9 +91,10 @@ class LearnedFrontEnd:
     ``uno_gym.models.inference.BACKENDS``): how the networks run. ``"eager"``: ``module`` itself;
     ``"auto"`` (default): the fast path, ONNX Runtime on the CPU when installed, else torch, over batch-norm-folded
     copies of the networks with the fusion in the same graph (about 2x faster per frame at batch 1, see
-    ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. Every backend gives
-    the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to 1e-4,
-    they are not bit-identical); ``module`` stays the eager torch module.
+    ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. On random inputs every
+    backend gives the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to
+    1e-4); on real depth frames the depth network's max-pool indices can flip with rounding, so its maps differ
+    on a few percent of the pixels (``benchmarks/backend_agreement.py``). ``module`` stays the eager module.
     """
 
     def __init__(self, name: str, module: torch.nn.Module, num_classes: int, max_depth: float,
