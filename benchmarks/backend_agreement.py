@@ -26,6 +26,7 @@ def agreement(eager, fast, rgb: np.ndarray, depth: np.ndarray) -> dict[str, floa
     out = {"argmax_agree": float((pe.argmax(1) == pf.argmax(1)).mean()), "max_dp": float(np.abs(pe - pf).max())}
     for k in de:
         out[f"dd_{k}"] = float(np.abs(np.asarray(de[k]) - np.asarray(df[k])).max())
+        out[f"eager_{k}"], out[f"fast_{k}"] = float(np.mean(de[k])), float(np.mean(df[k]))
     return out
 
 
@@ -37,6 +38,8 @@ def summarize(rows: list[dict[str, float]]) -> dict[str, float]:
     for k in sorted({k for r in rows for k in r if k.startswith("dd_")}):
         out[f"max_{k}"] = float(np.max([r[k] for r in rows]))
         out[f"mean_{k}"] = float(np.mean([r[k] for r in rows]))
+    for k in sorted({k for r in rows for k in r if k.startswith(("eager_", "fast_"))}):
+        out[f"mean_delta_{k}"] = float(np.mean([r[k] for r in rows]))  # which way the backends move δ
     return out
 
 
@@ -64,7 +67,7 @@ def main(argv: list[str] | None = None) -> dict:
     data, _ = load_split(args.data, args.split)
     family = catalog.env_family(args.env_id)
     report: dict[str, dict] = {}
-    print("| front-end | fog | frames | argmax agree (mean / worst frame) | max abs dp | max abs dδ per expert |")
+    print("| front-end | fog | frames | argmax agree (mean / worst frame) | max abs dp | max abs dδ per expert (mean δ) |")
     print("|---|---|---|---|---|---|")
     for name in names:
         eager = load_front_end(name, family, weights=args.weights, backend="eager")
@@ -73,7 +76,8 @@ def main(argv: list[str] | None = None) -> dict:
             idx = np.flatnonzero(data["fog"] == fog)[: args.frames]
             s = summarize([agreement(eager, fast, data["rgb"][i], data["depth"][i]) for i in idx])
             report.setdefault(name, {})[f"fog_{fog:g}"] = s
-            dd = ", ".join(f"{k[7:]} {v:.3f}" for k, v in s.items() if k.startswith("max_dd_"))
+            dd = ", ".join(f"{k[7:]} {v:.3f} (mean δ {s[f'mean_delta_eager_{k[7:]}']:.3f} eager, "
+                           f"{s[f'mean_delta_fast_{k[7:]}']:.3f} fast)" for k, v in s.items() if k.startswith("max_dd_"))
             print(f"| {name} ({fast.backend}) | {fog:g} | {s['frames']} | {s['argmax_agree_mean']:.4f} / "
                   f"{s['argmax_agree_min']:.4f} | {s['max_dp']:.3g} | {dd or '-'} |", flush=True)
     if args.out:
