@@ -1,10 +1,10 @@
 """How far the fast path (``backend="auto"``) is from the eager modules on real frames, per front-end.
 
-``tests/test_fast_inference.py`` holds the backends to 1e-4 on random inputs. Real frames hold regions of
-exactly equal values (the sky at the depth range's end), where SegNet's max-pooling ties and the argmax it
-unpools to is decided by rounding, which each backend does its own way. This measures the consequence on a
-dataset split, frame by frame at batch 1: the share of pixels whose fused argmax differs, the largest change of
-a probability, and the change of each expert's deviation ratio δ, grouped by the frames' fog:
+``tests/test_fast_inference.py`` holds the backends to 1e-4 on random inputs. Real frames can still tell them
+apart: the shipped Drive depth network's maps change with the convolution's rounding (the eager modules at
+batch 1 against the same modules batched, or the fast path). This measures it on a dataset split, frame by
+frame at batch 1: the share of pixels whose fused argmax differs, the largest change of a probability, and
+each expert's deviation ratio δ on both backends, grouped by the frames' fog:
 
     python benchmarks/backend_agreement.py uno_gym/Drive-v0 --data data/drive --frames 120
 """

@@ -93,8 +93,9 @@ class LearnedFrontEnd:
     copies of the networks with the fusion in the same graph (about 2x faster per frame at batch 1, see
     ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. On random inputs every
     backend gives the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to
-    1e-4); on real depth frames the depth network's max-pool indices can flip with rounding, so its maps differ
-    on a few percent of the pixels (``benchmarks/backend_agreement.py``). ``module`` stays the eager module.
+    1e-4); on real frames the shipped Drive depth network's maps change with the convolution's rounding (eager at
+    batch 1 against batched or fast: 7.7 % of test pixels, ``benchmarks/backend_agreement.py``), a defect of that
+    network. ``module`` stays the eager module.
     """
 
     def __init__(self, name: str, module: torch.nn.Module, num_classes: int, max_depth: float,
