@@ -39,7 +39,7 @@ def _study_plugins(results: dict):
     for name, module in list(sys.modules.items()):  # another test imported and unregistered it: import it anew
         if getattr(module, "__file__", None) in files:
             del sys.modules[name]
-    _, missing = load_recorded_plugins(results.get("plugins"), root=ROOT)
+    missing = load_recorded_plugins(results.get("plugins"), root=ROOT)
     assert not missing, f"the study's recorded plugins {missing} are not in the repository"
     try:
         yield

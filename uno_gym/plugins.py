@@ -233,12 +233,12 @@ def recorded_refs(refs: Sequence[str], root: Path | None = None) -> list[str]:
     return out
 
 
-def load_recorded_plugins(refs: Sequence[str] | None, root: Path | None = None) -> tuple[tuple[str, ...], list[str]]:
+def load_recorded_plugins(refs: Sequence[str] | None, root: Path | None = None) -> list[str]:
     """Import the plugins a results file recorded (``recorded_refs``; relative paths against ``root``, default the
-    working directory). Returns (what was loaded, the ``.py`` files not found here): a caller that needs what they
-    register says so, naming ``--plugins``; one that does not can go on without them."""
+    working directory). Returns the ``.py`` files not found here: a caller that needs what they register says so,
+    naming ``--plugins``; one that does not can go on without them."""
     base = Path.cwd() if root is None else Path(root)
-    loaded, missing = [], []
+    missing = []
     for ref in refs or ():
         if ref.endswith(".py"):
             path = Path(ref) if Path(ref).is_absolute() else base / ref
@@ -246,8 +246,8 @@ def load_recorded_plugins(refs: Sequence[str] | None, root: Path | None = None) 
                 missing.append(ref)
                 continue
             ref = str(path)
-        loaded.extend(load_plugins([ref]))
-    return tuple(loaded), missing
+        load_plugins([ref])
+    return missing
 
 
 def load_entry_point_plugins() -> None:

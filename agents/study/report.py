@@ -510,7 +510,7 @@ def _load_study_plugins(results: dict) -> None:
     then; ValueError naming the missing files if a condition needs one."""
     from uno_gym.plugins import load_recorded_plugins
 
-    _, missing = load_recorded_plugins(results.get("plugins"))
+    missing = load_recorded_plugins(results.get("plugins"))
     if not missing:
         return
     unknown = []
