@@ -1,9 +1,9 @@
 """Re-time the perception tables' cost column on an idle machine, without re-running the mIoU evaluation.
 
-``uno-gym perception-eval`` times every front-end (batch 1, one thread, interleaved on the same fog-0 test
+``uno-gym perception eval`` times every front-end (batch 1, one thread, interleaved on the same fog-0 test
 frames) at its end; when it had to share the cores with another job, its milliseconds are those of a loaded
 machine. This re-times them all, side by side in one run, and rewrites ``cost`` in ``results.json`` and the
-tables (mIoU untouched); then ``uno-gym perception-report DIR --readme README.md`` refreshes README:
+tables (mIoU untouched); then ``uno-gym perception report DIR --readme README.md`` refreshes README:
 
     python benchmarks/perception_cost.py uno_gym/Drive-v0 --data data/drive --results docs/results/perception/drive
 """
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> None:
     results = json.loads((out / "results.json").read_text())
     missing = set(ev.comparison) - set(results["miou"][results["conditions"][0]])
     if missing:
-        raise SystemExit(f"{out} has no mIoU for {sorted(missing)}: run `uno-gym perception-eval` first")
+        raise SystemExit(f"{out} has no mIoU for {sorted(missing)}: run `uno-gym perception eval` first")
     front_end_costs(ev, test, meta.max_depth, frames=2)  # warm-up: first calls pay one-time set-up
     results["cost"] = front_end_costs(ev, test, meta.max_depth)
     write_tables(results, out)

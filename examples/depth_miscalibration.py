@@ -4,7 +4,7 @@ Neither is in the study grid, the validation degradations or any schedule, so th
 of a fusion front-end (README "Held-out check"):
 
     uno-gym evaluate uno_gym/Drive-v0 --plugins examples/depth_miscalibration.py \
-        --front-ends uno++,depth --conditions fog_0,depth_bias,depth_smear --episodes 1
+        --front-ends uno++,depth --conditions fog_0,depth_bias,depth_smear --seeds 1000
 """
 
 from __future__ import annotations

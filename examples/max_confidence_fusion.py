@@ -3,7 +3,7 @@
 Run it through the whole study:
 
     uno-gym evaluate uno_gym/Drive-v0 --plugins examples/max_confidence_fusion.py \
-        --front-ends maxconf,uno++ --conditions fog_0,blackout --episodes 1
+        --front-ends maxconf,uno++ --conditions fog_0,blackout --seeds 1000
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """A custom sensor degradation as a uno-gym plugin: rain streaks on the RGB camera.
 
     uno-gym evaluate uno_gym/Drive-v0 --plugins examples/rain_streaks.py \
-        --front-ends uno++,depth --conditions fog_0,rain --episodes 1
-    uno-gym show uno_gym/Drive-v0 --plugins examples/rain_streaks.py --condition rain --out rain.png
+        --front-ends uno++,depth --conditions fog_0,rain --seeds 1000
+    uno-gym inspect show uno_gym/Drive-v0 --plugins examples/rain_streaks.py --condition rain
 """
 
 from __future__ import annotations

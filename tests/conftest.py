@@ -82,7 +82,7 @@ def tiny_study(tmp_path_factory):
     cfg = TrainConfig(epochs=1, tempnet_epochs=1, batch_size=8, mc_samples=2, model=ModelConfig(**TINY_MODEL))
     manifest = train_perception(data, root / "weights", cfg, progress=False, command="test")
     # the -cl front-ends' loop calibration, here simply the split's statistics with link power 2 (the real one
-    # comes from policy rollouts: `uno-gym calibrate-loop`, tested on its own)
+    # comes from policy rollouts: `uno-gym calibrate loop`, tested on its own)
     from uno_gym.agents.study.calibrate_loop import write_loop_calibration
     from uno_gym.uncertainty import CalibrationStats
 
@@ -91,7 +91,7 @@ def tiny_study(tmp_path_factory):
     from uno_gym.agents.study.choose_link import write_choice
 
     write_choice(root / "weights", 6.0, {"rule": "test"})  # the -gd front-ends' relative link power
-    # the -gdc front-end's consistency statistics (normally `uno-gym calibrate-consistency`) and its k
+    # the -gdc front-end's consistency statistics (normally `uno-gym calibrate consistency`) and its k
     from uno_gym.agents.study.calibrate_consistency import fit_consistency, write_consistency
 
     spread = np.array([0.05, 0.1, 0.15])  # the experts' clean disagreement

@@ -170,28 +170,28 @@ def test_resume_continues_timesteps(trained, tmp_path):
 # ---------------------------------------------------------------------- CLI
 def test_cli_help(capsys):
     with pytest.raises(SystemExit) as err:
-        build_parser().parse_args(["train-policy", "--help"])
+        build_parser().parse_args(["policy", "train", "--help"])
     assert err.value.code == 0
     text = capsys.readouterr().out
-    for flag in ("--front-end", "--timesteps", "--seed", "--out", "--n-envs", "--resume", "--width"):
+    for flag in ("--front-end", "--timesteps", "--seed", "--out", "--n-envs", "--resume", "--frame-width"):
         assert flag in text
 
 
 def test_cli_rejects_unknown_front_end(capsys, tmp_path):
-    assert main(["train-policy", ENV_ID, "--front-end", "nope", "--out", str(tmp_path)]) == 2
+    assert main(["policy", "train", ENV_ID, "--front-end", "nope", "--out", str(tmp_path)]) == 2
     assert "valid: oracle" in capsys.readouterr().err
 
 
 @pytest.mark.slow
 def test_cli_smoke(tmp_path):
-    cmd = [sys.executable, "-m", "uno_gym.cli", "train-policy", ENV_ID, "--timesteps", "32", "--seed", "1",
+    cmd = [sys.executable, "-m", "uno_gym.cli", "policy", "train", ENV_ID, "--timesteps", "32", "--seed", "1",
            "--out", str(tmp_path), "--n-envs", "1", "--vec-env", "dummy", "--n-steps", "32", "--batch-size", "32",
-           "--n-epochs", "1", "--width", "32", "--height", "32", "--semantic-size", "16", "--no-progress",
+           "--n-epochs", "1", "--frame-width", "32", "--frame-height", "32", "--semantic-size", "16", "--no-progress",
            "--bc-steps", "32", "--bc-epochs", "1"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     manifest = json.loads((tmp_path / "manifest.json").read_text())
-    assert manifest["timesteps_done"] == 32 and "train-policy" in manifest["command"]
+    assert manifest["timesteps_done"] == 32 and "policy train" in manifest["command"]
     assert manifest["config"]["env_kwargs"] == {"width": 32, "height": 32}
     assert (tmp_path / "policy.zip").is_file()
 
@@ -378,16 +378,16 @@ def test_train_policy_rejects_bad_front_end_and_out(tmp_path):
     (["--learning-rate", "-1"], "learning_rate must be > 0"),
     (["--semantic-size", "64"], r"size must lie within 1\.\.32 x 1\.\.32"),
     (["--out", "{file}"], "is a file"),
-    (["--width", "-3"], "width"),
+    (["--frame-width", "-3"], "width"),
 ])
 def test_cli_bad_arguments_exit_2(argv, message, capsys, tmp_path):
     (tmp_path / "file").write_text("x")
     argv = [a.replace("{file}", str(tmp_path / "file")) for a in argv]
-    base = ["train-policy", ENV_ID, "--out", str(tmp_path / "run"), "--width", "32", "--height", "32",
+    base = ["policy", "train", ENV_ID, "--out", str(tmp_path / "run"), "--frame-width", "32", "--frame-height", "32",
             "--vec-env", "dummy", "--no-progress"]
     assert main(base + argv) == 2
     err = capsys.readouterr().err
-    assert "uno-gym train-policy: error:" in err and re.search(message, err), err
+    assert "uno-gym policy train: error:" in err and re.search(message, err), err
 
 
 def test_policy_sha256_is_recorded_and_checked(trained, tmp_path):

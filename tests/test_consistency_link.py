@@ -121,7 +121,7 @@ def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     del data["consistency"]
     path.write_text(json.dumps(data))
     update_manifest_hash(weights, path)
-    with pytest.raises(ValueError, match="calibrate-consistency"):
+    with pytest.raises(ValueError, match="calibrate consistency|calibrate-consistency"):
         load_front_end("uno++-gdc", env="Navigate", weights=weights)
 
 
@@ -133,14 +133,14 @@ def test_consistency_statistics_and_choice_are_written_beside_the_loop_calibrati
     (tmp_path / "manifest.json").write_text(json.dumps({"sha256": {}}))
     stats = fit_consistency(np.array([0.1, 0.3]), num_classes=4)
     assert stats.get(CONSISTENCY_KEY, CONSISTENCY_METRIC) == pytest.approx((0.2, 0.1))
-    write_consistency(tmp_path, stats, {"command": "uno-gym calibrate-consistency X"})
-    write_choice(tmp_path, 6.0, {"command": "uno-gym choose-link X --front-end uno++-gdc"}, "uno++-gdc")
+    write_consistency(tmp_path, stats, {"command": "uno-gym calibrate consistency X"})
+    write_choice(tmp_path, 6.0, {"command": "uno-gym calibrate link X --front-end uno++-gdc"}, "uno++-gdc")
     data = json.loads((tmp_path / "calibration_loop.json").read_text())
     assert data["consistency_link_power"] == 6.0 and data["relative_link_power"] == 2.0  # -gd's k untouched
     assert CalibrationStats.from_dict(data["consistency"]).get(CONSISTENCY_KEY, CONSISTENCY_METRIC) == pytest.approx(
         (0.2, 0.1))
     manifest = json.loads((tmp_path / "manifest.json").read_text())
-    assert manifest["consistency"].startswith("uno-gym calibrate-consistency")
+    assert manifest["consistency"].startswith("uno-gym calibrate consistency")
     assert manifest["consistency_link"].endswith("--front-end uno++-gdc") and "calibration_loop.json" in manifest["sha256"]
     with pytest.raises(ValueError, match="uno\\+\\+-gdc"):
         check_front_end("uno++")
@@ -170,7 +170,7 @@ def test_delta_profile_pure_parts(tmp_path):
     with pytest.raises(ValueError, match="training condition"):
         dp.summarise({"fog_100": foggy}, k=2.0)
     report = {"env_id": "uno_gym/Drive-v0", "seeds": [1000, 1002], "stride": 5, "k": 2.0, "k_gdc": None, "frames": 6,
-              "command": "uno-gym delta-profile uno_gym/Drive-v0", "rows": rows}
+              "command": "uno-gym inspect delta-profile uno_gym/Drive-v0", "rows": rows}
     text = dp.render(report)
     assert "| study | fog_100 | rgb | 0.80 | 1.00 | 0.65 | 1.00 |" in text and "gdc link" not in text
     dp.plot(report, tmp_path / "p.png")

@@ -54,7 +54,7 @@ def straight(tmp_path_factory):
 
 def test_tiny_run_writes_policy_and_manifest(straight):
     m = json.loads((straight / "manifest.json").read_text())
-    assert m["seed"] == 0 and m["command"] == f"uno-gym train-policy-dagger {ENV}" and m["config"]["iterations"] == 2
+    assert m["seed"] == 0 and m["command"] == f"uno-gym policy dagger {ENV}" and m["config"]["iterations"] == 2
     assert m["dataset_size"] == 300 and [h["iteration"] for h in m["history"]] == [0, 1]
     assert [h["beta"] for h in m["history"]] == [1.0, 0.5]
     assert m["history"][0]["learner_steps"] == 0  # iteration 0 is pure expert (behaviour cloning)
@@ -133,5 +133,5 @@ def test_bad_config_is_a_clear_error(kw, match):
 
 
 def test_cli_rejects_test_condition(capsys):
-    assert cli.main(["train-policy-dagger", ENV, "--conditions", "fog_100", "--no-progress"]) == 2
+    assert cli.main(["policy", "dagger", ENV, "--conditions", "fog_100", "--no-progress"]) == 2
     assert "in distribution only" in capsys.readouterr().err

@@ -39,8 +39,9 @@ def test_render_lists_every_row():
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["calibrate-loop", "uno_gym/Drive-v0", "--seeds", "1000-1010", "--data", ".", "--out", "."], "policy_validation block"),
-    (["diagnose", "uno_gym/Drive-v0", "--seeds", "100000-100002", "--data", "."], "development_study block"),
+    (["calibrate", "loop", "uno_gym/Drive-v0", "--seeds", "1000-1010", "--data", ".", "--out", "."],
+     "policy_validation block"),
+    (["inspect", "diagnose", "uno_gym/Drive-v0", "--seeds", "100000-100002", "--data", "."], "development_study block"),
 ])
 def test_seed_blocks_are_enforced(argv, match, capsys):
     assert main(argv) == 2

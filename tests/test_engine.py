@@ -184,7 +184,7 @@ def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):
     with pytest.raises(ValueError, match=r"different config \(differs in \['seed'\]\)"):
         run_study(_cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",), seed=5), tmp_path, tiny_policy,
                   progress=False, resume=True)
-    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "evaluate", ENV, "--episodes", "1", "--conditions", "fog_0",
+    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "evaluate", ENV, "--seeds", "1000", "--conditions", "fog_0",
                           "--front-ends", "oracle", "--out", str(tmp_path), "--policy", str(tiny_policy), "--resume",
                           "--no-video"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "different config" in res.stderr

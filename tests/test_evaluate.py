@@ -107,6 +107,6 @@ def test_front_ends_all_is_every_shipped_front_end_and_the_oracle():
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    cfg = config_from_args(p.parse_args([ENV, "--front-ends", "all", "--episodes", "1"]))
+    cfg = config_from_args(p.parse_args([ENV, "--front-ends", "all", "--seeds", "1000"]))
     assert set(cfg.front_ends) == set(catalog.front_ends())
     assert {"softmult_t", "noisyor_t"} <= set(cfg.front_ends)

@@ -45,7 +45,7 @@ def _cfg(workers: int = 1) -> EvalConfig:
 
 
 def _cli_args(out, workers: int, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "uno_gym.cli", "evaluate", ENV, "--episodes", str(EPISODES), "--conditions",
+    return [sys.executable, "-m", "uno_gym.cli", "evaluate", ENV, "--seeds", f"1000-{999 + EPISODES}", "--conditions",
             ",".join(CONDITIONS), "--front-ends", ",".join(FRONT_ENDS), "--workers", str(workers), "--no-video",
             "--out", str(out), *extra]
 

@@ -59,12 +59,12 @@ def test_readme_block_is_generated_from_results_and_only_between_its_markers(tmp
     (out / "results.json").write_text(json.dumps(res))
     readme = tmp_path / "README.md"
     readme.write_text("intro\n<!-- perception:Drive-v0:start -->\nstale\n<!-- perception:Drive-v0:end -->\noutro\n")
-    assert main(["perception-report", str(out), "--readme", str(readme)]) == 0
+    assert main(["perception", "report", str(out), "--readme", str(readme)]) == 0
     text = readme.read_text()
     assert "stale" not in text and text.startswith("intro\n") and text.endswith("outro\n")
     assert "| uno++ | 59.0 | **45.0** | **45.0** |" in text  # snow and the OOD average are UNO++'s
     assert "**1.50x**" in text  # 45 / ssma's 30 on the OOD mean
     assert (out / "tables.md").is_file()
     readme.write_text("no markers here\n")
-    assert main(["perception-report", str(out), "--readme", str(readme)]) == 2  # names the missing markers
-    assert main(["perception-report", str(tmp_path / "nowhere")]) == 2
+    assert main(["perception", "report", str(out), "--readme", str(readme)]) == 2  # names the missing markers
+    assert main(["perception", "report", str(tmp_path / "nowhere")]) == 2

@@ -225,7 +225,7 @@ def test_shipped_examples_run_end_to_end_through_the_cli(tmp_path):
     res = subprocess.run(
         [sys.executable, "-m", "uno_gym.cli", "evaluate", "uno_gym/Drive-v0", "--plugins",
          "examples/max_confidence_fusion.py,examples/rain_streaks.py", "--front-ends", "maxconf,uno++",
-         "--conditions", "fog_0,rain", "--episodes", "1", "--workers", "2", "--no-video", "--out", str(out)],
+         "--conditions", "fog_0,rain", "--seeds", "1000", "--workers", "2", "--no-video", "--out", str(out)],
         capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
@@ -233,12 +233,12 @@ def test_shipped_examples_run_end_to_end_through_the_cli(tmp_path):
     assert all(p["reused_from"] is None for p in results["pairs"].values())
     assert set(results["pairs"]["rain|maxconf"]["mean_deviation"]) == {"rgb_share"}
     assert results["plugins"] == ["examples/max_confidence_fusion.py", "examples/rain_streaks.py"]  # portable
-    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "report", str(out)], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "study", "report", str(out)], capture_output=True, text=True,
                          cwd=ROOT, timeout=300)
     assert res.returncode == 0 and "maxconf" in (out / "results.md").read_text()
-    shown = tmp_path / "rain.png"
-    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "show", "uno_gym/Drive-v0", "--plugins",
-                          "examples/rain_streaks.py", "--condition", "rain", "--out", str(shown)],
+    shown = tmp_path / "shown" / "Drive-v0_rain_s3.png"
+    res = subprocess.run([sys.executable, "-m", "uno_gym.cli", "inspect", "show", "uno_gym/Drive-v0", "--plugins",
+                          "examples/rain_streaks.py", "--condition", "rain", "--out", str(shown.parent)],
                          capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert res.returncode == 0 and shown.stat().st_size > 1000, res.stderr[-2000:]
 

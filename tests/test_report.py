@@ -112,7 +112,7 @@ def test_results_without_seeds_are_not_paired(tmp_path, capsys, caplog):
     assert data["comparisons"] == [] and "pairing" not in data and len(data["rows"]) == len(OUTCOMES)
     assert any("paired comparisons failed" in r.getMessage() for r in caplog.records)
     assert "by episode index" not in (tmp_path / "results.md").read_text()
-    assert cli.main(["report", str(tmp_path)]) == 2  # the CLI refuses outright
+    assert cli.main(["study", "report", str(tmp_path)]) == 2  # the CLI refuses outright
     assert "no 'seed'" in capsys.readouterr().err
 
 
@@ -123,25 +123,25 @@ def test_cli_report_rewrites_readme_block(tmp_path):
     readme = tmp_path / "README.md"
     start, end = report.readme_markers("Drive-v0")
     readme.write_text(f"# title\n\nbefore\n\n{start}\nstale hand-typed table\n{end}\n\nafter\n")
-    assert cli.main(["report", str(d), "--readme", str(readme), "--n-boot", "100"]) == 0
+    assert cli.main(["study", "report", str(d), "--readme", str(readme), "--n-boot", "100"]) == 0
     text = readme.read_text()
     assert "stale" not in text and text.startswith("# title\n\nbefore\n\n") and text.endswith("\n\nafter\n")
     assert "[docs/study/results.md](docs/study/results.md)" in text and "best_learned (ssma)" in text
     assert "| p | test |" in text and "**What is counted.**" in text and "n_eff" in text
     assert "![success per condition and front-end](docs/study/success_heatmap.png)" in text
-    assert cli.main(["report", str(d), "--readme", str(readme), "--n-boot", "100"]) == 0
+    assert cli.main(["study", "report", str(d), "--readme", str(readme), "--n-boot", "100"]) == 0
     assert readme.read_text() == text  # regenerated from the files: idempotent
 
 
 def test_cli_report_bad_input_exits_2(tmp_path, capsys):
-    assert cli.main(["report", str(tmp_path)]) == 2
+    assert cli.main(["study", "report", str(tmp_path)]) == 2
     assert "no results.json" in capsys.readouterr().err
     (tmp_path / "results.json").write_text(json.dumps(make_results(OUTCOMES)))
-    assert cli.main(["report", str(tmp_path), "--a", "nope"]) == 2
+    assert cli.main(["study", "report", str(tmp_path), "--a", "nope"]) == 2
     assert "valid: ['oracle', 'uno++', 'ssma']" in capsys.readouterr().err
     readme = tmp_path / "README.md"
     readme.write_text("no markers here\n")
-    assert cli.main(["report", str(tmp_path), "--readme", str(readme), "--n-boot", "10"]) == 2
+    assert cli.main(["study", "report", str(tmp_path), "--readme", str(readme), "--n-boot", "10"]) == 2
     assert "<!-- study:Drive-v0:start -->" in capsys.readouterr().err
 
 

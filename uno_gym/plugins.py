@@ -1,7 +1,7 @@
 """Bring your own fusion or degradation: ``register_front_end``, ``register_degradation``, ``load_plugins``.
 
 A registered front-end works everywhere a built-in name does (``load_front_end``, ``PerceptionObservation``,
-``uno-gym evaluate --front-ends``, ``uno-gym report``, ``perception-eval``); a registered degradation is a
+``uno-gym evaluate --front-ends``, ``uno-gym study report``, ``uno-gym perception eval``); a registered degradation is a
 condition for ``gym.make``, ``reset(options=...)``, schedules, ``collect``, ``perception-eval`` and
 ``evaluate --conditions``. The study derives which episodes are one measurement from a front-end's
 ``inputs`` and a degradation's ``modality``. Register from an importable module and name it with

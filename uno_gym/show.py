@@ -1,11 +1,12 @@
 """Write a picture of an environment: clean vs degraded RGB, depth and ground-truth segmentation.
 
-Example: ``uno-gym show uno_gym/Drive-v0 --condition snow --severity 3 --out snow.png``.
+Example: ``uno-gym inspect show uno_gym/Drive-v0 --condition snow --severity 3 --out snow.png``.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -42,8 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--condition", default="fog_100", help="condition name (paper grid or any corruption)")
     p.add_argument("--severity", type=int, default=3, help="corruption severity 1..5")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
-    p.add_argument("--size", type=int, default=128, help="frame size in pixels")
-    p.add_argument("--out", default="show.png", help="output PNG")
+    p.add_argument("--frame-size", dest="size", type=int, default=128, help="frame width and height in pixels")
+    p.add_argument("--out", default="results/show", help="output folder for ENV_CONDITION_sSEVERITY.png")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     fig.legend(handles=handles, loc="lower center", ncol=min(5, len(handles)), fontsize=8)
     fig.suptitle(f"{args.env_id}: clean vs {args.condition} (severity {args.severity})")
     fig.tight_layout(rect=(0, 0.08, 1, 0.96))
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    out = Path(args.out) / f"{args.env_id.split('/')[-1]}_{args.condition}_s{args.severity}.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
     return 0

@@ -35,6 +35,7 @@ from tqdm import tqdm
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
+from uno_gym.cli import seed_range_or_none, seeds_text
 from uno_gym.intervals import wilson_interval
 from uno_gym.provenance import sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
@@ -429,7 +430,7 @@ def _names(value: str, valid: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym train-policy-dagger``."""
+    """Arguments of ``uno-gym policy dagger``."""
     d = DaggerConfig()
     p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
     p.add_argument("--out", type=Path, default=None, help="run directory (default runs/dagger/ENV/seedS)")
@@ -447,12 +448,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--semantic-size", type=int, default=d.semantic_size, help="side of the semantic map")
     p.add_argument("--weights", default=None, help="perception weights directory (default: the shipped ones)")
     p.add_argument("--init-policy", default=None, help="start from this policy zip (trusted files only: SB3 unpickles)")
-    p.add_argument("--val-episodes", type=int, default=d.val_episodes, help="validation episodes per front-end")
-    p.add_argument("--val-seed", type=int, default=d.val_seed, help="first validation seed (never the study's)")
+    p.add_argument("--val-seeds", type=seed_range_or_none,
+                   default=seeds_text(range(d.val_seed, d.val_seed + d.val_episodes)),
+                   help="validation episode seeds A-B per front-end (never the study's), or none")
     p.add_argument("--val-front-ends", default=None, help="comma-separated front-ends to validate (default: the mix)")
     p.add_argument("--device", default="cpu", help="torch device of the learned front-ends (cpu, cuda, auto)")
-    p.add_argument("--width", type=int, default=None, help="camera width (environment default if unset)")
-    p.add_argument("--height", type=int, default=None, help="camera height (environment default if unset)")
+    p.add_argument("--frame-width", dest="width", type=int, default=None,
+                   help="camera frame width in pixels (environment default if unset)")
+    p.add_argument("--frame-height", dest="height", type=int, default=None,
+                   help="camera frame height in pixels (environment default if unset)")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="continue from the last finished iteration in OUT/checkpoints")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show progress bars")
@@ -467,7 +471,8 @@ def config_from_args(args: argparse.Namespace) -> DaggerConfig:
                        beta_decay=args.beta_decay, action_noise=args.action_noise, epochs=args.epochs,
                        batch_size=args.batch_size, learning_rate=args.learning_rate, semantic_size=args.semantic_size,
                        env_kwargs=env_kwargs, weights=args.weights, init_policy=args.init_policy,
-                       val_episodes=args.val_episodes, val_seed=args.val_seed,
+                       val_episodes=len(args.val_seeds),
+                       val_seed=args.val_seeds.start if args.val_seeds else DaggerConfig.val_seed,
                        val_front_ends=_names(args.val_front_ends, DEFAULT_FRONT_ENDS) if args.val_front_ends else None,
                        perception_device=args.device)
     _check(cfg)
@@ -475,7 +480,7 @@ def config_from_args(args: argparse.Namespace) -> DaggerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym train-policy-dagger``."""
+    """Entry point of ``uno-gym policy dagger``."""
     import uno_gym  # noqa: F401  (registers the environments)
 
     cfg = config_from_args(args)

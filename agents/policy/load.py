@@ -72,7 +72,7 @@ def load_policy(path: str | Path, device: str = "cpu") -> PPO:
         path = path / "policy.zip"
     if not path.is_file():
         raise ValueError(f"no policy at {path}: pass a policy zip or a run directory holding policy.zip "
-                         "(written by `uno-gym train-policy`)")
+                         "(written by `uno-gym policy train`)")
     verify_policy_file(path)
     try:
         return PPO.load(path, device=device)

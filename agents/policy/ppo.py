@@ -336,7 +336,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
 
 # ---------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym train-policy``; unset options take the per-environment config defaults."""
+    """Arguments of ``uno-gym policy train``; unset options take the per-environment config defaults."""
     parser.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
     parser.add_argument("--front-end", default=ORACLE, help="perception front-end (oracle trains with perception noise)")
     parser.add_argument("--timesteps", type=int, default=None, help="total environment steps (config default if unset)")
@@ -353,8 +353,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--semantic-size", type=int, default=None, help="side of the semantic map")
     parser.add_argument("--bc-steps", type=int, default=None, help="autopilot demonstration steps for the warm start")
     parser.add_argument("--bc-epochs", type=int, default=None, help="behaviour-cloning epochs")
-    parser.add_argument("--width", type=int, default=None, help="camera width in pixels (environment default if unset)")
-    parser.add_argument("--height", type=int, default=None, help="camera height in pixels (environment default if unset)")
+    parser.add_argument("--frame-width", dest="width", type=int, default=None,
+                        help="camera frame width in pixels (environment default if unset)")
+    parser.add_argument("--frame-height", dest="height", type=int, default=None,
+                        help="camera frame height in pixels (environment default if unset)")
     parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                         help="continue from the latest checkpoint in OUT/checkpoints")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
@@ -374,7 +376,7 @@ def config_from_args(args: argparse.Namespace) -> PolicyConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym train-policy``."""
+    """Entry point of ``uno-gym policy train``."""
     import uno_gym  # noqa: F401  (registers the environments)
 
     check_front_end_name(args.front_end)

@@ -4,10 +4,10 @@ The ``-gdc`` front-end (``uno++-gdc``; not in the paper) sharpens its relative l
 disagree far beyond what they do in distribution. That needs the in-distribution mean and spread of the
 disagreement, fitted like every other deviation-ratio statistic on the deployment distribution: the
 shipped policy's episodes under the training conditions (fog 0 / 50) on policy-validation seeds, replaying the
-plan that ``uno-gym calibrate-loop`` recorded in ``calibration_loop.json`` (same seeds, front-end mix and
+plan that ``uno-gym calibrate loop`` recorded in ``calibration_loop.json`` (same seeds, front-end mix and
 stride). No study condition, seed or result enters. Writes ``consistency`` into that file.
 
-``uno-gym calibrate-consistency uno_gym/Drive-v0 --out uno_gym/weights/drive``
+``uno-gym calibrate consistency uno_gym/Drive-v0 --weights results/weights/drive --out results/weights/drive``
 """
 
 from __future__ import annotations
@@ -67,23 +67,25 @@ def write_consistency(weights: Path, stats, source: dict) -> Path:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym calibrate-consistency``."""
+    """Arguments of ``uno-gym calibrate consistency``."""
     p.add_argument("env_id", help="environment id")
-    p.add_argument("--out", default=None, help="weights directory whose calibration_loop.json gets the statistics "
-                   "(default: the shipped weights of the environment)")
+    p.add_argument("--weights", default=None, help="input weights directory, with the calibration_loop.json of "
+                   "`uno-gym calibrate loop` (default: the shipped weights of the environment; never written)")
+    p.add_argument("--out", required=True, help="new weights folder: a copy of --weights whose calibration_loop.json "
+                   "gets the statistics")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym calibrate-consistency``."""
-    from uno_gym.perception.weights import shipped_dir
+    """Entry point of ``uno-gym calibrate consistency``."""
+    from uno_gym.cli import new_weights_folder
 
     from .calibrate_loop import FILE, collect_loop_frames
 
     entry = catalog.env_entry(args.env_id)
-    weights = Path(args.out) if args.out else shipped_dir(entry.id)
+    weights = new_weights_folder(args.weights, args.out, entry.id)
     path = weights / FILE
     if not path.is_file():
-        raise ValueError(f"{path} is missing: run `uno-gym calibrate-loop` first (its plan is replayed here)")
+        raise ValueError(f"{path} is missing: run `uno-gym calibrate loop` first (its plan is replayed here)")
     plan = json.loads(path.read_text())["source"]
     seeds = list(range(plan["seeds"][0], plan["seeds"][1] + 1))
     block = catalog.seed_block("policy_validation")

@@ -2,13 +2,13 @@
 
 UNO's δ compares each image's uncertainty with its in-distribution mean and spread. Fitted on the perception
 validation split (frames of a noisy autopilot), they do not describe the frames a policy meets when it drives
-(``uno-gym diagnose``: a healthy depth sensor got δ 0.81 in clean episodes). This job rolls out the shipped
+(``uno-gym inspect diagnose``: a healthy depth sensor got δ 0.81 in clean episodes). This job rolls out the shipped
 policy on the policy-validation seed block (never a study seed) under the training conditions only (fog 0
 and 50), each episode driven by the next front-end of a mix (so the states are those any of them visits),
 and fits the same statistics on those frames: ``calibration_loop.json`` beside the weights, used by the
 ``-cl`` front-ends.
 
-``uno-gym calibrate-loop uno_gym/Drive-v0 --seeds 500-547 --out uno_gym/weights/drive``
+``uno-gym calibrate loop uno_gym/Drive-v0 --seeds 500-547 --data DATA --out results/weights/drive``
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uno_gym import catalog
-from uno_gym.cli import comma_list
+from uno_gym.cli import comma_list, new_weights_folder
 
 FILE = "calibration_loop.json"
 DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends() if not catalog.loop_calibrated(n))
@@ -144,7 +144,7 @@ def update_manifest_hash(weights: Path, path: Path, command: str | None = None, 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym calibrate-loop``."""
+    """Arguments of ``uno-gym calibrate loop``."""
     block = catalog.seed_block("policy_validation")
     p.add_argument("env_id", help="environment id")
     p.add_argument("--seeds", default=f"{block.start}-{block.start + 47}",
@@ -153,18 +153,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=4, help="keep every N-th frame")
     p.add_argument("--data", required=True, help="perception dataset with the val split (choosing the link power)")
     p.add_argument("--link-candidates", default="0,0.5,1,2,3,4", help="link powers k to choose from (0: the paper)")
-    p.add_argument("--out", required=True, help=f"weights directory to write {FILE} into")
+    p.add_argument("--weights", default=None,
+                   help="input weights directory (default: the shipped weights of the environment; never written)")
+    p.add_argument("--out", required=True, help=f"new weights folder: a copy of --weights with {FILE} written in")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym calibrate-loop``."""
+    """Entry point of ``uno-gym calibrate loop``."""
     entry = catalog.env_entry(args.env_id)
     seeds = catalog.seed_block("policy_validation").parse(args.seeds)
     if args.stride < 1:
         raise ValueError(f"--stride must be positive, got {args.stride}")
     fes = tuple(catalog.front_end(f).name for f in comma_list(args.front_ends, DEFAULT_MIX))
     rgb, depth, episodes = collect_loop_frames(entry.id, seeds, fes, args.stride)
-    out = Path(args.out)
+    out = new_weights_folder(args.weights, args.out, entry.id)
     stats = fit_loop_calibration(out, rgb, depth)
     candidates = tuple(float(v) for v in comma_list(args.link_candidates, ()))
     if not candidates or candidates[0] != 0.0 or any(k < 0 for k in candidates):

@@ -8,7 +8,8 @@ failures (``catalog.VALIDATION_DEGRADATIONS`` + ``catalog.VALIDATION_SENSOR_FAIL
 study condition and schedule stage) and under the training conditions (fog 0 and 50). No study condition,
 seed or result enters. The choice and its table go into ``calibration_loop.json``.
 
-``uno-gym choose-link uno_gym/Drive-v0 --out docs/results/link_selection/Drive-v0``
+``uno-gym calibrate link uno_gym/Drive-v0 --out results/weights/drive`` (a copy of the shipped weights with k
+written in; the candidates' study in ``results/weights/drive/link_study``)
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import sys
 from pathlib import Path
 
 from uno_gym import catalog, plugins
+from uno_gym.cli import seed_range, seeds_text
 
 CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
 """Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
@@ -86,7 +88,7 @@ def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRON
 
     path = weights / FILE
     if not path.is_file():
-        raise ValueError(f"{path} is missing: run `uno-gym calibrate-loop` first (the -gd front-ends build on it)")
+        raise ValueError(f"{path} is missing: run `uno-gym calibrate loop` first (the -gd front-ends build on it)")
     data = json.loads(path.read_text())
     stem = LINK_KEYS[check_front_end(front_end)]
     data[f"{stem}_power"] = float(k)
@@ -97,50 +99,52 @@ def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRON
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym choose-link``."""
+    """Arguments of ``uno-gym calibrate link``."""
     block = catalog.seed_block("policy_validation")
     p.add_argument("env_id", help="environment id")
     p.add_argument("--front-end", default=FRONT_END, help=f"whose k to choose: one of {list(LINK_KEYS)}")
-    p.add_argument("--episodes", type=int, default=8, help="episodes per (candidate, condition)")
-    p.add_argument("--seed", type=int, default=block.start + 100,
-                   help=f"first episode seed, inside the policy-validation block {block.start}..{block.stop - 1}")
+    p.add_argument("--seeds", type=seed_range, default=seeds_text(range(block.start + 100, block.start + 108)),
+                   help=f"episode seeds A-B per (candidate, condition), inside the policy-validation block "
+                   f"{block.start}..{block.stop - 1}")
     p.add_argument("--workers", type=int, default=0, help="study workers (0: all cores)")
-    p.add_argument("--out", required=True, help="folder for the candidates' study (results, episodes)")
-    p.add_argument("--weights", default=None, help="weights directory whose calibration_loop.json gets k "
-                   "(default: the shipped weights of the environment)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--weights", default=None, help="input weights directory, with calibration_loop.json "
+                   "(default: the shipped weights of the environment; never written)")
+    p.add_argument("--out", required=True, help="new weights folder: a copy of --weights whose calibration_loop.json "
+                   "gets k, with the candidates' study (results, episodes) in OUT/link_study")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="continue an interrupted candidates' study in OUT/link_study (--no-resume starts over)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym choose-link``."""
-    from uno_gym.perception.weights import shipped_dir
+    """Entry point of ``uno-gym calibrate link``."""
+    from uno_gym.cli import new_weights_folder
 
     from .run import EvalConfig, run_study
 
     entry = catalog.env_entry(args.env_id)
     front_end = check_front_end(args.front_end)
     block = catalog.seed_block("policy_validation")
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be positive, got {args.episodes}")
-    if args.seed not in block or args.seed + args.episodes - 1 not in block:
-        raise ValueError(f"seeds {args.seed}..{args.seed + args.episodes - 1} leave the policy-validation block "
+    seed, episodes = args.seeds.start, len(args.seeds)
+    if seed not in block or args.seeds[-1] not in block:
+        raise ValueError(f"seeds {seed}..{args.seeds[-1]} leave the policy-validation block "
                          f"{block.start}..{block.stop - 1}")
+    weights = new_weights_folder(args.weights, args.out, entry.id)
+    study = weights / "link_study"
     plugins.load_plugins(PLUGIN)  # remembered, so every worker registers the candidates too
     train, validation = validation_conditions()
     conds = (*train, *validation)
     names = tuple(candidate_name(k, front_end) for k in CANDIDATES)
-    cfg = EvalConfig(env_id=entry.id, episodes=args.episodes, conditions=conds, front_ends=names, seed=args.seed,
-                     workers=args.workers, video=False)
-    results = run_study(cfg, Path(args.out), resume=args.resume)
+    cfg = EvalConfig(env_id=entry.id, episodes=episodes, conditions=conds, front_ends=names, seed=seed,
+                     workers=args.workers, video=False, weights=args.weights)
+    results = run_study(cfg, study, resume=args.resume)
     table = success_table(results)
     k, summary = choose(table, CANDIDATES, train, validation, front_end)
     selection = {"rule": choose.__doc__.split("\n\n")[0].replace("\n", " ").replace("``", ""),
                  "front_end": front_end, "candidates": list(CANDIDATES), "chosen": k, "summary": summary,
                  "success": {f"{c:g}": table[candidate_name(c, front_end)] for c in CANDIDATES},
-                 "episodes": args.episodes, "seeds": [args.seed, args.seed + args.episodes - 1],
-                 "conditions": list(conds), "study": str(args.out),
+                 "episodes": episodes, "seeds": [seed, args.seeds[-1]],
+                 "conditions": list(conds), "study": str(study),
                  "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "choose_link"}
-    weights = Path(args.weights) if args.weights else shipped_dir(entry.id)
     path = write_choice(weights, k, selection, front_end)
     print(f"{front_end}: link power k = {k:g} (wrote {path})")
     for c in CANDIDATES:

@@ -9,7 +9,7 @@ entropy, against statistics of this run's own training-condition frames. Where t
 has them, the ``uno++-gdc`` columns add the consistency ratio c (of the two experts' disagreement) and the
 link each expert gets from the sharpened power k / c.
 
-``uno-gym delta-profile uno_gym/Drive-v0 --out docs/results/diagnosis/Drive-v0`` writes ``delta_profile.json``,
+``uno-gym inspect delta-profile uno_gym/Drive-v0 --out docs/results/diagnosis/Drive-v0`` writes ``delta_profile.json``,
 ``delta_profile.md`` and ``delta_profile.png``. Seeds default to the development block, never the confirmatory.
 """
 
@@ -213,17 +213,17 @@ def plot(report: dict, path: Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym delta-profile``."""
+    """Arguments of ``uno-gym inspect delta-profile``."""
     p.add_argument("env_id", help="environment id")
     p.add_argument("--conditions", default=None,
                    help="comma-separated conditions (default: training fogs, the study grid, the validation set)")
     p.add_argument("--seeds", default="1000-1002", help="episode seeds, A-B inclusive (development block)")
     p.add_argument("--stride", type=int, default=5, help="keep every STRIDE-th step's frame")
-    p.add_argument("--out", default=None, help="output directory (default docs/results/diagnosis/<env>)")
+    p.add_argument("--out", default=None, help="output directory (default results/diagnosis/<env>)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym delta-profile``."""
+    """Entry point of ``uno-gym inspect delta-profile``."""
     import shlex
     import sys
 
@@ -257,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
               "frames": int(sum(len(v["rgb"]) for v in per_condition.values())),
               "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "delta-profile",
               "rows": summarise(per_condition, k, k_gdc)}
-    out = Path(args.out or f"docs/results/diagnosis/{entry.id.split('/')[-1]}")
+    out = Path(args.out or f"results/diagnosis/{entry.id.split('/')[-1]}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "delta_profile.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "delta_profile.md").write_text(render(report))

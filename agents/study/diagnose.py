@@ -1,7 +1,7 @@
 """Why a fused front-end fails in the loop: per-step deviation ratios, the fused map against ground truth, and
 the classes the policy misreads; and how in-loop uncertainty compares with the calibration frames.
 
-``uno-gym diagnose uno_gym/Drive-v0 --conditions blackout,fog_100 --front-ends uno++,uno,depth --seeds 1000-1009``
+``uno-gym inspect diagnose uno_gym/Drive-v0 --conditions blackout,fog_100 --front-ends uno++,uno,depth --seeds 1000-1009``
 writes ``diagnosis.json``, ``diagnosis.md`` (tables) and ``failing_episode.png`` (the first failing episode of
 the first front-end: δ per expert per step, and snapshots of the input, ground truth and fused map) to ``--out``.
 Seeds default to the development block (1000+), never the confirmatory one.
@@ -190,17 +190,17 @@ def plot_episode(ep: dict, class_colors: np.ndarray, path: Path, title: str) -> 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym diagnose``."""
+    """Arguments of ``uno-gym inspect diagnose``."""
     p.add_argument("env_id", help="environment id")
     p.add_argument("--conditions", default="blackout,fog_100", help="comma-separated conditions")
     p.add_argument("--front-ends", default="uno++,uno,depth", help="comma-separated front-ends (the first is drawn)")
     p.add_argument("--seeds", default="1000-1009", help="episode seeds, A-B inclusive (development block)")
-    p.add_argument("--data", required=True, help="dataset directory with the val split (`uno-gym collect`)")
-    p.add_argument("--out", default=None, help="output directory (default docs/results/diagnosis/<env>)")
+    p.add_argument("--data", required=True, help="dataset directory with the val split (`uno-gym perception collect`)")
+    p.add_argument("--out", default=None, help="output directory (default results/diagnosis/<env>)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym diagnose``."""
+    """Entry point of ``uno-gym inspect diagnose``."""
     import gymnasium as gym
 
     from uno_gym import conditions as cond_lib
@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = catalog.seed_block("development_study").parse(args.seeds)
     conds = [cond_lib.check_name(c) for c in comma_list(args.conditions, ())]
     fes = [catalog.front_end(f).name for f in comma_list(args.front_ends, ())]
-    out = Path(args.out or f"docs/results/diagnosis/{entry.id.split('/')[-1]}")
+    out = Path(args.out or f"results/diagnosis/{entry.id.split('/')[-1]}")
     out.mkdir(parents=True, exist_ok=True)
     policy = load_policy(policy_path(entry.id))
     classes = None

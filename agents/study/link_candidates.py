@@ -1,4 +1,4 @@
-"""Plugin: the candidate link powers of ``uno-gym choose-link`` as front-ends ``uno++-gd-k<k>``, ``uno++-gdc-k<k>``.
+"""Plugin: the candidate link powers of ``uno-gym calibrate link`` as front-ends ``uno++-gd-k<k>``, ``uno++-gdc-k<k>``.
 
 Imported (``load_plugins``) by ``choose-link`` and by each of its study workers; importing it registers the
 candidates, so nothing else imports it.

@@ -2,7 +2,7 @@
 
 A new front-end (a plugin, or the ``-cl`` ones) can be added to a committed study without re-running the
 others: run it alone on the same environment, policy, conditions, episodes and base seed, then
-``uno-gym merge-studies OLD NEW --out DIR`` and ``uno-gym report DIR``. Every episode is a function of its
+``uno-gym study merge OLD NEW --out DIR`` and ``uno-gym study report DIR``. Every episode is a function of its
 seed and the code; the merge refuses studies whose settings differ, and records both runs' config hashes.
 """
 
@@ -49,14 +49,14 @@ def merge_results(a: dict, b: dict) -> dict:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym merge-studies``."""
+    """Arguments of ``uno-gym study merge``."""
     p.add_argument("first", type=Path, help="a study directory (results.json, episodes.jsonl)")
     p.add_argument("second", type=Path, help="another study of the same grid with other front-ends")
     p.add_argument("--out", type=Path, required=True, help="directory of the merged study")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym merge-studies``."""
+    """Entry point of ``uno-gym study merge``."""
     results = []
     for d in (args.first, args.second):
         path = d / "results.json"

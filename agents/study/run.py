@@ -2,12 +2,12 @@
 
 Every (condition, front-end) pair runs the same episode seeds (seed + k), so scenes and sensor noise are
 identical across front-ends and only perception differs. Episodes run on a pool of workers (``--workers``,
-default all cores; ``--backend ray`` for a cluster) and are logged one by one, so ``--resume`` continues a
-killed run. Reports success rate with 95% Wilson intervals, collision rate, mean return and mean deviation
-ratio per expert; writes Markdown, CSV and JSON, a plot of success per condition and front-end, and a
-side-by-side GIF of one episode per front-end.
+default all cores; ``--backend ray`` for a cluster) and are logged one by one, so rerunning the same command
+continues a killed run (``--no-resume`` starts over). Reports success rate with 95% Wilson intervals,
+collision rate, mean return and mean deviation ratio per expert; writes Markdown, CSV and JSON, a plot of
+success per condition and front-end, and a side-by-side GIF of one episode per front-end.
 
-Full study: ``uno-gym evaluate uno_gym/Drive-v0 --episodes 30 --conditions all --front-ends all``.
+Full study: ``uno-gym evaluate uno_gym/Drive-v0 --seeds 1000-1029 --conditions all --front-ends all``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from tqdm import tqdm
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
-from uno_gym.cli import comma_list
+from uno_gym.cli import comma_list, seed_range, seeds_text
 from uno_gym.intervals import wilson_interval
 from uno_gym.plugins import loaded_modules, recorded_refs
 from uno_gym.provenance import config_hash, short_file_hash, write_json_atomic
@@ -139,7 +139,7 @@ def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[Episod
             old = meta.get("config", {})
             diff = sorted(k for k in set(old) | set(study) if old.get(k) != study.get(k))
             raise ValueError(f"--resume: {out} holds a run with a different config (differs in {diff}); "
-                             "use another --out, or rerun without --resume to start over")
+                             "use another --out, or rerun with --no-resume to start over")
         return log, log.load()
     log.reset()
     write_json_atomic(meta_path, {"config_hash": digest, "config": study})
@@ -161,7 +161,7 @@ def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | No
         raise ValueError(f"unknown backend {backend!r}; valid: {list(BACKENDS)}")
     policy_file = Path(policy_file) if policy_file else policy_path(cfg.env_id)
     if not policy_file.exists():
-        raise ValueError(f"no policy at {policy_file}; train one with `uno-gym train-policy` or pass --policy")
+        raise ValueError(f"no policy at {policy_file}; train one with `uno-gym policy train` or pass --policy")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
@@ -210,7 +210,7 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                       "episodes_run": len(todo), "episodes_resumed": len(tasks) - len(todo),
                       "episodes_reused": sum(p["n_episodes"] for p in results["pairs"].values() if p["reused_from"])}
     results["seconds"] = results["run"]["seconds"]
-    if spec.plugins:  # so `uno-gym report` imports them again (paths under the working directory kept relative)
+    if spec.plugins:  # so `uno-gym study report` imports them again (paths under the working directory kept relative)
         results["plugins"] = recorded_refs(spec.plugins)
     write_json_atomic(out / "results.json", results)
     from .report import write_report
@@ -243,18 +243,19 @@ def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
-    p.add_argument("--episodes", type=int, default=EvalConfig.episodes, help="episodes per (condition, front-end)")
     p.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS),
                    help="comma-separated conditions/schedules, or 'all' (paper grid + schedules)")
     p.add_argument("--front-ends", default=",".join(catalog.study_front_ends()),
                    help="comma-separated front-ends (plugins included), or 'all'")
-    p.add_argument("--seed", type=int, default=EvalConfig.seed, help="base episode seed")
+    p.add_argument("--seeds", type=seed_range,
+                   default=seeds_text(range(EvalConfig.seed, EvalConfig.seed + EvalConfig.episodes)),
+                   help="episode seeds A-B (inclusive): one episode per seed and (condition, front-end)")
     p.add_argument("--workers", type=int, default=EvalConfig.workers, help="worker processes (0: all cores)")
-    p.add_argument("--n-envs", dest="workers", type=int, help=argparse.SUPPRESS)  # the old name
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local multiprocessing, or ray (pip install 'uno-gym[ray]')")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--resume", action="store_true", help="skip episodes already logged in --out (same config only)")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="skip episodes already logged in --out (same config only; --no-resume starts over)")
     p.add_argument("--policy", default=None, help="policy zip (default: the shipped one)")
     p.add_argument("--out", default=None, help="results directory (default results/evaluate/<env>)")
     p.add_argument("--no-video", action="store_true", help="skip the side-by-side GIF")
@@ -266,9 +267,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """EvalConfig from CLI arguments (validated)."""
-    cfg = EvalConfig(env_id=args.env_id, episodes=args.episodes,
+    cfg = EvalConfig(env_id=args.env_id, episodes=len(args.seeds),
                      conditions=comma_list(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
-                     front_ends=comma_list(args.front_ends, catalog.all_study_front_ends()), seed=args.seed,
+                     front_ends=comma_list(args.front_ends, catalog.all_study_front_ends()), seed=args.seeds.start,
                      workers=args.workers,
                      video=not args.no_video, weights=args.weights, perception_backend=args.perception_backend)
     validate(cfg)

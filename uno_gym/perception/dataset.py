@@ -65,7 +65,7 @@ def write_meta(root: str | Path, meta: DatasetMeta) -> None:
 def read_meta(root: str | Path, split: str) -> DatasetMeta:
     path = split_dir(root, split) / "meta.json"
     if not path.exists():
-        raise ValueError(f"no dataset split at {path.parent} (missing meta.json); run `uno-gym collect` first")
+        raise ValueError(f"no dataset split at {path.parent} (missing meta.json); run `uno-gym perception collect` first")
     raw = json.loads(path.read_text())
     raw["fog_levels"] = tuple(raw["fog_levels"])
     raw["class_names"] = tuple(raw["class_names"])
@@ -105,7 +105,7 @@ def load_split(root: str | Path, split: str) -> tuple[dict[str, np.ndarray], Dat
     if len(idx) < meta.num_chunks:
         raise ValueError(
             f"split {split!r} at {split_dir(root, split)} is incomplete ({len(idx)}/{meta.num_chunks} chunks); "
-            "rerun the same `uno-gym collect` command to resume"
+            "rerun the same `uno-gym perception collect` command to resume"
         )
     parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
     for i in idx[: meta.num_chunks]:

@@ -178,7 +178,7 @@ def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopC
     file = path / LOOP_CALIBRATION
     if not file.is_file():
         if required:
-            raise ValueError(f"{file} is missing: the -cl front-ends need it (`uno-gym calibrate-loop ENV --out {path}`)")
+            raise ValueError(f"{file} is missing: the -cl front-ends need it (`uno-gym calibrate loop ENV --out {path}`)")
         return None
     try:
         data = json.loads(file.read_text())
@@ -251,7 +251,7 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
     Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++, and any front-end
     registered with ``uno_gym.register_front_end`` (built by its factory; ``weights`` and ``device`` unused).
     ``env``: "Drive" or "Navigate" (or the full env id). ``weights``: a directory written by
-    ``uno-gym train-perception`` (its files are checked against the manifest's sha256 records).
+    ``uno-gym perception train`` (its files are checked against the manifest's sha256 records).
     ``device``: "cpu" (default), "cuda", "cuda:N", "mps", "auto"; outputs are NumPy either way.
     ``backend``: "auto" (default: the fast path, ONNX Runtime on the CPU if installed, else torch, over
     batch-norm-folded networks), "eager" (the trained modules as they are), "onnxruntime" or "torch"; see
@@ -275,7 +275,7 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
         path = Path(weights)
         if not path.is_dir():
             raise ValueError(f"no perception weights at {path}: not a directory (pass a directory written by "
-                             "`uno-gym train-perception`, or weights=None for the shipped ones)")
+                             "`uno-gym perception train`, or weights=None for the shipped ones)")
     models, manifest = load_models(path)
     num_classes = len(manifest["class_names"])
     calibration = path / "calibration.json"

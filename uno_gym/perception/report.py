@@ -1,6 +1,6 @@
 """Regenerate a perception study's tables and README block from its committed ``results.json``.
 
-``uno-gym perception-report DIR [--readme README.md]`` rewrites DIR's tables.md / CSVs from DIR/results.json
+``uno-gym perception report DIR [--readme README.md]`` rewrites DIR's tables.md / CSVs from DIR/results.json
 (no network is run) and, with ``--readme``, the README block between ``<!-- perception:<Env>:start -->``
 and ``<!-- perception:<Env>:end -->``.
 """
@@ -15,16 +15,16 @@ from .evaluate import write_readme, write_tables
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``uno-gym perception-report``."""
+    """Arguments of ``uno-gym perception report``."""
     p.add_argument("results_dir", type=Path, help="directory holding the perception study's results.json")
     p.add_argument("--readme", type=Path, default=None, help="also rewrite this README's generated perception block")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``uno-gym perception-report``."""
+    """Entry point of ``uno-gym perception report``."""
     path = Path(args.results_dir) / "results.json"
     if not path.is_file():
-        raise ValueError(f"no results.json in {args.results_dir}; give the directory `uno-gym perception-eval --out` wrote")
+        raise ValueError(f"no results.json in {args.results_dir}; give the directory `uno-gym perception eval --out` wrote")
     try:
         results = json.loads(path.read_text())
     except json.JSONDecodeError as err:

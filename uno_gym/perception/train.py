@@ -302,8 +302,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch CPU threads")
     p.add_argument("--class-weighting", choices=CLASS_WEIGHTINGS, default=TrainConfig.class_weighting,
                    help="segmentation loss class weights from train-split frequencies")
-    p.add_argument("--lr", type=float, default=TrainConfig.lr, help="Adam learning rate of the segmentation models")
-    p.add_argument("--width", type=int, default=ModelConfig.width, help="SegNet expert width")
+    p.add_argument("--learning-rate", dest="lr", type=float, default=TrainConfig.lr,
+                   help="Adam learning rate of the segmentation models")
+    p.add_argument("--net-width", dest="width", type=int, default=ModelConfig.width,
+                   help="SegNet expert network width (channels)")
     p.add_argument("--tempnet-width", type=int, default=ModelConfig.tempnet_width, help="TempNet width")
     p.add_argument("--fusenet-width", type=int, default=ModelConfig.fusenet_width, help="FuseNet width")
     p.add_argument("--ssma-width", type=int, default=ModelConfig.ssma_width, help="SSMA width")
