@@ -1,4 +1,5 @@
-"""Every relative link and image in README.md points at a file tracked in git (not just one on this disk)."""
+"""Every relative link and image in README.md and the docs pages points at a file tracked in git (not just one on
+this disk), resolved from the page's own folder."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
+PAGES = (README, *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "docs" / "results").glob("**/README.md")))
+"""README.md, the docs pages and the results index pages (generated results.md files are not pages)."""
 
 _FENCE = re.compile(r"^(```|~~~).*?^\1[^\n]*$", re.S | re.M)
 _INLINE_CODE = re.compile(r"`[^`\n]*`")
@@ -57,17 +60,15 @@ def test_parser_finds_every_link_form():
     assert relative_targets(text) == ["docs/a.png", "docs/b.md", "docs/c.md", "docs/f.md", "docs/d.md", "docs/e.gif"]
 
 
-def test_readme_links_point_at_tracked_files():
-    tracked = tracked_files()
-    targets = relative_targets(README.read_text(encoding="utf-8"))
-    assert targets, "README.md has no relative links: the parser is broken or the README lost its figures"
+def _missing(page: Path, tracked: set[str]) -> list[str]:
     missing = []
-    for target in dict.fromkeys(targets):
+    base = PurePosixPath(page.parent.relative_to(ROOT).as_posix())
+    for target in dict.fromkeys(relative_targets(page.read_text(encoding="utf-8"))):
         path = PurePosixPath(target.replace("%20", " "))
         if path.is_absolute():
             missing.append(f"{target} (absolute path)")
             continue
-        parts: list[str] = []
+        parts: list[str] = [p for p in base.parts if p != "."]
         for part in path.parts:
             if part == "..":
                 if not parts:
@@ -80,4 +81,24 @@ def test_readme_links_point_at_tracked_files():
             if rel in tracked or any(f.startswith(rel + "/") for f in tracked):  # a file, or a folder of tracked files
                 continue
         missing.append(target)
+    return missing
+
+
+def test_readme_links_point_at_tracked_files():
+    tracked = tracked_files()
+    assert relative_targets(README.read_text(encoding="utf-8")), \
+        "README.md has no relative links: the parser is broken or the README lost its figures"
+    missing = _missing(README, tracked)
     assert not missing, f"README.md links to files not tracked in git: {missing}"
+
+
+@pytest.mark.parametrize("page", PAGES[1:], ids=[p.relative_to(ROOT).as_posix() for p in PAGES[1:]])
+def test_docs_links_point_at_tracked_files(page):
+    missing = _missing(page, tracked_files())
+    assert not missing, f"{page.relative_to(ROOT)} links to files not tracked in git: {missing}"
+
+
+def test_readme_links_every_docs_page():
+    targets = set(relative_targets(README.read_text(encoding="utf-8")))
+    pages = {p.relative_to(ROOT).as_posix() for p in PAGES[1:] if p.parent == ROOT / "docs"}
+    assert pages <= targets, f"README.md does not link {sorted(pages - targets)}"

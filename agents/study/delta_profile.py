@@ -9,8 +9,9 @@ entropy, against statistics of this run's own training-condition frames. Where t
 has them, the ``uno++-gdc`` columns add the consistency ratio c (of the two experts' disagreement) and the
 link each expert gets from the sharpened power k / c.
 
-``uno-gym inspect delta-profile uno_gym/Drive-v0 --out docs/results/diagnosis/Drive-v0`` writes ``delta_profile.json``,
-``delta_profile.md`` and ``delta_profile.png``. Seeds default to the development block, never the confirmatory.
+``uno-gym inspect delta-profile uno_gym/Drive-v0`` (default ``--out results/diagnosis/Drive-v0``) writes
+``delta_profile.json``, ``delta_profile.md`` and ``delta_profile.png``. Seeds default to the development block,
+never the confirmatory.
 """
 
 from __future__ import annotations
