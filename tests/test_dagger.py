@@ -47,7 +47,7 @@ OVERRIDES = {"rgb": TinyFrontEnd(len(NavigateEnv.class_names))}
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
     out = tmp_path_factory.mktemp("dagger_straight")
-    dagger.train_dagger(tiny_config(), out, progress=False, command=["uno-gym", "train-policy-dagger", ENV],
+    dagger.train_dagger(tiny_config(), out, progress=False, command=["uno-gym", "policy", "dagger", ENV],
                         front_end_overrides=OVERRIDES)
     return out
 

@@ -453,9 +453,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="validation episode seeds A-B per front-end (never the study's), or none")
     p.add_argument("--val-front-ends", default=None, help="comma-separated front-ends to validate (default: the mix)")
     p.add_argument("--device", default="cpu", help="torch device of the learned front-ends (cpu, cuda, auto)")
-    p.add_argument("--frame-width", dest="width", type=int, default=None,
+    p.add_argument("--frame-width", dest="width", metavar="PIXELS", type=int, default=None,
                    help="camera frame width in pixels (environment default if unset)")
-    p.add_argument("--frame-height", dest="height", type=int, default=None,
+    p.add_argument("--frame-height", dest="height", metavar="PIXELS", type=int, default=None,
                    help="camera frame height in pixels (environment default if unset)")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="continue from the last finished iteration in OUT/checkpoints")

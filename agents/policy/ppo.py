@@ -353,9 +353,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--semantic-size", type=int, default=None, help="side of the semantic map")
     parser.add_argument("--bc-steps", type=int, default=None, help="autopilot demonstration steps for the warm start")
     parser.add_argument("--bc-epochs", type=int, default=None, help="behaviour-cloning epochs")
-    parser.add_argument("--frame-width", dest="width", type=int, default=None,
+    parser.add_argument("--frame-width", dest="width", metavar="PIXELS", type=int, default=None,
                         help="camera frame width in pixels (environment default if unset)")
-    parser.add_argument("--frame-height", dest="height", type=int, default=None,
+    parser.add_argument("--frame-height", dest="height", metavar="PIXELS", type=int, default=None,
                         help="camera frame height in pixels (environment default if unset)")
     parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                         help="continue from the latest checkpoint in OUT/checkpoints")

@@ -172,8 +172,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=4000, help="frames in this split")
     p.add_argument("--split", choices=SPLITS, default="train", help="which split to collect")
     p.add_argument("--seed", type=int, default=0, help="base seed (each chunk derives its own)")
-    p.add_argument("--frame-width", dest="width", type=int, default=64, help="frame width in pixels")
-    p.add_argument("--frame-height", dest="height", type=int, default=64, help="frame height in pixels")
+    p.add_argument("--frame-width", dest="width", metavar="PIXELS", type=int, default=64, help="frame width in pixels")
+    p.add_argument("--frame-height", dest="height", metavar="PIXELS", type=int, default=64, help="frame height in pixels")
     p.add_argument("--chunk-frames", type=int, default=240, help="frames per HDF5 chunk (unit of resume)")
     p.add_argument("--scene-frames", type=int, default=None,
                    help=f"frames per scene (one reset each; default per split: {SCENE_FRAMES})")

@@ -304,7 +304,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="segmentation loss class weights from train-split frequencies")
     p.add_argument("--learning-rate", dest="lr", type=float, default=TrainConfig.lr,
                    help="Adam learning rate of the segmentation models")
-    p.add_argument("--net-width", dest="width", type=int, default=ModelConfig.width,
+    p.add_argument("--net-width", dest="width", metavar="CHANNELS", type=int, default=ModelConfig.width,
                    help="SegNet expert network width (channels)")
     p.add_argument("--tempnet-width", type=int, default=ModelConfig.tempnet_width, help="TempNet width")
     p.add_argument("--fusenet-width", type=int, default=ModelConfig.fusenet_width, help="FuseNet width")
