@@ -101,7 +101,7 @@ def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
     del data["relative_link_power"]
     path.write_text(json.dumps(data))
     update_manifest_hash(weights, path)
-    with pytest.raises(ValueError, match="choose-link"):
+    with pytest.raises(ValueError, match="calibrate link|choose-link"):
         load_front_end("uno++-gd", env="Navigate", weights=weights)
     assert load_front_end("uno++-cl", env="Navigate", weights=weights).module.link_power == 2.0
 
@@ -132,7 +132,7 @@ def test_cl_front_ends_need_the_loop_file(tiny_study, tmp_path):
     manifest = json.loads((weights / "manifest.json").read_text())
     manifest["sha256"].pop("calibration_loop.json")
     (weights / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(ValueError, match="calibrate-loop"):
+    with pytest.raises(ValueError, match="calibrate loop|calibrate-loop"):
         load_front_end("uno-cl", env="Navigate", weights=weights)
     load_front_end("uno", env="Navigate", weights=weights)  # the paper's front-ends do not need it
 

@@ -17,9 +17,15 @@ os.environ.setdefault("LP_NUM_THREADS", "0")
 __version__ = "0.1.0"
 
 from uno_gym.envs import register_envs  # noqa: E402
-from uno_gym.plugins import load_entry_point_plugins, load_plugins, register_degradation, register_front_end  # noqa: E402
+from uno_gym.plugins import (  # noqa: E402
+    FrontEnd,
+    check_front_end,
+    load_plugins,
+    register_degradation,
+    register_front_end,
+)
 
-register_envs()
-load_entry_point_plugins()
+register_envs()  # installed plugins' entry points load on the catalogue's first query, not here
 
-__all__ = ["__version__", "load_plugins", "register_degradation", "register_envs", "register_front_end"]
+__all__ = ["FrontEnd", "__version__", "check_front_end", "load_plugins", "register_degradation", "register_envs",
+           "register_front_end"]

@@ -1,9 +1,11 @@
 """The catalogue: every cross-cutting fact of uno-gym stated once; every other list is a query on it.
 
 Environments (id, family, entry point, step limit, shipped weights and policy), perception front-ends
-(name, the sensor streams each reads, its kind, where it appears by default), the oracle, the training
-conditions and the seed blocks. Plugins (``uno_gym.register_front_end``) add rows to the front-end table
-at run time; the queries below see them like the built-ins.
+(name, the sensor streams each reads, its kind, where it appears by default, and for the built-ins how they are
+composed: network, calibration, fusion rule, leak, link), the calibrations and link types with the weights'
+artefacts each reads, the oracle, the training conditions and the seed blocks. Plugins
+(``uno_gym.register_front_end``, entry points loaded on the first query) add rows to the front-end table at run
+time; the queries below see them like the built-ins.
 """
 
 from __future__ import annotations
@@ -89,39 +91,153 @@ Noisy-Or; plugin: registered by a user."""
 
 
 @dataclass(frozen=True)
-class Recipe:
-    """How a built-in learned front-end is composed from the trained parts of one weights directory."""
+class Artefact:
+    """One thing of a weights directory a front-end reads: a file, or one key of a JSON file."""
 
-    single: str | None = None
-    """A single network whose softmax is the output (rgb, depth, fusenet, ssma)."""
-    fusion: str = "noisy_or"
-    """Fusion rule over the two modality experts."""
-    scaled: bool = False
-    """Classic scalar temperature scaling of each expert (the (T) baselines)."""
-    uncertainty: bool = False
-    """Deviation-ratio calibration from TempNet + entropy (UNO)."""
-    leak: bool = False
-    """SSMA as the Noisy-Or leak expert (UNO++)."""
-    calibration: str = "split"
-    """Deviation-ratio statistics: ``"split"`` (the perception validation split: the paper's) or ``"loop"``
-    (the frames the shipped policy sees, ``calibration_loop.json``: the ``-cl`` front-ends)."""
-    link: bool = False
-    """δ^k as each expert's Noisy-Or link probability, k chosen on validation degradations and stored in
-    ``calibration_loop.json`` (the ``-cl`` front-ends; not in the paper)."""
-    relative_link: bool = False
-    """The link is ``(δ_i / max_j δ_j)^k`` (the most trusted expert keeps 1), k chosen by closed-loop validation
-    episodes under validation degradations and sensor failures (``relative_link_power`` in
-    ``calibration_loop.json``; the ``-gd`` front-ends; not in the paper). Needs ``calibration="loop"``."""
-    consistency: bool = False
-    """The relative link's power is ``k / c``, c the deviation ratio of the RGB and depth experts' disagreement
-    (in-loop statistics: ``consistency`` in ``calibration_loop.json``): where the experts contradict each other
-    far beyond the clean range, the choice of the more trusted one sharpens. k chosen as for ``-gd``
-    (``consistency_link_power``); the ``-gdc`` front-end, not in the paper. Needs ``relative_link``."""
+    file: str
+    """File name inside the weights directory."""
+    key: str | None = None
+    """Key inside that JSON file (None: the file itself)."""
+    value: str = "statistics"
+    """What it holds: ``"statistics"`` (``CalibrationStats``), ``"power"`` (a link power k) or ``"temperatures"``."""
+    writer: str = "uno-gym perception train"
+    """The command that writes it, named when it is missing."""
+
+    def __str__(self) -> str:
+        return f"{self.key} in {self.file}" if self.key else self.file
+
+
+CALIBRATION_FILE = "calibration.json"
+"""Deviation-ratio statistics of the perception validation split (``uno-gym perception train``)."""
+LOOP_FILE = "calibration_loop.json"
+"""Deviation-ratio statistics of the frames the shipped policy sees, and the links' k (``uno-gym calibrate loop``)."""
+MANIFEST_FILE = "manifest.json"
+"""The weights' manifest (classes, max_depth, classic temperatures, sha256 of every file)."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """How a fusion front-end scales each expert's logits before the fusion rule."""
+
+    name: str
+    deviation: bool
+    """δ from the uncertainty metrics (TempNet + entropy, UNO); False: δ = 1."""
+    reads: Artefact | None
+    """What it reads (its statistics, or the classic temperatures); None: nothing."""
+    doc: str
+
+
+CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
+    Calibration("none", False, None, "δ = 1: each expert's softmax as it is (SoftMult, Noisy-Or)"),
+    Calibration("temperature", False, Artefact(MANIFEST_FILE, "temperatures", "temperatures"),
+                "classic scalar temperature scaling of each expert (the (T) baselines)"),
+    Calibration("split", True, Artefact(CALIBRATION_FILE),
+                "deviation ratios against the perception validation split's statistics (the paper's)"),
+    Calibration("loop", True, Artefact(LOOP_FILE, writer="uno-gym calibrate loop ENV --data DATA --out WEIGHTS"),
+                "deviation ratios against the in-loop statistics, the frames the shipped policy sees (the -cl front-ends)"),
+)})
+"""The calibrations a fusion front-end can use, by name."""
+
+
+@dataclass(frozen=True)
+class LinkType:
+    """A Noisy-Or link (not in the paper): each expert's probabilities weighted by a link probability from its δ."""
+
+    name: str
+    stem: str
+    """Key stem in ``calibration_loop.json``: ``<stem>_power`` holds the chosen k, ``<stem>_selection`` its table."""
+    relative: bool
+    """The link is ``(δ_i / max_j δ_j)^k`` (the most trusted expert keeps 1) instead of ``δ_i^k``."""
+    chooser: str
+    """The job that chooses k: ``"loop"`` (``uno-gym calibrate loop``: mIoU under the validation degradations, over
+    every front-end of this type) or ``"link"`` (``uno-gym calibrate link``: closed-loop validation episodes of the
+    one front-end with ``Link(choose=True)``)."""
+    calibrations: tuple[str, ...] = ("loop",)
+    """The calibrations it requires (k is chosen on, and stored beside, the in-loop statistics)."""
+    statistics: Artefact | None = None
+    """Further statistics it reads (UNOFusion's ``consistency``); None: none."""
+    two_experts: bool = False
+    """Whether it needs both modality experts (inputs rgb and depth)."""
+    candidates: str = ""
+    """``"link"``-chosen types: the factory attribute prefix of their candidates (``agents/study/link_candidates``)."""
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if self.chooser not in ("loop", "link"):
+            raise ValueError(f"link type {self.name!r}: chooser must be 'loop' or 'link', got {self.chooser!r}")
+        if self.chooser == "link" and not self.candidates:
+            raise ValueError(f"link type {self.name!r}: a k chosen by `uno-gym calibrate link` needs a candidates prefix")
+        unknown = [c for c in self.calibrations if c not in CALIBRATIONS]
+        if unknown:
+            raise ValueError(f"link type {self.name!r}: unknown calibrations {unknown}; valid: {', '.join(CALIBRATIONS)}")
+
+    @property
+    def power(self) -> Artefact:
+        """Where the chosen k is stored."""
+        if self.chooser == "link":
+            chosen = [n for n, e in _FRONT_ENDS.items() if e.link is not None and e.link.type == self.name
+                      and e.link.choose]
+            writer = f"uno-gym calibrate link ENV --front-end {chosen[0] if chosen else 'NAME'}"
+        else:
+            writer = "uno-gym calibrate loop ENV --data DATA --out WEIGHTS"
+        return Artefact(LOOP_FILE, f"{self.stem}_power", "power", writer)
+
+
+LINK_TYPES: Mapping[str, LinkType] = MappingProxyType({t.name: t for t in (
+    LinkType("absolute", "link", relative=False, chooser="loop",
+             doc="δ^k as each expert's link probability (the -cl front-ends)"),
+    LinkType("relative", "relative_link", relative=True, chooser="link", candidates="candidate_",
+             doc="(δ_i / max_j δ_j)^k: the most trusted expert keeps link 1 (the -gd front-ends)"),
+    LinkType("consistency", "consistency_link", relative=True, chooser="link", two_experts=True,
+             candidates="consistency_candidate_",
+             statistics=Artefact(LOOP_FILE, "consistency", "statistics", "uno-gym calibrate consistency ENV"),
+             doc="the relative link with power k / c, c the deviation ratio of the experts' disagreement (the -gdc "
+                 "front-end): where the experts contradict each other far beyond the clean range, the choice sharpens"),
+)})
+"""The Noisy-Or link types, each with the artefacts it reads and what it requires."""
+
+
+def link_type(name: str) -> LinkType:
+    """The link type ``name``; ValueError naming the valid ones."""
+    if name not in LINK_TYPES:
+        raise ValueError(f"unknown link type {name!r}; valid: {', '.join(LINK_TYPES)}")
+    return LINK_TYPES[name]
+
+
+@dataclass(frozen=True)
+class Link:
+    """A front-end's Noisy-Or link: its type and its power k."""
+
+    type: str
+    """One of ``LINK_TYPES``."""
+    power: float | None = None
+    """k; None: the chosen k stored in the weights (``<stem>_power`` in ``calibration_loop.json``)."""
+    choose: bool = False
+    """This front-end is the one ``uno-gym calibrate link`` chooses its type's k on (the others of the type read it)."""
+
+    def __post_init__(self) -> None:
+        kind = link_type(self.type)  # ValueError naming the valid types
+        if self.power is not None and not (isinstance(self.power, (int, float)) and 0.0 <= float(self.power) < 100.0):
+            raise ValueError(f"link power must be None (the stored k) or a number in [0, 100), got {self.power!r}")
+        if self.choose and (self.power is not None or kind.chooser != "link"):
+            chosen = ", ".join(n for n, t in LINK_TYPES.items() if t.chooser == "link")
+            raise ValueError(f"Link(choose=True) needs a stored power (power=None) and a link type chosen by "
+                             f"`uno-gym calibrate link` ({chosen}), got {self}")
+
+
+NETWORKS: Mapping[str, tuple[str, ...]] = MappingProxyType({
+    "rgb": ("rgb",), "depth": ("depth",), "fusenet": MODALITIES, "ssma": MODALITIES})
+"""The single trained networks a front-end can be (its softmax is the output) -> the streams each reads."""
 
 
 @dataclass(frozen=True)
 class FrontEndEntry:
-    """One perception front-end."""
+    """One perception front-end: everything loading, availability and the studies need to know about it.
+
+    Built-ins are composed from one weights directory: a single network (``network``), or a fusion of the two
+    modality experts with a ``calibration``, a ``fusion`` rule, optionally SSMA as the ``leak`` expert and a Noisy-Or
+    ``link``. The rules are checked here (ValueError naming what is missing and the valid choices).
+    """
 
     name: str
     """The name used by ``load_front_end``, the wrappers, ``--front-ends`` and every table."""
@@ -129,18 +245,85 @@ class FrontEndEntry:
     """One of ``FRONT_END_KINDS``."""
     inputs: tuple[str, ...] = MODALITIES
     """The sensor streams it reads; the study derives which episodes are one measurement from it."""
-    recipe: Recipe | None = None
-    """Built-ins: how ``load_front_end`` composes it from the shipped parts."""
-    factory: Callable[[str], Any] | str | None = None
-    """Plugins: ``factory(env_family) -> object with predict(rgb, depth)``, or a ``"module:attr"`` string."""
+    network: str | None = None
+    """A single network whose softmax is the output (one of ``NETWORKS``); None: a fusion of the experts."""
+    fusion: str = "noisy_or"
+    """Fusion rule over the experts (a key of ``uno_gym.fusion.FUSION_RULES``)."""
+    calibration: str = "none"
+    """One of ``CALIBRATIONS``."""
+    leak: bool = False
+    """SSMA as the Noisy-Or leak expert (UNO++)."""
+    link: Link | None = None
+    """The Noisy-Or link (not in the paper); None: the paper's rule."""
+    factory: Callable[..., Any] | str | None = None
+    """Plugins: ``factory(env_family, **factory_kwargs) -> FrontEnd``, or a ``"module:attr"`` string naming one."""
+    factory_kwargs: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    """Plugins: keyword arguments of the factory."""
     study_rank: int | None = None
     """Position in the default study (``uno-gym evaluate``); None: only with ``--front-ends all`` or by name."""
     summary: bool = True
     """Shown in the short perception tables (README) and the perception bar chart."""
 
+    def __post_init__(self) -> None:
+        def bad(what: str) -> ValueError:
+            return ValueError(f"front-end {self.name!r}: {what}")
+
+        if self.kind not in FRONT_END_KINDS:
+            raise bad(f"unknown kind {self.kind!r}; valid: {', '.join(FRONT_END_KINDS)}")
+        if self.calibration not in CALIBRATIONS:
+            raise bad(f"unknown calibration {self.calibration!r}; valid: {', '.join(CALIBRATIONS)}")
+        if any(m not in MODALITIES for m in self.inputs) or len(set(self.inputs)) != len(self.inputs):
+            raise bad(f"inputs must be distinct streams of {list(MODALITIES)}, got {list(self.inputs)}")
+        if (self.kind == "plugin") != (self.factory is not None):
+            raise bad("a plugin needs a factory, and only a plugin has one")
+        if self.kind in ("oracle", "plugin"):
+            if self.network or self.leak or self.link or self.calibration != "none":
+                raise bad(f"a {self.kind} front-end is not composed from weights: network, leak, link and "
+                          "calibration do not apply")
+            return
+        if self.kind in ("single", "learned_fusion") or self.network is not None:
+            if self.network not in NETWORKS:
+                raise bad(f"a {self.kind} front-end needs a network, one of {', '.join(NETWORKS)}; got {self.network!r}")
+            if tuple(self.inputs) != NETWORKS[self.network]:
+                raise bad(f"network {self.network!r} reads {list(NETWORKS[self.network])}, inputs say {list(self.inputs)}")
+            if self.leak or self.link or self.calibration != "none":
+                raise bad("a single network's softmax is its output: leak, link and calibration do not apply")
+            return
+        if tuple(self.inputs) != MODALITIES:
+            raise bad(f"a fusion of the modality experts reads {list(MODALITIES)}, inputs say {list(self.inputs)}")
+        if self.kind == "uno" and not CALIBRATIONS[self.calibration].deviation:
+            raise bad(f"a uno front-end needs a deviation-ratio calibration "
+                      f"({', '.join(n for n, c in CALIBRATIONS.items() if c.deviation)}), got {self.calibration!r}")
+        if self.link is not None:
+            kind = link_type(self.link.type)
+            if self.calibration not in kind.calibrations:
+                raise bad(f"a {kind.name!r} link requires calibration {' or '.join(map(repr, kind.calibrations))} "
+                          f"({'; '.join(CALIBRATIONS[c].doc for c in kind.calibrations)}), got {self.calibration!r}; "
+                          f"valid calibrations: {', '.join(CALIBRATIONS)}")
+            if kind.two_experts and tuple(self.inputs) != MODALITIES:
+                raise bad(f"a {kind.name!r} link requires both modality experts")
+
     @property
     def builtin(self) -> bool:
         return self.kind != "plugin"
+
+    @property
+    def link_type(self) -> LinkType | None:
+        """The type of its link (None without one)."""
+        return None if self.link is None else LINK_TYPES[self.link.type]
+
+    def artefacts(self, link_power: float | None = None) -> tuple[Artefact, ...]:
+        """What it reads from its weights directory beyond the networks: its calibration's, its link's stored k
+        (unless ``link_power`` or the spec's own power gives k) and its link's statistics (not needed with k = 0)."""
+        out = [] if self.network else [a for a in (CALIBRATIONS[self.calibration].reads,) if a is not None]
+        kind = self.link_type
+        if kind is not None:
+            k = link_power if link_power is not None else self.link.power
+            if k is None:
+                out.append(kind.power)
+            if kind.statistics is not None and (k is None or k):
+                out.append(kind.statistics)
+        return tuple(out)
 
 
 ORACLE = "oracle"
@@ -150,31 +333,58 @@ HEADLINE = "uno++"
 
 _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry(ORACLE, "oracle", inputs=(), study_rank=0, summary=False),
-    FrontEndEntry("rgb", "single", ("rgb",), Recipe(single="rgb"), study_rank=7),
-    FrontEndEntry("depth", "single", ("depth",), Recipe(single="depth"), study_rank=8),
-    FrontEndEntry("softmult", "rule_fusion", recipe=Recipe(fusion="soft_mult"), study_rank=5),
-    FrontEndEntry("softmult_t", "rule_fusion", recipe=Recipe(fusion="soft_mult", scaled=True), summary=False),
-    FrontEndEntry("noisyor", "rule_fusion", recipe=Recipe(), study_rank=6),
-    FrontEndEntry("noisyor_t", "rule_fusion", recipe=Recipe(scaled=True)),
-    FrontEndEntry("fusenet", "learned_fusion", recipe=Recipe(single="fusenet"), study_rank=4),
-    FrontEndEntry("ssma", "learned_fusion", recipe=Recipe(single="ssma"), study_rank=3),
-    FrontEndEntry("uno", "uno", recipe=Recipe(uncertainty=True), study_rank=2),
-    FrontEndEntry("uno++", "uno", recipe=Recipe(uncertainty=True, leak=True), study_rank=1),
-    FrontEndEntry("uno-cl", "uno", recipe=Recipe(uncertainty=True, calibration="loop", link=True), study_rank=10),
-    FrontEndEntry("uno++-cl", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", link=True),
-                  study_rank=9),
-    FrontEndEntry("uno-gd", "uno", recipe=Recipe(uncertainty=True, calibration="loop", relative_link=True)),
-    FrontEndEntry("uno++-gd", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True)),
-    FrontEndEntry("uno++-gdc", "uno", recipe=Recipe(uncertainty=True, leak=True, calibration="loop", relative_link=True,
-                                                   consistency=True)),
+    FrontEndEntry("rgb", "single", ("rgb",), network="rgb", study_rank=7),
+    FrontEndEntry("depth", "single", ("depth",), network="depth", study_rank=8),
+    FrontEndEntry("softmult", "rule_fusion", fusion="soft_mult", study_rank=5),
+    FrontEndEntry("softmult_t", "rule_fusion", fusion="soft_mult", calibration="temperature", summary=False),
+    FrontEndEntry("noisyor", "rule_fusion", study_rank=6),
+    FrontEndEntry("noisyor_t", "rule_fusion", calibration="temperature"),
+    FrontEndEntry("fusenet", "learned_fusion", network="fusenet", study_rank=4),
+    FrontEndEntry("ssma", "learned_fusion", network="ssma", study_rank=3),
+    FrontEndEntry("uno", "uno", calibration="split", study_rank=2),
+    FrontEndEntry("uno++", "uno", calibration="split", leak=True, study_rank=1),
+    FrontEndEntry("uno-cl", "uno", calibration="loop", link=Link("absolute"), study_rank=10),
+    FrontEndEntry("uno++-cl", "uno", calibration="loop", leak=True, link=Link("absolute"), study_rank=9),
+    FrontEndEntry("uno-gd", "uno", calibration="loop", link=Link("relative")),
+    FrontEndEntry("uno++-gd", "uno", calibration="loop", leak=True, link=Link("relative", choose=True)),
+    FrontEndEntry("uno++-gdc", "uno", calibration="loop", leak=True, link=Link("consistency", choose=True)),
 )
-"""The built-in front-ends in the perception tables' order (Table II)."""
+"""The built-in front-ends in the perception tables' order (Table II). A new variant is one entry here."""
 
 _FRONT_ENDS: dict[str, FrontEndEntry] = {e.name: e for e in _BUILTIN_FRONT_ENDS}
+_ENTRY_POINTS = {"loaded": False}
+
+
+def _table() -> dict[str, FrontEndEntry]:
+    """The front-end table, once installed packages' ``uno_gym.plugins`` entry points have been loaded (on the first
+    query of the catalogue in a process, never at ``import uno_gym``)."""
+    load_entry_points()
+    return _FRONT_ENDS
+
+
+def load_entry_points() -> None:
+    """Load the installed ``uno_gym.plugins`` entry points, once per process (``uno_gym.plugins``); the catalogue's
+    queries and the degradation registry call it on first use."""
+    if not _ENTRY_POINTS["loaded"]:
+        _ENTRY_POINTS["loaded"] = True  # first: the plugins' own registrations query the catalogue
+        from uno_gym.plugins import load_entry_point_plugins
+
+        load_entry_point_plugins()
 
 
 def add_front_end(entry: FrontEndEntry) -> None:
-    """Add a row to the front-end table (used by ``uno_gym.register_front_end``; validates nothing itself)."""
+    """Add a row to the front-end table: a plugin (``uno_gym.register_front_end``) or a new variant composed from the
+    weights (one ``FrontEndEntry``; its rules are checked when it is built). ValueError if it claims to be the
+    front-end ``uno-gym calibrate link`` chooses its link type's k on while another one is."""
+    if not isinstance(entry, FrontEndEntry):
+        raise ValueError(f"add_front_end takes a FrontEndEntry, got {type(entry).__name__}")
+    if entry.link is not None and entry.link.choose:
+        other = [n for n, e in _FRONT_ENDS.items() if n != entry.name and e.link is not None and e.link.choose
+                 and e.link.type == entry.link.type]
+        if other:
+            raise ValueError(f"front-end {entry.name!r}: `uno-gym calibrate link` already chooses the "
+                             f"{entry.link.type!r} link's k on {other[0]!r}; leave choose=False (it reads the same k) "
+                             "or give it a power")
     _FRONT_ENDS[entry.name] = entry
 
 
@@ -186,21 +396,27 @@ def remove_front_end(name: str) -> None:
 
 def front_end(name: str) -> FrontEndEntry:
     """The entry of ``name``; ValueError naming the valid front-ends."""
-    if not isinstance(name, str) or name not in _FRONT_ENDS:
-        raise ValueError(f"unknown front-end {name!r}; valid: {', '.join(_FRONT_ENDS)}")
-    return _FRONT_ENDS[name]
+    table = _table()
+    if not isinstance(name, str) or name not in table:
+        raise ValueError(f"unknown front-end {name!r}; valid: {', '.join(table)}")
+    return table[name]
 
 
 def front_ends(kind: str | tuple[str, ...] | None = None, *, oracle: bool = True) -> tuple[str, ...]:
     """Names of all front-ends (table order, plugins last), optionally of one or several kinds."""
     kinds = (kind,) if isinstance(kind, str) else kind
-    return tuple(n for n, e in _FRONT_ENDS.items()
+    return tuple(n for n, e in _table().items()
                  if (kinds is None or e.kind in kinds) and (oracle or e.kind != "oracle"))
 
 
 def perceiving_front_ends() -> tuple[str, ...]:
     """Every front-end that reads sensors (all but the oracle): the rows of the perception tables."""
     return front_ends(oracle=False)
+
+
+def composed_front_ends() -> tuple[str, ...]:
+    """The front-ends composed from a weights directory (built-ins and variants; not the oracle, not plugins)."""
+    return tuple(n for n in perceiving_front_ends() if _FRONT_ENDS[n].builtin)
 
 
 def summary_front_ends() -> tuple[str, ...]:
@@ -215,21 +431,32 @@ def learned_fusions() -> tuple[str, ...]:
 
 def study_front_ends() -> tuple[str, ...]:
     """The default study's front-ends, in study order."""
-    ranked = sorted((e.study_rank, n) for n, e in _FRONT_ENDS.items() if e.study_rank is not None)
+    ranked = sorted((e.study_rank, n) for n, e in _table().items() if e.study_rank is not None)
     return tuple(n for _, n in ranked)
 
 
 def all_study_front_ends() -> tuple[str, ...]:
     """``--front-ends all``: the default study first, then every other front-end (plugins included)."""
     first = study_front_ends()
-    return (*first, *(n for n in _FRONT_ENDS if n not in first))
+    return (*first, *(n for n in _table() if n not in first))
 
 
 def loop_calibrated(name: str) -> bool:
-    """Whether ``name`` is calibrated on the shipped policy's own rollouts (the ``-cl`` front-ends): it needs
-    a policy before it can exist, so policy training and loop calibration leave it out."""
-    recipe = front_end(name).recipe
-    return recipe is not None and recipe.calibration == "loop"
+    """Whether ``name`` reads the in-loop calibration (the ``-cl``, ``-gd``, ``-gdc`` front-ends): it needs a policy
+    before it can exist, so policy training and loop calibration leave it out."""
+    return any(a.file == LOOP_FILE for a in front_end(name).artefacts())
+
+
+def linked_front_ends(link: str) -> tuple[str, ...]:
+    """The front-ends with a link of type ``link`` whose k is the stored one (``uno-gym calibrate loop`` chooses the
+    ``"absolute"`` k on all of them together)."""
+    link_type(link)
+    return tuple(n for n, e in _table().items() if e.link is not None and e.link.type == link and e.link.power is None)
+
+
+def chosen_links() -> dict[str, LinkType]:
+    """Front-end -> link type, for the front-ends ``uno-gym calibrate link`` chooses a k on (``Link(choose=True)``)."""
+    return {n: LINK_TYPES[e.link.type] for n, e in _table().items() if e.link is not None and e.link.choose}
 
 
 def front_end_inputs(name: str) -> tuple[str, ...]:
@@ -293,7 +520,7 @@ SEED_BLOCKS: Mapping[str, SeedBlock] = MappingProxyType({b.name: b for b in (
     SeedBlock("perception_test", 3_200_000_000, 3_300_000_000, "scenes of the perception test split"),
 )})
 """Episode seed blocks, disjoint: every reset of a study, a policy run or a perception split draws its seed
-from its own block (``uno-gym collect`` seeds scene j of a split ``block.start + 100000 * seed + j``)."""
+from its own block (``uno-gym perception collect`` seeds scene j of a split ``block.start + 100000 * seed + j``)."""
 
 
 def seed_block(name: str) -> SeedBlock:

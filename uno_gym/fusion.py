@@ -16,6 +16,7 @@ Two temperature conventions live here, kept explicit:
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
 
@@ -182,13 +183,53 @@ def soft_average(
     return combine_average(_inputs(experts, leak, validate))
 
 
-FusionRule = Callable[..., torch.Tensor]
-FUSION_RULES: dict[str, FusionRule] = {
-    "noisy_or": noisy_or,
-    "soft_mult": soft_mult,
-    "soft_average": soft_average,
-}
-"""Fusion rules by name, each ``rule(experts, leak=None, validate=True) -> (B, C, ...)``."""
+def _combine_noisy_or_softmax(ps: Sequence[torch.Tensor]) -> torch.Tensor:
+    """``combine_noisy_or`` on softmax outputs (``Σ_c I ≥ 1``: no uniform fallback, no host sync)."""
+    return combine_noisy_or(ps, safe=False)
+
+
+@dataclass(frozen=True)
+class FusionRule:
+    """A late-fusion rule: the one table (``FUSION_RULES``) both the probability-map API and UNO's ``uno_fuse`` look
+    up, so a rule added there reaches every front-end built on it.
+
+    Called as ``rule(experts, leak=None, validate=True) -> (B, C, ...)`` on probability maps (``apply``).
+    """
+
+    name: str
+    apply: Callable[..., torch.Tensor]
+    """``apply(experts, leak=None, validate=True)``: the rule on a mapping of probability maps, checked and safe."""
+    combine: Callable[[Sequence[torch.Tensor]], torch.Tensor]
+    """UNO's path: the per-expert (then the leak's) inputs ``(B, C, H, W)`` -> fused probabilities; traced into the
+    fast path, so no data-dependent branches and no host syncs."""
+    log_space: bool = False
+    """``combine`` takes log-probabilities (``log_softmax``, for stability) instead of probabilities."""
+    links: bool = False
+    """Each expert's Noisy-Or link probability (``uno_fuse``'s ``link_power``) weights its probabilities before
+    ``combine``; a link on a rule without links is refused."""
+
+    def __call__(self, experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None,
+                 validate: bool = True) -> torch.Tensor:
+        return self.apply(experts, leak, validate)
+
+
+FUSION_RULES: dict[str, FusionRule] = {r.name: r for r in (
+    FusionRule("noisy_or", noisy_or, _combine_noisy_or_softmax, links=True),
+    FusionRule("soft_mult", soft_mult, combine_soft_mult, log_space=True),
+    FusionRule("soft_average", soft_average, combine_average),
+)}
+"""Fusion rules by name (``FusionRule``: ``rule(experts, leak=None, validate=True) -> (B, C, ...)``, and UNO's
+``combine``). Add a ``FusionRule`` here (``register_fusion_rule``) and ``UNOFusion(fusion=name)`` uses it."""
+_BUILTIN_RULES: tuple[str, ...] = tuple(FUSION_RULES)
+
+
+def register_fusion_rule(rule: FusionRule) -> None:
+    """Add ``rule`` to ``FUSION_RULES`` (a built-in name is refused: ValueError)."""
+    if not isinstance(rule, FusionRule):
+        raise ValueError(f"register_fusion_rule takes a FusionRule, got {type(rule).__name__}")
+    if rule.name in _BUILTIN_RULES:
+        raise ValueError(f"fusion rule {rule.name!r} is a built-in; choose another name")
+    FUSION_RULES[rule.name] = rule
 
 
 def get_fusion_rule(name: str) -> FusionRule:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .fusion import combine_average, combine_noisy_or, combine_soft_mult, get_fusion_rule
+from .fusion import get_fusion_rule
 from .models.inference import FusionGraph, inference_copy
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
@@ -113,9 +113,10 @@ def uno_fuse(
     contradict each other far beyond the clean range the choice of the more trusted one sharpens, even when its
     δ lead is small (c = 1 in distribution: ``-gd``'s link).
     Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
-    data-dependent Python branches and no host syncs: every frame takes the same path. The rules are
-    ``uno_gym.fusion``'s ``combine_*`` functions, the same ones ``noisy_or`` / ``soft_mult`` / ``soft_average``
-    run on probabilities (SoftMult gets ``log_softmax`` directly, for stability).
+    data-dependent Python branches and no host syncs: every frame takes the same path. ``rule`` is looked up in
+    ``uno_gym.fusion.FUSION_RULES``, the table ``noisy_or`` / ``soft_mult`` / ``soft_average`` come from: its
+    ``combine`` gets the scaled softmax (``log_softmax`` where the rule works in log space, as SoftMult does, for
+    stability), weighted by the links where the rule has them (Noisy-Or).
     """
     e, b = logits.shape[:2]
     if calibrator is not None:
@@ -139,12 +140,12 @@ def uno_fuse(
         if leak_delta is not None:
             leak_scale = leak_delta * inv_t[e]
     groups = ([(logits, scale)] if e else []) + ([(leak_logits[None], leak_scale[None])] if leak_logits is not None else [])
-    if rule == "soft_mult":
-        fused = combine_soft_mult([lp for z, s in groups
-                                   for lp in torch.log_softmax(z * s[..., None, None, None], dim=-3).unbind(0)])
-    elif rule in ("noisy_or", "soft_average"):
-        ps = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
-        if link_power and rule == "noisy_or":  # δ^k as each expert's link probability
+    fusion = get_fusion_rule(rule)  # the one table of rules (ValueError naming the known ones)
+    if fusion.log_space:
+        inputs = [lp for z, s in groups for lp in torch.log_softmax(z * s[..., None, None, None], dim=-3).unbind(0)]
+    else:
+        inputs = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
+        if link_power and fusion.links:  # δ^k as each expert's link probability
             links = (delta if leak_delta is None else torch.cat([delta, leak_delta[None]])).clamp(0.0, 1.0)
             if link_relative:  # relative to the most trusted modality expert (the leak's δ is their min)
                 top = (delta.amax(dim=0) if e else leak_delta).clamp_min(torch.finfo(delta.dtype).tiny)
@@ -152,10 +153,8 @@ def uno_fuse(
             power = logits.new_full((b,), float(link_power), dtype=links.dtype)
             if consistency is not None and link_relative and e >= 2:  # the -gdc front-end: conflict sharpens
                 power = power / consistency(expert_disagreement(logits)[None, None].to(delta.dtype))[0]
-            ps = [p * w[:, None, None, None] for p, w in zip(ps, links.pow(power[None]).unbind(0))]
-        fused = combine_noisy_or(ps, safe=False) if rule == "noisy_or" else combine_average(ps)
-    else:
-        raise ValueError(f"unknown fusion rule {rule!r}; known: noisy_or, soft_mult, soft_average")
+            inputs = [p * w[:, None, None, None] for p, w in zip(inputs, links.pow(power[None]).unbind(0))]
+    fused = fusion.combine(inputs)
     return fused, delta if leak_delta is None else torch.cat([delta, leak_delta[None]])
 
 

@@ -75,7 +75,7 @@ def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[f
     from uno_gym import conditions as cond_lib
     from uno_gym.perception.dataset import load_split
     from uno_gym.perception.frames import condition_frames
-    from uno_gym.perception.loader import EXPERT_INPUTS, SPECS, LoopCalibration, compose
+    from uno_gym.perception.loader import EXPERT_INPUTS, LoopCalibration, compose
     from uno_gym.perception.metrics import confusion, mean_iou
     from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
@@ -84,7 +84,7 @@ def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[f
     models, manifest = load_models(weights)
     val, meta = load_split(data, "val")
     c = len(manifest["class_names"])
-    names = [n for n in catalog.front_ends("uno") if SPECS[n].link]
+    names = [n for n in catalog.linked_front_ends("absolute")]
     collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
                           tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]}, metrics=()).eval()
     modules = {(k, n): compose(n, models, None, manifest["temperatures"], loop=LoopCalibration(loop_stats, k))
@@ -101,7 +101,7 @@ def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[f
                 leak = models["ssma"](r, d)
                 s = torch.from_numpy(seg[i : i + 50])
                 for (k, n), module in modules.items():
-                    p, _ = module.fuse_logits(logits, values, leak if SPECS[n].leak else None, probs)
+                    p, _ = module.fuse_logits(logits, values, leak if catalog.front_end(n).leak else None, probs)
                     confs[(k, n)] = confs[(k, n)] + confusion(p.argmax(1), s, c)
         for (k, n), conf in confs.items():
             table[str(k)][n][cname] = float(mean_iou(conf))

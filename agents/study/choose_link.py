@@ -27,9 +27,17 @@ CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
 """Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
 FRONT_END = "uno++-gd"
 """The default front-end whose k is chosen (``uno-gd`` uses the same k)."""
-LINK_KEYS: dict[str, str] = {"uno++-gd": "relative_link", "uno++-gdc": "consistency_link"}
-"""Front-ends whose k this job chooses -> the key stem in ``calibration_loop.json`` (``<stem>_power`` holds k,
-``<stem>_selection`` the table) and in the weights' manifest (the command)."""
+
+
+def link_keys() -> dict[str, str]:
+    """Front-ends whose k this job chooses (``Link(choose=True)`` in the catalogue) -> their link type's key stem in
+    ``calibration_loop.json`` (``<stem>_power`` holds k, ``<stem>_selection`` the table) and in the weights'
+    manifest (the command)."""
+    return {name: kind.stem for name, kind in catalog.chosen_links().items()}
+
+
+LINK_KEYS: dict[str, str] = link_keys()
+"""``link_keys()`` of the built-in catalogue (``uno++-gd``, ``uno++-gdc``)."""
 PLUGIN = "uno_gym.agents.study.link_candidates"
 """The plugin module that registers the candidates, imported by every study worker too."""
 IN_DIST_SLACK = 0.95
@@ -43,8 +51,9 @@ def candidate_name(k: float, front_end: str = FRONT_END) -> str:
 
 def check_front_end(name: str) -> str:
     """``name`` if its k is chosen here, else ValueError naming the valid ones."""
-    if name not in LINK_KEYS:
-        raise ValueError(f"choose-link chooses k for {list(LINK_KEYS)}, not {name!r}")
+    keys = link_keys()
+    if name not in keys:
+        raise ValueError(f"choose-link chooses k for {list(keys)}, not {name!r}")
     return name
 
 
@@ -90,7 +99,7 @@ def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRON
     if not path.is_file():
         raise ValueError(f"{path} is missing: run `uno-gym calibrate loop` first (the -gd front-ends build on it)")
     data = json.loads(path.read_text())
-    stem = LINK_KEYS[check_front_end(front_end)]
+    stem = link_keys()[check_front_end(front_end)]
     data[f"{stem}_power"] = float(k)
     data[f"{stem}_selection"] = selection
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")

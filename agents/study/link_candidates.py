@@ -6,9 +6,9 @@ candidates, so nothing else imports it.
 
 from __future__ import annotations
 
-from uno_gym import plugins
+from uno_gym import catalog, plugins
 
-from .choose_link import CANDIDATES, LINK_KEYS, candidate_name
+from .choose_link import CANDIDATES, candidate_name
 
 
 class Candidate:
@@ -23,20 +23,26 @@ class Candidate:
         return load_front_end(self.front_end, env_family, link_power=self.k)
 
 
-_ATTR = {"candidate_": "uno++-gd", "consistency_candidate_": "uno++-gdc"}
-"""Factory attribute prefix -> the front-end whose candidates it builds."""
+def _prefixes() -> dict[str, str]:
+    """Factory attribute prefix (the link type's ``candidates``) -> the front-end whose candidates it builds, longest
+    prefix first."""
+    pairs = {kind.candidates: name for name, kind in catalog.chosen_links().items()}
+    return dict(sorted(pairs.items(), key=lambda p: -len(p[0])))
 
 
 def __getattr__(attr: str):
-    """``candidate_<k>`` / ``consistency_candidate_<k>`` factories, so a ``"module:attr"`` string rebuilds each
+    """``candidate_<k>`` / ``consistency_candidate_<k>`` / ... factories, so a ``"module:attr"`` string rebuilds each
     candidate in any process."""
-    for prefix, front_end in _ATTR.items():
-        if attr.startswith(prefix):
-            return Candidate(front_end, float(attr[len(prefix):]))
+    if not attr.startswith("__"):
+        for prefix, front_end in _prefixes().items():
+            if attr.startswith(prefix):
+                try:
+                    return Candidate(front_end, float(attr[len(prefix):]))
+                except ValueError:
+                    break
     raise AttributeError(attr)
 
 
-for _prefix, _fe in _ATTR.items():
-    assert _fe in LINK_KEYS
+for _prefix, _fe in _prefixes().items():
     for _k in CANDIDATES:
         plugins.register_front_end(candidate_name(_k, _fe), f"{__name__}:{_prefix}{_k:g}")

@@ -7,6 +7,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from uno_gym import catalog
 from uno_gym.degrade import depth, rgb
 from uno_gym.degrade.checks import check_depth, check_rgb, check_rng, check_severity
 
@@ -56,6 +57,7 @@ _PLUGINS: dict[str, dict[str, Callable[..., np.ndarray]]] = {m: {} for m in MODA
 
 
 def _table(modality: str) -> Mapping[str, Callable[..., np.ndarray]]:
+    catalog.load_entry_points()  # installed plugins' degradations, on first use
     if not isinstance(modality, str) or modality not in _BY_MODALITY:
         raise ValueError(f"unknown modality {modality!r}; valid modalities: {list(MODALITIES)}")
     return {**_BY_MODALITY[modality], **_PLUGINS[modality]}
@@ -74,6 +76,7 @@ def builtin_names(modality: str = "rgb") -> tuple[str, ...]:
 
 def plugin_modality(name: str) -> str | None:
     """The modality of a registered plugin degradation ``name`` (None: not a plugin)."""
+    catalog.load_entry_points()
     for m, table in _PLUGINS.items():
         if name in table:
             return m

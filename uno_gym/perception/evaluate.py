@@ -28,7 +28,8 @@ from uno_gym.uno import UNOFusion
 from . import bootstrap as boot
 from .dataset import load_split, read_meta, scene_ids
 from .frames import condition_frames, condition_indices
-from .loader import EXPERT_INPUTS, SPECS, compose, load_loop_calibration
+from .loader import EXPERT_INPUTS, compose, load_loop_calibration
+from .loader import available as _available
 from .metrics import iou_per_class, mean_iou
 from .weights import load_models, shipped_dir
 
@@ -41,7 +42,7 @@ ABLATION: dict[str, tuple[str, ...]] = {
     "min(Temp,PreEn,MI)": ("temperature", "predictive_entropy", "mutual_information"),
 }
 """Table I rows: Noisy-Or (no leak) with δ from these metric subsets."""
-COMPARISON: tuple[str, ...] = tuple(n for n in catalog.perceiving_front_ends() if catalog.front_end(n).builtin)
+COMPARISON: tuple[str, ...] = catalog.composed_front_ends()
 """Table II rows of the built-in front-ends (registered plugins are evaluated and tabled after them)."""
 SENSITIVITY_METRICS = ("temperature", "entropy", "predictive_entropy", "mutual_information")
 """Table III rows."""
@@ -52,15 +53,9 @@ COST_FRAMES = 30
 
 
 def available(spec, loop) -> bool:
-    """Whether a recipe can be built: ``-cl`` needs the loop calibration, ``-gd`` also its chosen relative k,
-    ``-gdc`` the consistency statistics and its own k."""
-    if spec.calibration != "loop":
-        return True
-    if loop is None:
-        return False
-    if spec.consistency:
-        return loop.consistency is not None and loop.consistency_link_power is not None
-    return not spec.relative_link or loop.relative_link_power is not None
+    """Whether a front-end (a catalogue entry or its name) can be built from these weights: everything it reads from
+    the loop calibration (the statistics, its link's k, the link's statistics) is there (``loader.available``)."""
+    return _available(spec, loop)
 
 
 class _Evaluator:
@@ -74,8 +69,8 @@ class _Evaluator:
         self.collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
                                    tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]},
                                    metrics=(), mc_samples=mc_samples).eval()
-        self.comparison = {n: compose(n, models, stats, temperatures, loop=loop) for n in COMPARISON
-                           if available(SPECS[n], loop)}  # -cl: only with the loop file; -gd: with its k too
+        self.comparison = {n: compose(n, models, stats, temperatures, loop=loop) for n in catalog.composed_front_ends()
+                           if available(n, loop)}  # what the weights' loop calibration provides for
         self.ablation = {n: compose("uno", models, stats, temperatures, metrics=m) for n, m in ABLATION.items()}
 
     @torch.no_grad()
@@ -87,11 +82,11 @@ class _Evaluator:
         leak = self.models["ssma"](rgb, depth)
         preds = {}
         for name, module in self.comparison.items():
-            spec = SPECS[name]
-            if spec.single:
-                preds[name] = (leak if spec.single == "ssma" else
-                               self.models["fusenet"](rgb, depth) if spec.single == "fusenet" else
-                               logits[spec.single]).argmax(1)
+            spec = catalog.front_end(name)
+            if spec.network:
+                preds[name] = (leak if spec.network == "ssma" else
+                               self.models["fusenet"](rgb, depth) if spec.network == "fusenet" else
+                               logits[spec.network]).argmax(1)
             else:
                 p, _ = module.fuse_logits(logits, values, leak if spec.leak else None, probs)
                 preds[name] = p.argmax(1)
@@ -275,7 +270,8 @@ def front_end_costs(ev: _Evaluator, test: dict[str, np.ndarray], max_depth: floa
 def methods(results: dict) -> list[str]:
     """Table II rows present in ``results``: the built-ins in table order, then any plugin it holds."""
     first = results["miou"][results["conditions"][0]]
-    return [*[n for n in COMPARISON if n in first], *[n for n in first if n not in COMPARISON and ":" not in n]]
+    composed = catalog.composed_front_ends()
+    return [*[n for n in composed if n in first], *[n for n in first if n not in composed and ":" not in n]]
 
 
 def best_learned(results: dict, conds: list[str]) -> str:

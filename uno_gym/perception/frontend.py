@@ -9,11 +9,12 @@ Learned front-ends run on a torch ``device`` (default ``"cpu"``) and always retu
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from uno_gym.catalog import ORACLE
+from uno_gym.plugins import FrontEnd  # noqa: F401  (the contract, re-exported here)
 
 DEVICE_CHOICES = "'cpu', 'cuda', 'cuda:N', 'mps', 'meta', 'auto' (cuda if available, else cpu) or a torch.device"
 """The devices ``check_device`` accepts, as listed in its error messages."""
@@ -41,16 +42,6 @@ def check_device(device: Any) -> torch.device:
     if dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
         raise ValueError(f"device {device!r} needs Apple MPS, which is not available here; valid here: 'cpu', 'meta'")
     return dev
-
-
-@runtime_checkable
-class FrontEnd(Protocol):
-    """A perception front-end: RGB-D batch in, fused class probabilities (and deviation ratios) out."""
-
-    name: str
-    num_classes: int
-
-    def predict(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]: ...
 
 
 class OracleFrontEnd:

@@ -10,14 +10,18 @@ environment that differs, and runs on a torch ``device`` (outputs come back to t
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 import torch
 
 from uno_gym import catalog
-from uno_gym.catalog import Recipe as FrontEndSpec
+from uno_gym.catalog import Artefact, FrontEndEntry
+from uno_gym.fusion import get_fusion_rule
 from uno_gym.models.inference import CompiledGraph, FrontEndGraph, FusionGraph, inference_copy, resolve_backend
 from uno_gym.preprocess import to_tensors
 from uno_gym.uncertainty import CalibrationStats
@@ -28,11 +32,6 @@ from .weights import is_shipped, load_models, shipped_dir, verify_sha256
 
 EXPERT_INPUTS = {"rgb": "rgb", "depth": "depth"}
 UNO_METRICS = ("temperature", "entropy")
-
-
-SPECS: dict[str, FrontEndSpec] = {n: catalog.front_end(n).recipe for n in catalog.front_ends()
-                                  if catalog.front_end(n).recipe is not None}
-"""The built-in learned front-ends' recipes, from the catalogue."""
 
 
 class _Single(torch.nn.Module):
@@ -152,25 +151,65 @@ class LearnedFrontEnd:
                 f"backend={self.backend!r})")
 
 
-LOOP_CALIBRATION = "calibration_loop.json"
-"""Deviation-ratio statistics of the in-loop frames and the chosen link power (``uno-gym calibrate-loop``)."""
+LOOP_CALIBRATION = catalog.LOOP_FILE
+"""Deviation-ratio statistics of the in-loop frames and the links' chosen k (``uno-gym calibrate loop``)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class LoopCalibration:
-    """What the ``-cl`` front-ends use instead of the split's statistics."""
+    """What ``calibration_loop.json`` holds: the in-loop statistics, and by key every artefact of the catalogue's link
+    types found in it (their k, their statistics)."""
 
     stats: CalibrationStats
-    link_power: float
-    """k of the ``-cl`` front-ends' link δ^k (chosen on the validation degradations by mIoU)."""
-    relative_link_power: float | None = None
-    """k of the ``-gd`` front-ends' link (δ_i / max_j δ_j)^k (chosen by closed-loop validation episodes;
-    None until ``uno-gym choose-link`` has written it)."""
-    consistency: CalibrationStats | None = None
-    """In-loop statistics of the RGB and depth experts' disagreement (the ``-gdc`` link; ``uno-gym
-    calibrate-consistency``), None until written."""
-    consistency_link_power: float | None = None
-    """k of the ``-gdc`` front-end's link (``uno-gym choose-link --front-end uno++-gdc``), None until chosen."""
+    values: Mapping[str, Any]
+    """Artefact key (``catalog.LINK_TYPES``: ``link_power``, ``relative_link_power``, ``consistency``, ...) -> its
+    value (a float k, or ``CalibrationStats``); absent keys were not written yet."""
+
+    def __init__(self, stats: CalibrationStats, link_power: float | None = None,
+                 relative_link_power: float | None = None, consistency: CalibrationStats | None = None,
+                 consistency_link_power: float | None = None, values: Mapping[str, Any] | None = None) -> None:
+        merged = {"link_power": link_power, "relative_link_power": relative_link_power, "consistency": consistency,
+                  "consistency_link_power": consistency_link_power, **(values or {})}
+        object.__setattr__(self, "stats", stats)
+        object.__setattr__(self, "values", MappingProxyType({k: v for k, v in merged.items() if v is not None}))
+
+    def get(self, key: str) -> Any:
+        """The artefact ``key`` (None if absent)."""
+        return self.values.get(key)
+
+    def has(self, artefact: Artefact) -> bool:
+        """Whether it holds ``artefact`` (of ``calibration_loop.json``)."""
+        return artefact.file == LOOP_CALIBRATION and (artefact.key is None or artefact.key in self.values)
+
+    @property
+    def link_power(self) -> float | None:
+        """k of the ``-cl`` front-ends' link δ^k (chosen on the validation degradations by mIoU)."""
+        return self.get("link_power")
+
+    @property
+    def relative_link_power(self) -> float | None:
+        """k of the ``-gd`` front-ends' link (None until ``uno-gym calibrate link`` has written it)."""
+        return self.get("relative_link_power")
+
+    @property
+    def consistency(self) -> CalibrationStats | None:
+        """In-loop statistics of the experts' disagreement (the ``-gdc`` link), None until written."""
+        return self.get("consistency")
+
+    @property
+    def consistency_link_power(self) -> float | None:
+        """k of the ``-gdc`` front-end's link, None until chosen."""
+        return self.get("consistency_link_power")
+
+
+def loop_artefacts() -> tuple[Artefact, ...]:
+    """Every keyed artefact of ``calibration_loop.json`` the catalogue's link types read."""
+    out: dict[str, Artefact] = {}
+    for kind in catalog.LINK_TYPES.values():
+        for a in (kind.power, kind.statistics):
+            if a is not None and a.file == LOOP_CALIBRATION and a.key:
+                out.setdefault(a.key, a)
+    return tuple(out.values())
 
 
 def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopCalibration | None:
@@ -183,57 +222,82 @@ def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopC
     try:
         data = json.loads(file.read_text())
         stats = CalibrationStats.from_dict(data)
-        link = float(data["link_power"])
-        rel = data.get("relative_link_power")
-        rel = None if rel is None else float(rel)
-        cons = CalibrationStats.from_dict(data["consistency"]) if data.get("consistency") else None
-        cons_k = data.get("consistency_link_power")
-        cons_k = None if cons_k is None else float(cons_k)
+        values = {}
+        for a in loop_artefacts():
+            if data.get(a.key) is not None:
+                values[a.key] = float(data[a.key]) if a.value == "power" else CalibrationStats.from_dict(data[a.key])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise ValueError(f"corrupted loop calibration {file}: {err!r}") from err
     if stats.num_classes != num_classes or any(e not in stats.mean for e in EXPERT_INPUTS):
         raise ValueError(f"loop calibration {file} does not fit these weights ({num_classes} classes, experts "
                          f"{list(EXPERT_INPUTS)})")
-    return LoopCalibration(stats, link, rel, cons, cons_k)
+    return LoopCalibration(stats, values=values)
+
+
+def missing_artefacts(front_end: str | FrontEndEntry, loop: LoopCalibration | None,
+                      link_power: float | None = None) -> tuple[Artefact, ...]:
+    """What ``front_end`` reads from ``calibration_loop.json`` that ``loop`` lacks (everything there without it);
+    ``link_power`` overrides its stored k."""
+    entry = front_end if isinstance(front_end, FrontEndEntry) else catalog.front_end(front_end)
+    return tuple(a for a in entry.artefacts(link_power)
+                 if a.file == LOOP_CALIBRATION and (loop is None or not loop.has(a)))
+
+
+def available(front_end: str | FrontEndEntry, loop: LoopCalibration | None) -> bool:
+    """Whether a composed front-end can be built from weights whose loop calibration is ``loop`` (None: absent)."""
+    return not missing_artefacts(front_end, loop)
 
 
 def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationStats | None, temperatures: dict,
             metrics: tuple[str, ...] = UNO_METRICS, loop: LoopCalibration | None = None,
             link_power: float | None = None) -> torch.nn.Module:
-    """The torch module of front-end ``name`` (rgb, depth) -> (probs, deltas) from trained parts.
+    """The torch module of front-end ``name`` (rgb, depth) -> (probs, deltas) from trained parts, as its catalogue
+    entry says.
 
-    ``loop``: the in-loop statistics and link power the ``-cl`` recipes need; ``link_power`` overrides the
-    stored one (choosing it on validation degradations)."""
-    spec = SPECS[name]
-    if spec.single:
-        return _Single(spec.single, models[spec.single])
-    if spec.calibration == "loop" and loop is None:
-        raise ValueError(f"front-end {name!r} needs the loop calibration ({LOOP_CALIBRATION})")
-    experts = {k: models[k] for k in EXPERT_INPUTS}
-    link = 0.0
-    if spec.consistency and loop.consistency is None:
-        raise ValueError(f"front-end {name!r} needs the consistency statistics in {LOOP_CALIBRATION} "
-                         "(`uno-gym calibrate-consistency ENV` fits them)")
-    if spec.relative_link:
-        key = "consistency_link_power" if spec.consistency else "relative_link_power"
-        link = getattr(loop, key) if link_power is None else float(link_power)
-        if link is None:
-            raise ValueError(f"front-end {name!r} needs {key} in {LOOP_CALIBRATION} "
-                             f"(`uno-gym choose-link ENV --front-end {name}` chooses it)")
-    elif spec.link:
-        link = loop.link_power if link_power is None else float(link_power)
+    ``loop``: the in-loop statistics and the links' k the loop-calibrated entries need; ``link_power`` overrides the
+    entry's k (choosing it on validation degradations)."""
+    entry = catalog.front_end(name)
+    if not entry.builtin or entry.kind == "oracle":
+        raise ValueError(f"front-end {name!r} is not composed from weights; composed ones: "
+                         f"{', '.join(catalog.composed_front_ends())}")
+    if entry.network:
+        return _Single(entry.network, models[entry.network])
+    calibration = catalog.CALIBRATIONS[entry.calibration]
+    if entry.calibration == "loop" and loop is None:
+        raise ValueError(f"front-end {name!r} needs the loop calibration ({LOOP_CALIBRATION}; "
+                         f"`{calibration.reads.writer}` writes it)")
+    missing = missing_artefacts(entry, loop, link_power)
+    if missing:
+        raise ValueError(f"front-end {name!r} needs {missing[0]} (`{missing[0].writer}` writes it)")
+    rule = get_fusion_rule(entry.fusion)  # ValueError naming the known rules
+    kind = entry.link_type
+    if kind is not None and not rule.links:
+        raise ValueError(f"front-end {name!r}: a link needs a fusion rule with link probabilities "
+                         f"({', '.join(n for n, r in _rules().items() if r.links)}), got {entry.fusion!r}")
+    k = 0.0
+    if kind is not None:
+        k = float(link_power if link_power is not None else
+                  entry.link.power if entry.link.power is not None else loop.get(kind.power.key))
+    experts = {e: models[e] for e in EXPERT_INPUTS}
+    deviation = calibration.deviation
     return UNOFusion(
         experts, EXPERT_INPUTS,
-        tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]} if spec.uncertainty else None,
-        stats=(loop.stats if spec.calibration == "loop" else stats) if spec.uncertainty else None,
-        leak=models["ssma"] if spec.leak else None,
-        metrics=metrics if spec.uncertainty else (),
-        fusion=spec.fusion,
-        temperatures={k: temperatures[k] for k in EXPERT_INPUTS} if spec.scaled else None,
-        link_power=link,
-        link_relative=spec.relative_link,
-        consistency=loop.consistency if spec.consistency and link else None,  # k = 0: no link to scale
-    ).eval()
+        tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]} if deviation else None,
+        stats=(loop.stats if entry.calibration == "loop" else stats) if deviation else None,
+        leak=models["ssma"] if entry.leak else None,
+        metrics=metrics if deviation else (),
+        fusion=entry.fusion,
+        temperatures={e: temperatures[e] for e in EXPERT_INPUTS} if entry.calibration == "temperature" else None,
+        link_power=k,
+        link_relative=kind is not None and kind.relative,
+        consistency=loop.get(kind.statistics.key) if kind is not None and kind.statistics and k else None,
+    ).eval()  # k = 0: no link, so no statistics to scale it
+
+
+def _rules() -> dict:
+    from uno_gym.fusion import FUSION_RULES
+
+    return FUSION_RULES
 
 
 def _frame_size(manifest: dict) -> tuple[int, int] | None:
@@ -264,7 +328,7 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
         from uno_gym.plugins import build_plugin_front_end
 
         return build_plugin_front_end(name, catalog.env_family(env))
-    if name not in SPECS:
+    if entry.kind == "oracle":
         raise ValueError(f"front-end {name!r} reads ground truth: use OracleFrontEnd (the wrappers do); learned ones: "
                          f"{', '.join(n for n in catalog.perceiving_front_ends())}")
     dev = check_device(device)  # before any loading
@@ -286,10 +350,10 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as err:
         raise ValueError(f"corrupted calibration file {calibration}: {err!r}") from err
     loop = None
-    if SPECS[name].calibration == "loop":
+    if any(a.file == LOOP_CALIBRATION for a in entry.artefacts(link_power)):
         if not (path / LOOP_CALIBRATION).is_file():
-            raise ValueError(f"{path / LOOP_CALIBRATION} is missing: the -cl front-ends need it "
-                             f"(`uno-gym calibrate-loop ENV --data DATA --out {path}`)")
+            raise ValueError(f"{path / LOOP_CALIBRATION} is missing: front-end {name!r} needs it "
+                             f"(`uno-gym calibrate loop ENV --data DATA --out {path}`)")
         verify_sha256(path, manifest, [LOOP_CALIBRATION], required=is_shipped(path))
         loop = load_loop_calibration(path, num_classes, required=True)
     module = compose(name, models, stats, manifest["temperatures"], loop=loop, link_power=link_power)
