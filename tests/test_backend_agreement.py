@@ -1,49 +1,87 @@
-"""Perception must not depend on batch size or backend on real frames (random inputs do not show it).
-
-The shipped Drive depth expert fails this today: at batch 1 the eager modules give a map that differs from
-their own batched output on about 10 % of a rendered frame's pixels (``benchmarks/backend_agreement.py``:
-7.7 % of the test split). The strict xfail records the defect and turns red once it is fixed.
-"""
+"""Perception must be a function of its input: the same maps on every batch size, backend, oneDNN setting and
+thread count, on rendered frames (random tensors have no tied pooling windows and cannot show the defect)."""
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
-import uno_gym  # noqa: F401  (registers the environments)
+from uno_gym.models import blocks
+from uno_gym.models.segnet import SegNet
+from uno_gym.perception.agreement import (
+    AGREEMENT_TARGET,
+    Path,
+    compare_paths,
+    path_outputs,
+    rendered_frames,
+)
 from uno_gym.perception.loader import load_front_end
 
-AGREEMENT = 0.999
-"""Share of pixels whose class must not move with batch size or backend."""
+NETWORK_FRONT_ENDS = ("rgb", "depth", "uno++", "fusenet", "ssma")
+"""Front-ends that between them run every shipped network (uno++: both experts and both TempNets)."""
+PATHS = (Path("eager", 1), Path("eager", 7), Path("eager", 7, onednn=False), Path("auto", 1), Path("auto", 7, threads=2))
+"""One of each kind of path (the benchmark runs every combination on hundreds of frames)."""
 
 
-def _frame(env_id: str) -> tuple[np.ndarray, np.ndarray]:
-    env = gym.make(env_id)
-    obs, _ = env.reset(seed=1000)
-    env.close()
-    return obs["rgb"][None], obs["depth"][None]
+@pytest.fixture(scope="module", params=["uno_gym/Drive-v0", "uno_gym/Navigate-v0"])
+def frames(request):
+    rgb, depth, _ = rendered_frames(request.param, frames_per_fog=4, every=9)
+    return request.param, rgb, depth
 
 
-def _agreement(name: str, env_id: str) -> tuple[float, float]:
-    """(eager batch 1 vs eager batch 8, fast batch 1 vs eager batch 8) argmax agreement on one rendered frame."""
-    rgb, depth = _frame(env_id)
-    eager = load_front_end(name, env_id, backend="eager")
-    batched = eager.predict(np.repeat(rgb, 8, 0), np.repeat(depth, 8, 0))[0][:1].argmax(1)
-    single = eager.predict(rgb, depth)[0].argmax(1)
-    fast = load_front_end(name, env_id, backend="auto").predict(rgb, depth)[0].argmax(1)
-    return float((single == batched).mean()), float((fast == batched).mean())
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NETWORK_FRONT_ENDS)
+def test_shipped_front_end_maps_agree_across_paths(frames, name):
+    env_id, rgb, depth = frames
+    outputs = path_outputs(lambda backend: load_front_end(name, env_id, backend=backend), rgb, depth, PATHS)
+    s = compare_paths(outputs)
+    assert s["paths"] == len(PATHS) and s["frames"] == 12
+    assert s["argmax_agree_worst"] >= AGREEMENT_TARGET, s
 
 
-@pytest.mark.parametrize("name, env_id", [("rgb", "uno_gym/Drive-v0"), ("depth", "uno_gym/Navigate-v0"),
-                                          ("rgb", "uno_gym/Navigate-v0")])
-def test_shipped_expert_maps_do_not_depend_on_batch_or_backend(name, env_id):
-    single, fast = _agreement(name, env_id)
-    assert single >= AGREEMENT and fast >= AGREEMENT
-
-
-@pytest.mark.xfail(strict=True, reason="known defect: the shipped Drive depth expert's maps change with "
-                                       "the convolution's rounding (eager batch 1 vs batched: ~90 % of pixels agree)")
 def test_shipped_drive_depth_expert_does_not_depend_on_batch_or_backend():
-    single, fast = _agreement("depth", "uno_gym/Drive-v0")
-    assert single >= AGREEMENT and fast >= AGREEMENT
+    """The network that showed the defect (7.7 % of test pixels moved with the batch size), on one reset frame."""
+    rgb, depth, _ = rendered_frames("uno_gym/Drive-v0", frames_per_fog=1, fogs=(0.0,))
+    outputs = path_outputs(lambda backend: load_front_end("depth", "Drive", backend=backend), np.repeat(rgb, 8, 0),
+                           np.repeat(depth, 8, 0), (Path("eager", 8), Path("eager", 1), Path("auto", 1)))
+    assert compare_paths(outputs)["argmax_agree_worst"] == 1.0
+
+
+def test_tie_rule_index_does_not_move_with_rounding():
+    """Windows tied up to rounding: the first tied position wins whatever the noise, a clear maximum still wins."""
+    g = torch.Generator().manual_seed(0)
+    base = torch.full((2, 3, 8, 8), 0.7)
+    base[0, 0, 0, 1] = 0.9  # a clear maximum in the first window
+    noisy = [base + 1e-7 * torch.randn(base.shape, generator=g) for _ in range(4)]
+    indices = [blocks.max_pool2x2(x)[1] for x in noisy]
+    assert all(torch.equal(indices[0], i) for i in indices[1:])
+    assert int(indices[0][0, 0, 0, 0]) == 1 and int(indices[0][1, 2, 3, 3]) == 6 * 8 + 6
+    plain = [torch.nn.functional.max_pool2d(x, 2, 2, return_indices=True)[1] for x in noisy]
+    assert not all(torch.equal(plain[0], i) for i in plain[1:])  # what the rule fixes
+
+
+def test_tie_rule_keeps_the_max_and_its_gradient():
+    x = torch.rand(1, 2, 6, 6, requires_grad=True)
+    pooled, idx = blocks.max_pool2x2(x)
+    ref, ref_idx = torch.nn.functional.max_pool2d(x, 2, 2, return_indices=True)
+    assert torch.equal(pooled, ref) and torch.equal(idx, ref_idx)  # random values: no ties, plain argmax
+    pooled.sum().backward()
+    assert float(x.grad.sum()) == pooled.numel()
+
+
+def test_segnet_training_eager_and_export_share_the_tie_rule():
+    """A SegNet on tied input (constant depth, the sky) gives the same map eager, folded and through ONNX."""
+    from uno_gym.models.inference import CompiledGraph, FrontEndGraph, FusionGraph, inference_copy
+
+    torch.manual_seed(0)
+    net = SegNet(1, 4, width=4, depth=2).eval()
+    x = torch.ones(3, 1, 16, 16)
+    x[:, :, 8:] = torch.linspace(0.2, 0.4, 16)  # sky above, a ramp below
+    graph = FrontEndGraph(FusionGraph(single=("depth", inference_copy(net))), lambda out: out, [{0: "batch"}])
+    onnx = CompiledGraph(graph, "onnxruntime", (torch.zeros(3, 3, 16, 16), x))
+    with torch.no_grad():
+        eager = net(x)
+        exported = onnx(torch.zeros(3, 3, 16, 16), x)[0]
+    assert torch.equal(eager.argmax(1), exported.argmax(1))
+    assert float((eager - exported).abs().max()) < 1e-4

@@ -67,3 +67,66 @@ def versions() -> dict[str, str]:
     return {"python": platform.python_version(), "uno_gym": uno_gym.__version__, "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
             "numpy": np.__version__}
+
+
+VECTOR_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512bw", "avx512vl", "avx512_vnni",
+                "avx512_bf16", "amx_tile", "amx_bf16", "asimd", "sve", "sve2")
+"""CPU features that change which float kernels torch, oneDNN and ONNX Runtime pick (x86 and ARM names)."""
+
+
+def cpu() -> dict[str, Any]:
+    """The CPU model and its vector features (from /proc/cpuinfo where there is one), torch's kernel level."""
+    import torch
+
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key = key.strip().lower()
+                if key in ("model name", "cpu model") and model in ("", platform.machine(), platform.processor()):
+                    model = value.strip()
+                elif key in ("flags", "features") and not flags:
+                    flags = set(value.split())
+    except OSError:
+        pass
+    return {"model": model, "machine": platform.machine(), "vector_flags": [f for f in VECTOR_FLAGS if f in flags],
+            "torch_capability": torch.backends.cpu.get_cpu_capability(),
+            "onednn": bool(torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled)}
+
+
+def environment(backend: str | None = None, threads: int | None = None) -> dict[str, Any]:
+    """What decides a perception result's floats: library versions (torch, onnxruntime, mujoco, numpy, gymnasium
+    and the rest of ``versions``), the CPU and its vector flags, the resolved perception backend and the thread
+    count (torch's current one unless given). Recorded with every study and perception evaluation."""
+    import torch
+
+    out = dict(versions())
+    for package in ("onnxruntime", "mujoco"):
+        try:
+            out[package] = __import__(package).__version__
+        except ImportError:
+            out[package] = None
+    return {"versions": out, "cpu": cpu(), "perception_backend": backend,
+            "threads": int(torch.get_num_threads() if threads is None else threads)}
+
+
+ENVIRONMENT_KEYS = ("versions", "cpu", "perception_backend", "threads")
+"""The parts of ``environment()`` a resumed run must match."""
+
+
+def environment_differences(recorded: dict | None, current: dict) -> list[str]:
+    """Human-readable differences between a recorded ``environment()`` and the current one ("key: a -> b");
+    empty when they agree. A record without an environment (older runs) differs in every key."""
+    if not recorded:
+        return ["the run recorded no environment (versions, CPU, backend, threads)"]
+
+    def flat(d: dict, prefix: str = "") -> dict[str, Any]:
+        items: dict[str, Any] = {}
+        for k, v in d.items():
+            items.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return items
+
+    a = flat({k: recorded.get(k) for k in ENVIRONMENT_KEYS})
+    b = flat({k: current.get(k) for k in ENVIRONMENT_KEYS})
+    return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
-from .blocks import DecoderBlock, check_channels, check_divisible, stream_pair, unpool_decode
+from .blocks import DecoderBlock, check_channels, check_divisible, max_pool2x2, stream_pair, unpool_decode
 
 
 class FuseNet(nn.Module):
@@ -30,7 +31,6 @@ class FuseNet(nn.Module):
         self.rgb_channels, self.depth_channels, self.depth = rgb_channels, depth_channels, depth
         chans = [width * 2**i for i in range(depth)]
         self.rgb_enc, self.depth_enc = stream_pair(rgb_channels, depth_channels, chans)
-        self.pool = nn.MaxPool2d(2, 2, return_indices=True)
         self.decoders = nn.ModuleList(DecoderBlock(chans[i], chans[max(i - 1, 0)]) for i in reversed(range(depth)))
         self.dropout = nn.Dropout2d(dropout)
         self.classifier = nn.Conv2d(chans[0], num_classes, 1)
@@ -47,9 +47,9 @@ class FuseNet(nn.Module):
         for i, (enc_rgb, enc_d) in enumerate(zip(self.rgb_enc, self.depth_enc)):
             fd = enc_d(d)
             f = enc_rgb(x) + fd
-            x, idx = self.pool(f)
+            x, idx = max_pool2x2(f)
             stack.append((idx, f.shape))
             x = self.dropout(x)
             if i < self.depth - 1:
-                d, _ = self.pool(fd)
+                d = F.max_pool2d(fd, 2, 2)
         return self.classifier(unpool_decode(self.decoders, x, stack, self.dropout))

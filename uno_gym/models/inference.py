@@ -7,7 +7,7 @@ forward is a flat sequence of tensor ops, traceable for ONNX export. Outputs equ
 up to float rounding (the folding reorders a multiply-add).
 
 Architectures are unchanged: the copy reads its layers from the trained model and runs the same graph
-(SegNet max-pool indices and unpooling, FuseNet's depth-into-RGB sums, SSMA's gated fusion blocks and
+(SegNet max-pool indices by the same tie rule and unpooling, FuseNet's depth-into-RGB sums, SSMA's gated fusion blocks and
 bilinear decoder).
 """
 
@@ -18,7 +18,17 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_weights
 
-from .blocks import ConvBNReLU, DecoderBlock, EncoderBlock, SSMABlock, check_channels, check_divisible
+from .blocks import (
+    ConvBNReLU,
+    DecoderBlock,
+    EncoderBlock,
+    SSMABlock,
+    check_channels,
+    check_divisible,
+    max_pool2x2,
+    window_choice,
+    window_offsets,
+)
 from .config import DEPTH_CHANNELS, RGB_CHANNELS
 from .fusenet import FuseNet
 from .segnet import SegNet
@@ -56,21 +66,19 @@ def _relu_stack(convs: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
 
 
 def pool2x2(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """2x2 max-pooling with the indices of each window's (first) maximum, for ``unpool2x2``.
+    """2x2 max-pooling with indices for ``unpool2x2``, by the training models' tie rule (``blocks.window_choice``).
 
-    In torch: ``F.max_pool2d(x, 2, 2, return_indices=True)`` (indices within each plane). During ONNX export
-    (static shapes) the indices are ONNX MaxUnpool's, over the whole tensor: the window's argmax
-    ``k = 2·row + col`` (the first maximum, as max-pool's) looked up in a constant table of offsets and added
-    to the window's corner; the ArgMax costs ONNX Runtime less than MaxPool's own index output.
+    In torch: ``blocks.max_pool2x2`` (indices within each plane). During ONNX export (static shapes) the
+    indices are ONNX MaxUnpool's, over the whole tensor: the window's chosen position ``k`` looked up in a
+    constant table of offsets and added to the window's corner.
     """
     if torch.onnx.is_in_onnx_export():
         n, c, h, w = (int(v) for v in x.shape)
-        blocks = x.reshape(n, c, h // 2, 2, w // 2, 2).permute(0, 1, 2, 4, 3, 5).reshape(n, c, h // 2, w // 2, 4)
+        pooled, k = window_choice(x)
         corner = (torch.arange(n * c).reshape(n, c, 1, 1) * (h * w) + torch.arange(0, h, 2).reshape(1, 1, -1, 1) * w
                   + torch.arange(0, w, 2).reshape(1, 1, 1, -1))
-        offsets = torch.tensor([0, 1, w, w + 1])
-        return F.max_pool2d(x, 2, 2), corner + offsets[blocks.argmax(dim=-1)]
-    return F.max_pool2d(x, 2, 2, return_indices=True)
+        return pooled, corner + window_offsets(w)[k]
+    return max_pool2x2(x)
 
 
 def unpool2x2(x: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
