@@ -366,7 +366,20 @@ def render_markdown(report: dict) -> str:
                 reused = (f"{REUSED_MARK} {r['reused_from']}" if r["reused_from"] else REUSED_MARK) if r["reused"] else ""
                 md.append(f"| {c} | {fe} | {r['episodes']} | {_f(r['collision_rate'])} | {_f(r['mean_return'])} | "
                           f"{reused} |")
+    if report.get("environment"):
+        md += ["", "## Environment\n", *environment_lines(report["environment"])]
     return "\n".join(md) + "\n"
+
+
+def environment_lines(env: dict) -> list[str]:
+    """A recorded ``provenance.environment()`` as Markdown bullets: versions, CPU and its vector flags, the
+    resolved perception backend, threads (what another machine must match to reproduce the episodes)."""
+    versions = ", ".join(f"{k} {v}" for k, v in (env.get("versions") or {}).items())
+    cpu = env.get("cpu") or {}
+    return [f"- versions: {versions}",
+            f"- CPU: {cpu.get('model')} ({cpu.get('machine')}); vector flags: {' '.join(cpu.get('vector_flags') or [])}; "
+            f"torch kernels: {cpu.get('torch_capability')}; oneDNN: {cpu.get('onednn')}",
+            f"- perception backend: {env.get('perception_backend')}; threads: {env.get('threads')}"]
 
 
 # ---------------------------------------------------------------------- files
@@ -545,6 +558,9 @@ def run(args: argparse.Namespace) -> int:
     if args.readme is not None and not Path(args.readme).is_file():
         raise ValueError(f"no README at {args.readme}")
     report = _write(results, Path(args.results_dir), args.a, args.n_boot, args.seed)
+    print("environment of the run:" if results.get("environment") else "environment of the run: not recorded")
+    for line in environment_lines(results.get("environment") or {}) if results.get("environment") else ():
+        print(" ", line)
     if args.readme is not None:
         update_readme(args.readme, _env_name(report),
                       readme_section(report, args.results_dir, args.readme, args.block), block=args.block)

@@ -28,7 +28,7 @@ from uno_gym.catalog import ORACLE
 from uno_gym.cli import comma_list, seed_range, seeds_text
 from uno_gym.intervals import wilson_interval
 from uno_gym.plugins import loaded_modules, recorded_refs
-from uno_gym.provenance import config_hash, short_file_hash, write_json_atomic
+from uno_gym.provenance import config_hash, environment, environment_differences, short_file_hash, write_json_atomic
 
 from .backends import BACKENDS, default_workers, run_tasks
 from .plan import plan
@@ -130,8 +130,19 @@ def summarize(episodes: list[dict]) -> dict:
     }
 
 
-def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[EpisodeLog, dict]:
-    """The run's episode log and its finished episodes; refuses to resume under a different config."""
+def study_environment(cfg: EvalConfig) -> dict:
+    """What decides the episodes' floats besides the config: versions, CPU, the resolved perception backend and
+    the workers' thread count (one each, ``worker.py``)."""
+    import torch
+
+    from uno_gym.models.inference import resolve_backend
+
+    return environment(resolve_backend(cfg.perception_backend, torch.device("cpu")), threads=1)
+
+
+def _open_log(out: Path, study: dict, digest: str, resume: bool, env: dict) -> tuple[EpisodeLog, dict]:
+    """The run's episode log and its finished episodes; refuses to resume under a different config or under
+    different versions, CPU, perception backend or threads (the episodes would mix two arithmetics)."""
     log, meta_path = EpisodeLog(out / "episodes.jsonl"), out / "run.json"
     if resume and meta_path.exists():
         meta = json.loads(meta_path.read_text())
@@ -140,9 +151,14 @@ def _open_log(out: Path, study: dict, digest: str, resume: bool) -> tuple[Episod
             diff = sorted(k for k in set(old) | set(study) if old.get(k) != study.get(k))
             raise ValueError(f"--resume: {out} holds a run with a different config (differs in {diff}); "
                              "use another --out, or rerun with --no-resume to start over")
+        differs = environment_differences(meta.get("environment"), env)
+        if differs:
+            raise ValueError(f"--resume: {out} was run under another environment ({'; '.join(differs)}); its "
+                             "episodes would not pair with new ones. Resume on the recorded one, or use another "
+                             "--out / --no-resume")
         return log, log.load()
     log.reset()
-    write_json_atomic(meta_path, {"config_hash": digest, "config": study})
+    write_json_atomic(meta_path, {"config_hash": digest, "config": study, "environment": env})
     return log, {}
 
 
@@ -173,7 +189,8 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
     """``run_study`` once it holds ``out``'s lock."""
     study = study_config(cfg, policy_file)
     digest = config_hash(study)
-    log, done = _open_log(out, study, digest, resume)
+    env = study_environment(cfg)
+    log, done = _open_log(out, study, digest, resume, env)
     base_fog = float(cfg.env_kwargs.get("fog", 0.0))
     tasks, reuse = plan(cfg.conditions, cfg.front_ends, cfg.episodes, cfg.seed, base_fog)
     wanted = {t.key for t in tasks}
@@ -210,6 +227,7 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                       "episodes_run": len(todo), "episodes_resumed": len(tasks) - len(todo),
                       "episodes_reused": sum(p["n_episodes"] for p in results["pairs"].values() if p["reused_from"])}
     results["seconds"] = results["run"]["seconds"]
+    results["environment"] = env
     if spec.plugins:  # so `uno-gym study report` imports them again (paths under the working directory kept relative)
         results["plugins"] = recorded_refs(spec.plugins)
     write_json_atomic(out / "results.json", results)

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
+from uno_gym.provenance import environment
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
@@ -156,6 +157,7 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
     results.update(bootstrap_intervals(results, unit_confs, unit_ratios, unit_frames,
                                        boot.resample_weights(num_units, boot.DRAWS, seed)))
     results["cost"] = front_end_costs(ev, test, meta.max_depth)
+    results["environment"] = environment("eager", threads=torch.get_num_threads())
     if plugins:
         results["plugins"] = list(plugins)
     out = Path(out_dir)

@@ -36,4 +36,9 @@ def run(args: argparse.Namespace) -> int:
     write_tables(results, Path(args.results_dir))
     if args.readme is not None:
         write_readme(args.results_dir, args.readme)
+    from uno_gym.agents.study.report import environment_lines
+
+    print("environment of the evaluation:" if results.get("environment") else "environment of the evaluation: not recorded")
+    for line in environment_lines(results["environment"]) if results.get("environment") else ():
+        print(" ", line)
     return 0
