@@ -13,7 +13,6 @@ Run: ``python benchmarks/fuzz.py [--steps 2000] [--seed 0] [--env uno_gym/Drive-
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -31,6 +30,7 @@ import uno_gym  # noqa: E402,F401
 from uno_gym import conditions as cond_lib  # noqa: E402
 from uno_gym import degrade  # noqa: E402
 from uno_gym.envs import ENV_IDS  # noqa: E402
+from uno_gym.provenance import write_json_atomic  # noqa: E402
 
 SIDES = (16, 24, 32, 48)
 """Frame sides drawn (small, divisible by 8: fast to render and to corrupt)."""
@@ -326,9 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             path = args.out.replace("{}", short) if "{}" in args.out else args.out
             os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
             s = {**s, "command": " ".join([os.path.basename(sys.executable), *sys.argv])}
-            with open(path + ".tmp", "w") as fh:
-                json.dump(s, fh, indent=1)
-            os.replace(path + ".tmp", path)
+            write_json_atomic(path, s, indent=1)
 
     def report(s: dict[str, Any]) -> None:
         print(f"  ... {s['env_id']}: {s['steps']} steps, {s['episodes']} episodes, crashes {s['crashes']}, "

@@ -19,7 +19,6 @@ backend running only the two SegNets (for UNO++ the SSMA leak is subtracted too)
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -29,6 +28,8 @@ import time
 from pathlib import Path
 
 import torch
+
+from uno_gym.provenance import write_json_atomic
 
 NAMES = ("rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t", "fusenet", "ssma", "uno", "uno++")
 
@@ -163,7 +164,7 @@ def main() -> None:
     print("UNO own work: (front-end - experts" + " - SSMA leak for uno++" + ") / experts, median of per-repetition "
           "ratios; experts = the two SegNets alone on the same backend.")
     if os.environ.get("PERCEPTION_SPEED_JSON"):
-        Path(os.environ["PERCEPTION_SPEED_JSON"]).write_text(json.dumps({f"{k[0]}/{k[1]}": v for k, v in report.items()}))
+        write_json_atomic(os.environ["PERCEPTION_SPEED_JSON"], {f"{k[0]}/{k[1]}": v for k, v in report.items()}, indent=None)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import platform
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,15 +34,25 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write JSON (indent 2) via a temporary file and ``os.replace``: readers never see a half-written file."""
+def write_json_atomic(path: str | Path, data: Any, *, indent: int | None = 2, sort_keys: bool = False,
+                      newline: bool = False, default: Callable[[Any], Any] | None = None,
+                      allow_nan: bool = True) -> None:
+    """Write JSON via a temporary file and ``os.replace``: readers never see a half-written file. Every JSON file
+    the project writes goes through here; the keywords are ``json.dump``'s (``indent`` 2 by default), and
+    ``newline`` ends the file with one."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=indent, sort_keys=sort_keys, default=default, allow_nan=allow_nan)
+            if newline:
+                f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def replace_atomic(write: Any, path: str | Path, suffix: str = ".partial") -> None:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import torch
 
+from uno_gym.provenance import write_json_atomic
+
 METRIC_DIRECTION: dict[str, str] = {
     "temperature": "falls",
     "entropy": "rises",
@@ -353,7 +355,7 @@ class CalibrationStats:
 
     def save(self, path: str | Path) -> None:
         """Write the statistics as JSON (metric and expert names included)."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True))
+        write_json_atomic(path, self.to_dict(), sort_keys=True)
 
     @classmethod
     def load(

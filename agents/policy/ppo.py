@@ -29,7 +29,7 @@ import numpy as np
 
 from uno_gym.catalog import ORACLE, TRAIN_FOGS
 from uno_gym.perception.frontend import check_device
-from uno_gym.provenance import replace_atomic, sha256_file, versions
+from uno_gym.provenance import replace_atomic, sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
 from .augment import PerceptionNoise
@@ -297,7 +297,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
         if ckpt is None and not bc_resume and cfg.bc_steps > 0:
             bc_stats = _warm_start(model, cfg, progress)
             _save_atomic(model, bc_file)
-            bc_json.write_text(json.dumps(bc_stats, indent=2) + "\n")
+            write_json_atomic(bc_json, bc_stats, newline=True)
         resumed_from = ckpt if ckpt is not None else bc_file if bc_resume else None
         start_steps = int(model.num_timesteps)
         remaining = int(cfg.timesteps) - start_steps
@@ -328,7 +328,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
             "versions": versions(),
             "sha256": {policy_path.name: sha256_file(policy_path)},
         }
-        (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        write_json_atomic(out / "manifest.json", manifest, newline=True)
     finally:
         venv.close()
     return policy_path

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.provenance import write_json_atomic
 
 
 def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> np.ndarray:
@@ -61,7 +62,7 @@ def write_consistency(weights: Path, stats, source: dict) -> Path:
     data = json.loads(path.read_text())
     data["consistency"] = stats.to_dict()
     data["consistency_source"] = source
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    write_json_atomic(path, data, sort_keys=True, newline=True)
     update_manifest_hash(weights, path, command=source.get("command"), key="consistency")
     return path
 

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym.cli import comma_list, new_weights_folder
+from uno_gym.provenance import write_json_atomic
 
 FILE = "calibration_loop.json"
 DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends() if not catalog.loop_calibrated(n))
@@ -123,7 +124,7 @@ def write_loop_calibration(out: Path, stats, link_power: float, selection: dict,
     """Write ``calibration_loop.json`` into a weights directory and record its sha256 in the manifest there."""
     data = {**stats.to_dict(), "link_power": float(link_power), "link_selection": selection, "source": source}
     path = out / FILE
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    write_json_atomic(path, data, sort_keys=True, newline=True)
     update_manifest_hash(out, path, command=source.get("command"))
     return path
 
@@ -140,7 +141,7 @@ def update_manifest_hash(weights: Path, path: Path, command: str | None = None, 
     manifest.setdefault("sha256", {})[path.name] = sha256_file(path)
     if command is not None:
         manifest[key] = command
-    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    write_json_atomic(manifest_path, manifest, newline=True)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from uno_gym import catalog, plugins
 from uno_gym.cli import seed_range, seeds_text
+from uno_gym.provenance import write_json_atomic
 
 CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
 """Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
@@ -102,7 +103,7 @@ def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRON
     stem = link_keys()[check_front_end(front_end)]
     data[f"{stem}_power"] = float(k)
     data[f"{stem}_selection"] = selection
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    write_json_atomic(path, data, sort_keys=True, newline=True)
     update_manifest_hash(weights, path, command=selection.get("command"), key=stem)
     return path
 

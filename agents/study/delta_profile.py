@@ -24,6 +24,7 @@ import numpy as np
 
 from uno_gym import catalog
 from uno_gym.cli import comma_list
+from uno_gym.provenance import write_json_atomic
 
 GRID = 4
 """Regions per side for the peak-region entropy (exploratory column)."""
@@ -260,7 +261,7 @@ def run(args: argparse.Namespace) -> int:
               "rows": summarise(per_condition, k, k_gdc)}
     out = Path(args.out or f"results/diagnosis/{entry.id.split('/')[-1]}")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "delta_profile.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_json_atomic(out / "delta_profile.json", report, newline=True)
     (out / "delta_profile.md").write_text(render(report))
     plot(report, out / "delta_profile.png")
     print((out / "delta_profile.md").read_text())

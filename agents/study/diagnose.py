@@ -21,6 +21,7 @@ from uno_gym import catalog
 from uno_gym.cli import comma_list
 from uno_gym.perception.metrics import confusion as confusion_counts
 from uno_gym.perception.metrics import iou_per_class
+from uno_gym.provenance import write_json_atomic
 
 SNAPSHOTS = 4
 """Snapshot columns in the figure."""
@@ -262,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
     report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "rows": rows, "drawn": drawn,
               "calibration": calibration_table(entry.id, in_loop, split), "in_loop_frames": int(len(rgb)),
               "split_frames": int(len(sel))}
-    (out / "diagnosis.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_json_atomic(out / "diagnosis.json", report, newline=True)
     (out / "diagnosis.md").write_text(render(report))
     print((out / "diagnosis.md").read_text())
     return 0

@@ -28,6 +28,7 @@ import numpy as np
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.catalog import TRAIN_FOGS
+from uno_gym.provenance import write_json_atomic
 from uno_gym.readme import markers, replace_block
 
 from . import stats
@@ -461,8 +462,8 @@ def _write(results: dict, out: Path, a: str, n_boot: int, seed: int) -> dict[str
     """``write_report``'s work; returns the report it wrote."""
     out.mkdir(parents=True, exist_ok=True)
     report = _guard("statistics", lambda: build_report(results, a=a, n_boot=n_boot, seed=seed), dict(results))
-    _guard("results.json", lambda: (out / "results.json").write_text(
-        json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n"))
+    _guard("results.json", lambda: write_json_atomic(out / "results.json", _jsonable(report), newline=True,
+                                                      allow_nan=False))
     _guard("CSV tables", lambda: write_csvs(report, out))
     _guard("results.md", lambda: (out / "results.md").write_text(render_markdown(report)))
     _guard("success heatmap", lambda: plot_heatmap(report, out / "success_heatmap.png"))

@@ -16,6 +16,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from uno_gym.provenance import write_json_atomic
+
 FIELDS = ("rgb", "depth", "segmentation", "fog", "state_id", "scene")
 LEGACY_SCENE = -1
 """``scene`` of frames collected before scenes were recorded (one episode per chunk, its seed not stored)."""
@@ -59,7 +61,7 @@ def chunk_path(root: str | Path, split: str, index: int) -> Path:
 def write_meta(root: str | Path, meta: DatasetMeta) -> None:
     d = split_dir(root, meta.split)
     d.mkdir(parents=True, exist_ok=True)
-    (d / "meta.json").write_text(json.dumps(asdict(meta), indent=2))
+    write_json_atomic(d / "meta.json", asdict(meta))
 
 
 def read_meta(root: str | Path, split: str) -> DatasetMeta:

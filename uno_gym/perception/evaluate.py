@@ -22,7 +22,7 @@ from tqdm import tqdm
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
-from uno_gym.provenance import environment
+from uno_gym.provenance import environment, write_json_atomic
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
@@ -383,7 +383,7 @@ def sensitivity_cells(results: dict, cond: str, metric: str) -> str:
 
 def write_tables(results: dict, out: Path) -> None:
     """results.json, <table>.csv and tables.md (every table in Markdown, each figure with its 95 % interval)."""
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    write_json_atomic(out / "results.json", results)
     md = [f"# Perception on {results['env_id']} test split (mIoU %, RGB/depth deviation ratios)\n"]
     titles = {"ablation": "Table I - ablation: Noisy-Or with deviation ratios from each metric",
               "comparison": "Table II - comparison of fusion methods",

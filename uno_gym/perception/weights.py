@@ -22,7 +22,7 @@ import torch
 
 from uno_gym.catalog import env_entry, shipped_weights_root
 from uno_gym.models.config import KINDS, ModelConfig, build
-from uno_gym.provenance import sha256_file
+from uno_gym.provenance import sha256_file, write_json_atomic
 
 SHIPPED = shipped_weights_root()
 MANIFEST_KEYS = ("class_names", "max_depth", "model_config", "temperatures")
@@ -90,7 +90,7 @@ def save_weights(out: str | Path, models: dict, stats, temperatures: dict, manif
     files = sorted(f"{k}.pt" for k in models)
     manifest = {**manifest, "model_config": cfg.to_dict(), "temperatures": temperatures, "files": files,
                 "sha256": file_hashes(out, [*files, "calibration.json"])}
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
+    write_json_atomic(out / "manifest.json", manifest, default=str)
 
 
 def read_manifest(path: str | Path) -> dict:
