@@ -68,8 +68,8 @@ class Condition:
         if self.corruption is not None:
             from uno_gym import degrade
 
-            valid = degrade.names(self.modality)
-            if self.corruption not in valid:
+            valid = degrade.registry.builtin_names(self.modality)  # a plugin's: after the entry points load
+            if self.corruption not in valid and self.corruption not in (valid := degrade.names(self.modality)):
                 raise ValueError(f"unknown {self.modality} corruption {self.corruption!r}; valid: {list(valid)}")
 
     def with_severity(self, severity: int) -> Condition:

@@ -5,8 +5,13 @@ A registered front-end works everywhere a built-in name does (``load_front_end``
 condition for ``gym.make``, ``reset(options=...)``, schedules, ``collect``, ``perception-eval`` and
 ``evaluate --conditions``. The study derives which episodes are one measurement from a front-end's
 ``inputs`` and a degradation's ``modality``. Register from an importable module and name it with
-``--plugins MODULE`` (or the entry-point group ``uno_gym.plugins``) so every worker process, local or Ray,
-imports it too.
+``--plugins MODULE`` so every worker process, local or Ray, imports it too. An installed package can declare an
+entry point in the group ``uno_gym.plugins`` (``"module"`` or ``"module:function"``) instead: it loads on the
+catalogue's first query in each process (not at ``import uno_gym``) and is recorded in results like a
+``--plugins`` module.
+
+The contract of a front-end is ``FrontEnd``; ``check_front_end(front_end, env)`` checks one on a real observation
+and lists every violation, and a registered one gets the same checks on its first use in each process.
 """
 
 from __future__ import annotations
@@ -193,17 +198,19 @@ def check_front_end(front_end: Any, env: Any, *, seed: int = 0) -> None:
         problems.append(f"num_classes is {n}, the environment has {len(classes)} classes {list(classes)}")
     env_depth = getattr(base, "max_depth", None)
     fe_depth = getattr(front_end, "max_depth", None)
-    if (env_depth is not None and isinstance(fe_depth, (int, float, np.number))
+    if (env_depth is not None and isinstance(fe_depth, (int, float, np.number)) and fe_depth > 0
             and not np.isclose(float(fe_depth), float(env_depth), rtol=1e-6)):
         problems.append(f"max_depth is {float(fe_depth):g} m, the environment's is {float(env_depth):g} m")
     fe_frame = getattr(front_end, "frame_size", None)
     if isinstance(fe_frame, (tuple, list)) and len(fe_frame) == 2 and tuple(fe_frame) != tuple(rgb.shape[:2]):
         problems.append(f"frame_size is {tuple(fe_frame)}, the environment renders {tuple(rgb.shape[:2])}")
     if callable(getattr(front_end, "predict", None)):
-        problems += _predict_violations(front_end, rgb, depth)
-        problems += [f"{p} (batch of two)" for p in _predict_violations(front_end, np.stack([rgb, rgb]),
-                                                                        np.stack([depth, depth]))]
-    _raise(front_end, list(dict.fromkeys(problems)))
+        single = _predict_violations(front_end, rgb, depth)
+        problems += single
+        if not single:  # then as the vector wrapper calls it
+            problems += [f"{p} (batch of two)" for p in _predict_violations(front_end, np.stack([rgb, rgb]),
+                                                                            np.stack([depth, depth]))]
+    _raise(front_end, problems)
 
 
 # ---------------------------------------------------------------------- front-ends

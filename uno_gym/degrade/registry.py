@@ -56,8 +56,10 @@ _PLUGINS: dict[str, dict[str, Callable[..., np.ndarray]]] = {m: {} for m in MODA
 """Degradations registered at run time (``uno_gym.register_degradation``), per modality."""
 
 
-def _table(modality: str) -> Mapping[str, Callable[..., np.ndarray]]:
-    catalog.load_entry_points()  # installed plugins' degradations, on first use
+def _table(modality: str, load: bool = True) -> Mapping[str, Callable[..., np.ndarray]]:
+    """Built-ins and plugins of ``modality``; ``load``: installed plugins' entry points first (once per process)."""
+    if load:
+        catalog.load_entry_points()
     if not isinstance(modality, str) or modality not in _BY_MODALITY:
         raise ValueError(f"unknown modality {modality!r}; valid modalities: {list(MODALITIES)}")
     return {**_BY_MODALITY[modality], **_PLUGINS[modality]}
@@ -70,7 +72,7 @@ def names(modality: str = "rgb") -> tuple[str, ...]:
 
 def builtin_names(modality: str = "rgb") -> tuple[str, ...]:
     """The shipped corruption names of one modality."""
-    _table(modality)
+    _table(modality, load=False)
     return tuple(_BY_MODALITY[modality])
 
 
@@ -85,7 +87,7 @@ def plugin_modality(name: str) -> str | None:
 
 def add_plugin(name: str, fn: Callable[..., np.ndarray], modality: str) -> None:
     """Put a (checked) plugin function in the table of ``modality`` (``uno_gym.register_degradation`` validates)."""
-    _table(modality)
+    _table(modality, load=False)
     for table in _PLUGINS.values():
         table.pop(name, None)
     _PLUGINS[modality][name] = fn
@@ -110,7 +112,8 @@ def apply(
     RGB: uint8 (H, W, 3) in, uint8 (H, W, 3) out. Depth: float32 (H, W, 1) metres in [0, max_depth] in,
     same out (clipped, finite). Randomness comes only from ``rng``. Raises ValueError on bad input.
     """
-    table = _table(modality)
+    builtin = isinstance(name, str) and isinstance(modality, str) and name in _BY_MODALITY.get(modality, {})
+    table = _table(modality, load=not builtin)
     if not isinstance(name, str) or name not in table:
         raise ValueError(
             f"unknown {modality} corruption {name!r}; valid {modality} corruptions: {list(table)}"
