@@ -65,6 +65,10 @@ class FrontEnd(Protocol):
     ``check_front_end(front_end, env)`` checks one against an environment. ``max_depth`` and ``frame_size`` may be
     absent (read as None). The oracle is the one front-end that reads ground truth instead: it has
     ``uses_segmentation = True`` and ``predict_segmentation(seg)``.
+
+    The shipped front-ends (``load_front_end``) also have ``predict_tensors(rgb, depth)`` on model-space tensors
+    (``uno_gym.preprocess.to_tensors``, on their ``device``): a fusion plugin over several of them preprocesses each
+    frame once and fuses in torch (``examples/torch_fusion.py``).
     """
 
     name: str
