@@ -9,14 +9,13 @@ Run: ``python benchmarks/autopilot_success.py [--episodes 20] [--seed 10000] [--
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 
 import uno_gym
 from uno_gym.intervals import wilson_interval
+from uno_gym.provenance import command_line
 from uno_gym.wrappers import PerceptionObservation
 
 
@@ -50,7 +49,7 @@ def main() -> None:
             print(lines[-1], flush=True)
         env.close()
     if args.out:
-        cmd = shlex.join(["python", "benchmarks/autopilot_success.py", *sys.argv[1:]])
+        cmd = command_line(prog="python benchmarks/autopilot_success.py")
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(f"Scripted experts on clean episodes (`{cmd}`):\n\n" + "\n".join(lines) + "\n")
 

@@ -30,7 +30,7 @@ import uno_gym  # noqa: E402,F401
 from uno_gym import conditions as cond_lib  # noqa: E402
 from uno_gym import degrade  # noqa: E402
 from uno_gym.envs import ENV_IDS  # noqa: E402
-from uno_gym.provenance import write_json_atomic  # noqa: E402
+from uno_gym.provenance import command_line, write_json_atomic  # noqa: E402
 
 SIDES = (16, 24, 32, 48)
 """Frame sides drawn (small, divisible by 8: fast to render and to corrupt)."""
@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
             short = s["env_id"].split("/")[-1]
             path = args.out.replace("{}", short) if "{}" in args.out else args.out
             os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-            s = {**s, "command": " ".join([os.path.basename(sys.executable), *sys.argv])}
+            s = {**s, "command": command_line(prog="python benchmarks/fuzz.py")}
             write_json_atomic(path, s, indent=1)
 
     def report(s: dict[str, Any]) -> None:

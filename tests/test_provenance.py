@@ -8,7 +8,7 @@ import pytest
 
 from uno_gym.agents.study.report import environment_lines
 from uno_gym.agents.study.run import _open_log
-from uno_gym.provenance import environment, environment_differences
+from uno_gym.provenance import command_line, environment, environment_differences, write_json_atomic
 
 
 def test_environment_names_versions_cpu_backend_and_threads():
@@ -39,3 +39,23 @@ def test_resume_refuses_another_environment(tmp_path):
     other["cpu"]["vector_flags"] = ["asimd"]
     with pytest.raises(ValueError, match=r"another environment \(cpu.vector_flags"):
         _open_log(tmp_path, study, "abc", resume=True, env=other)
+
+
+def test_command_line_names_the_uno_gym_command(monkeypatch):
+    assert command_line(["calibrate", "link", "w dir", "--front-end", "uno++-gdc"]) == \
+        "uno-gym calibrate link 'w dir' --front-end uno++-gdc"
+    monkeypatch.setattr("sys.argv", ["/usr/bin/uno-gym", "policy", "train", "uno_gym/Drive-v0"])
+    assert command_line() == "uno-gym policy train uno_gym/Drive-v0"
+    assert command_line([], prog="python benchmarks/fuzz.py") == "python benchmarks/fuzz.py"
+
+
+def test_write_json_atomic_keeps_each_files_format(tmp_path):
+    data = {"b": 1, "a": [1.5, None]}
+    path = tmp_path / "x.json"
+    write_json_atomic(path, data, sort_keys=True, newline=True)
+    assert path.read_text() == json.dumps(data, indent=2, sort_keys=True) + "\n"
+    write_json_atomic(path, data)
+    assert path.read_text() == json.dumps(data, indent=2)
+    with pytest.raises(ValueError):
+        write_json_atomic(path, {"x": float("nan")}, allow_nan=False)
+    assert path.read_text() == json.dumps(data, indent=2) and [p.name for p in tmp_path.iterdir()] == ["x.json"]

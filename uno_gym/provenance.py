@@ -10,7 +10,9 @@ import hashlib
 import json
 import os
 import platform
-from collections.abc import Callable
+import shlex
+import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,14 @@ def short_file_hash(path: str | Path) -> str:
 def config_hash(config: dict) -> str:
     """Stable short hash of a JSON-able config."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def command_line(argv: Sequence[str] | None = None, prog: str = "uno-gym") -> str:
+    """The command that wrote a result, as manifests and results record it: ``uno-gym <group> <cmd> ...``, the
+    arguments shell-quoted. ``argv`` defaults to this process's arguments (``sys.argv[1:]``); a script passes its own
+    ``prog`` (e.g. ``"python benchmarks/fuzz.py"``)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    return f"{prog} {shlex.join(args)}" if args else prog
 
 
 def write_json_atomic(path: str | Path, data: Any, *, indent: int | None = 2, sort_keys: bool = False,

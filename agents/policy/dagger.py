@@ -37,7 +37,7 @@ from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
 from uno_gym.cli import seed_range_or_none, seeds_text
 from uno_gym.intervals import wilson_interval
-from uno_gym.provenance import sha256_file, versions, write_json_atomic
+from uno_gym.provenance import command_line, sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
 from .config import PolicyConfig, config_for
@@ -351,7 +351,7 @@ def _check_resumable(cfg: DaggerConfig, out: Path) -> None:
 
 
 def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, resume: bool = True,
-                 command: Sequence[str] | None = None, front_end_overrides: Mapping[str, Any] | None = None) -> Path:
+                 command: str | Sequence[str] | None = None, front_end_overrides: Mapping[str, Any] | None = None) -> Path:
     """Run (or resume) DAgger with ``cfg``; return the path of ``OUT/policy.zip``.
 
     ``front_end_overrides`` maps a front-end name to an object to use instead of the shipped one (tests).
@@ -406,7 +406,7 @@ def train_dagger(cfg: DaggerConfig, out_dir: str | Path, progress: bool = True, 
         policy_path = out / "policy.zip"
         model.save(policy_path)
         manifest = {
-            "command": shlex.join(command) if command is not None else None,
+            "command": command if command is None or isinstance(command, str) else shlex.join(command),
             "python_executable": sys.executable,
             "algorithm": "DAgger (beta-mixture of the policy expert and the learner, aggregated supervised regression)",
             "env_id": cfg.env_id, "seed": cfg.seed, "config": cfg.to_dict(),
@@ -485,7 +485,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(args)
     out = args.out or Path("runs") / "dagger" / cfg.env_id.split("/")[-1] / f"seed{cfg.seed}"
-    path = train_dagger(cfg, out, progress=args.progress, resume=args.resume, command=[sys.executable, *sys.argv])
+    path = train_dagger(cfg, out, progress=args.progress, resume=args.resume, command=command_line())
     print(f"policy: {path}")
     print(json.dumps(json.loads((Path(out) / "manifest.json").read_text())["validation"], indent=2))
     return 0

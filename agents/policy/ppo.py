@@ -29,7 +29,7 @@ import numpy as np
 
 from uno_gym.catalog import ORACLE, TRAIN_FOGS
 from uno_gym.perception.frontend import check_device
-from uno_gym.provenance import replace_atomic, sha256_file, versions, write_json_atomic
+from uno_gym.provenance import command_line, replace_atomic, sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
 from .augment import PerceptionNoise
@@ -255,7 +255,7 @@ def _warm_start(model, cfg: PolicyConfig, progress: bool) -> dict[str, Any]:
 
 
 def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE, progress: bool = True,
-                 resume: bool = True, command: Sequence[str] | None = None) -> Path:
+                 resume: bool = True, command: str | Sequence[str] | None = None) -> Path:
     """Train (or resume) a PPO policy with ``cfg``; return the path of ``OUT/policy.zip``.
 
     With ``resume`` and a checkpoint in ``OUT/checkpoints``, the latest is loaded and training continues up to
@@ -312,7 +312,7 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
         policy_path = out / "policy.zip"
         _save_atomic(model, policy_path)
         manifest = {
-            "command": shlex.join(command) if command is not None else None,
+            "command": command if command is None or isinstance(command, str) else shlex.join(command),
             "python_executable": sys.executable,
             "env_id": cfg.env_id,
             "front_end": front_end,
@@ -383,6 +383,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     out = args.out or Path("runs") / "policy" / cfg.env_id.replace("/", "_") / args.front_end / f"seed{cfg.seed}"
     path = train_policy(cfg, out, front_end=args.front_end, progress=args.progress, resume=args.resume,
-                        command=[sys.executable, *sys.argv])
+                        command=command_line())
     print(f"policy: {path}")
     return 0

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from uno_gym import catalog
-from uno_gym.provenance import write_json_atomic
+from uno_gym.provenance import command_line, write_json_atomic
 
 
 def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> np.ndarray:
@@ -95,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     rgb, depth, episodes = collect_loop_frames(entry.id, seeds, tuple(plan["front_ends"]), int(plan["stride"]))
     values = frame_disagreement(weights, rgb, depth)
     stats = fit_consistency(values, json.loads(path.read_text())["num_classes"])
-    source = {"command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "calibrate_consistency",
+    source = {"command": command_line(),
               "env_id": entry.id, "seeds": plan["seeds"], "stride": plan["stride"], "front_ends": plan["front_ends"],
               "frames": int(len(rgb)), "episodes": len(episodes)}
     write_consistency(weights, stats, source)

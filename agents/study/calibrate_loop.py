@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +22,7 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym.cli import comma_list, new_weights_folder
-from uno_gym.provenance import write_json_atomic
+from uno_gym.provenance import command_line, write_json_atomic
 
 FILE = "calibration_loop.json"
 DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends() if not catalog.loop_calibrated(n))
@@ -173,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     if not candidates or candidates[0] != 0.0 or any(k < 0 for k in candidates):
         raise ValueError(f"--link-candidates must start with 0 (the paper's rule) and be >= 0, got {candidates}")
     link, selection = choose_link_power(out, Path(args.data), stats, candidates)
-    source = {"command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "calibrate_loop",
+    source = {"command": command_line(),
               "env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride,
               "front_ends": list(fes), "frames": int(len(rgb)), "episodes": episodes}
     write_loop_calibration(out, stats, link, selection, source)

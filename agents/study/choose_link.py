@@ -16,13 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 from uno_gym import catalog, plugins
 from uno_gym.cli import seed_range, seeds_text
-from uno_gym.provenance import write_json_atomic
+from uno_gym.provenance import command_line, write_json_atomic
 
 CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
 """Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
@@ -154,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
                  "success": {f"{c:g}": table[candidate_name(c, front_end)] for c in CANDIDATES},
                  "episodes": episodes, "seeds": [seed, args.seeds[-1]],
                  "conditions": list(conds), "study": str(study),
-                 "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "choose_link"}
+                 "command": command_line()}
     path = write_choice(weights, k, selection, front_end)
     print(f"{front_end}: link power k = {k:g} (wrote {path})")
     for c in CANDIDATES:

@@ -24,7 +24,7 @@ import numpy as np
 
 from uno_gym import catalog
 from uno_gym.cli import comma_list
-from uno_gym.provenance import write_json_atomic
+from uno_gym.provenance import command_line, write_json_atomic
 
 GRID = 4
 """Regions per side for the peak-region entropy (exploratory column)."""
@@ -226,8 +226,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym inspect delta-profile``."""
-    import shlex
-    import sys
 
     from tqdm import tqdm
 
@@ -257,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
         per_condition[cond] = frame_deltas(weights, rgb, depth)
     report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "stride": args.stride, "k": k, "k_gdc": k_gdc,
               "frames": int(sum(len(v["rgb"]) for v in per_condition.values())),
-              "command": "uno-gym " + shlex.join(sys.argv[1:]) if sys.argv[1:] else "delta-profile",
+              "command": command_line(),
               "rows": summarise(per_condition, k, k_gdc)}
     out = Path(args.out or f"results/diagnosis/{entry.id.split('/')[-1]}")
     out.mkdir(parents=True, exist_ok=True)

@@ -24,6 +24,7 @@ from uno_gym.catalog import TRAIN_FOGS
 from uno_gym.models.config import ModelConfig, build
 from uno_gym.models.tempnet import tempnet_loss
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
+from uno_gym.provenance import command_line
 
 from .balance import CLASS_WEIGHTINGS, class_frequencies, class_weights
 from .dataset import load_split
@@ -256,7 +257,7 @@ def train_perception(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig
     stats: CalibrationStats = fit_calibration(uno, batches, metrics=ALL_METRICS, num_classes=num_classes)
     temperatures = _fit_temperatures(models, val)
     manifest = {
-        "command": command or " ".join(sys.argv),
+        "command": command or command_line(),
         "env_id": meta.env_id,
         "seed": cfg.seed,
         "config": asdict(cfg),
@@ -322,6 +323,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(seed=args.seed, epochs=args.epochs, tempnet_epochs=args.tempnet_epochs,
                       batch_size=args.batch_size, max_train_frames=args.max_train_frames, threads=args.threads,
                       class_weighting=args.class_weighting, lr=args.lr, model=model)
-    manifest = train_perception(args.data, args.out, cfg, command="uno-gym " + " ".join(sys.argv[1:]))
+    manifest = train_perception(args.data, args.out, cfg, command=command_line())
     print(json.dumps(manifest["validation"], indent=2))
     return 0
