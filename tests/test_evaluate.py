@@ -29,7 +29,7 @@ def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_0", "rgb_camera_failing"), front_ends=("oracle", "uno++"),
                      workers=2, semantic_size=16, env_kwargs={"width": 32, "height": 32, "max_episode_steps": 40},
                      weights=str(root / "weights"),
-                     video_steps=5)
+                     video=True, video_steps=5)
     results = run_study(cfg, tmp_path, tiny_policy, progress=False)
     assert set(results["pairs"]) == {f"{c}|{f}" for c in cfg.conditions for f in cfg.front_ends}
     keys = {"seed", "success", "collision", "return", "steps", "scene_hash", "reused_from", "deviation"}

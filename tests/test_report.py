@@ -178,3 +178,23 @@ def test_degradation_table_compares_the_subject_with_the_healthy_sensor(tmp_path
     assert report.degradation_rows(rep, "uno++") == []  # the paper's method is the reference, not a subject
     report.write_report(make_results(outcomes), tmp_path, a="new", n_boot=50)
     assert "## Graceful degradation: new" in (tmp_path / "results.md").read_text()
+
+
+def test_evaluate_prints_a_summary_of_at_most_40_lines(tmp_path, capsys):
+    """The main job's terminal output: the success table and where the report is, never the whole report; a grid
+    larger than the line budget is cut with a pointer to the report."""
+    from uno_gym.agents.study.run import print_summary
+
+    report.write_report(make_results(OUTCOMES, reused=REUSED), tmp_path, n_boot=50)
+    print_summary(tmp_path)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) <= report.SUMMARY_LINES
+    assert lines[2].split() == ["condition", "kind", "oracle", "uno++", "ssma"]
+    assert any(line.split()[:3] == ["snow", "ood", "1.00†"] for line in lines)
+    assert any(line.startswith("pooled OOD") for line in lines)
+    assert lines[-1].startswith(f"Full report: {tmp_path / 'results.md'}") and "results.csv" in lines[-1]
+    many = {(f"fog_{k}", fe): [1, 0] for k in range(0, 100, 2) for fe in ("oracle", "uno++")}
+    big = report.build_report(make_results(many), n_boot=20)
+    lines = report.summary_lines(big, tmp_path)
+    assert len(lines) == report.SUMMARY_LINES and any("more conditions: see the report" in line for line in lines)
+    assert lines[-1].startswith("Full report:")

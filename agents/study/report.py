@@ -35,7 +35,7 @@ from . import stats
 
 log = logging.getLogger(__name__)
 
-__all__ = ["add_arguments", "build_report", "pair_rows", "readme_markers", "render_markdown", "run",
+__all__ = ["add_arguments", "build_report", "pair_rows", "readme_markers", "render_markdown", "run", "summary_lines",
            "update_readme", "write_report"]
 
 REUSED_MARK = "†"
@@ -372,6 +372,43 @@ def render_markdown(report: dict) -> str:
     return "\n".join(md) + "\n"
 
 
+SUMMARY_LINES = 40
+"""Most lines ``uno-gym evaluate`` prints: the success table and where the full report is."""
+
+
+def summary_lines(report: dict, out_dir: str | Path, max_lines: int = SUMMARY_LINES) -> list[str]:
+    """What ``uno-gym evaluate`` prints when it is done, at most ``max_lines`` lines: one line on the run, success
+    per condition x front-end as an aligned text table (conditions past the line budget are left to the report)
+    with the pooled OOD row, and where the full report and the other files are."""
+    out = Path(out_dir)
+    conds, fes = _order(report)
+    rows = _row_map(report)
+    head = [f"{(report.get('config') or {}).get('env_id', _env_name(report))}: {_episodes_line(report)}.",
+            "Success rate per condition and front-end (95% Wilson intervals and paired comparisons in the report):"]
+    files = [n for n in ("results.json", "results.csv", "comparisons.csv", "success_heatmap.png", "forest.png",
+                         "episode.gif") if (out / n).exists()]
+    tail = [f"{REUSED_MARK} reused: the front-end's input does not depend on that condition (one measurement).",
+            f"Full report: {out / 'results.md'}" + (f" (also there: {', '.join(files)})" if files else "")]
+    pooled = (report.get("pooled") or {}).get("ood") or {}
+    table = [["condition", "kind", *fes]]
+    budget = max_lines - len(head) - len(tail) - 2 - (1 if pooled else 0)  # 2: the table's header and rule
+    shown = conds if len(conds) <= budget else conds[:max(budget - 1, 0)]
+    for c in shown:
+        cells = [f"{_f(r['success_rate'])}{REUSED_MARK if r['reused'] else ''}" if (r := rows.get((c, fe))) else "-"
+                 for fe in fes]
+        table.append([c, stats.condition_kind(c), *cells])
+    if pooled:
+        table.append(["pooled OOD", f"{max(len(v['conditions']) for v in pooled.values())} conditions",
+                      *(_f(pooled[fe]["success_rate"]) if fe in pooled else "-" for fe in fes)])
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    text = ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(r, widths))).rstrip()
+            for r in table]
+    text.insert(1, "  ".join("-" * w for w in widths))
+    if len(shown) < len(conds):
+        text.insert(1 + len(shown) + 1, f"... {len(conds) - len(shown)} more conditions: see the report")
+    return head + text + tail
+
+
 def environment_lines(env: dict) -> list[str]:
     """A recorded ``provenance.environment()`` as Markdown bullets: versions, CPU and its vector flags, the
     resolved perception backend, threads (what another machine must match to reproduce the episodes)."""
@@ -517,6 +554,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--a", default=catalog.HEADLINE, help="front-end compared against every other one")
     p.add_argument("--n-boot", type=int, default=stats.N_BOOT, help="paired-bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--protocol", type=Path, default=None,
+                   help="evaluate this protocol's declared endpoints (default: the protocol recorded in the results)")
 
 
 def _load_study_plugins(results: dict) -> None:
@@ -559,6 +598,11 @@ def run(args: argparse.Namespace) -> int:
     if args.readme is not None and not Path(args.readme).is_file():
         raise ValueError(f"no README at {args.readme}")
     report = _write(results, Path(args.results_dir), args.a, args.n_boot, args.seed)
+    from .endpoints import write_endpoints
+
+    if (ev := write_endpoints(results, Path(args.results_dir), args.protocol)) is not None:
+        print(f"protocol {ev['protocol']}: {sum(r['met'] for r in ev['endpoints'])} of {len(ev['endpoints'])} declared "
+              f"endpoints met; wrote {args.results_dir}/endpoints.md")
     print("environment of the run:" if results.get("environment") else "environment of the run: not recorded")
     for line in environment_lines(results.get("environment") or {}) if results.get("environment") else ():
         print(" ", line)

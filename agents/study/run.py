@@ -5,9 +5,12 @@ identical across front-ends and only perception differs. Episodes run on a pool 
 default all cores; ``--backend ray`` for a cluster) and are logged one by one, so rerunning the same command
 continues a killed run (``--no-resume`` starts over). Reports success rate with 95% Wilson intervals,
 collision rate, mean return and mean deviation ratio per expert; writes Markdown, CSV and JSON, a plot of
-success per condition and front-end, and a side-by-side GIF of one episode per front-end.
+success per condition and front-end, and (``--video``) a side-by-side GIF of one episode per front-end. The terminal gets a
+short summary (the success table and where the report is); the full report is ``results.md``.
 
-Full study: ``uno-gym evaluate uno_gym/Drive-v0 --seeds 1000-1029 --conditions all --front-ends all``.
+The default run is the main job, a quick look (under 2 minutes on 2 cores): the project's ``uno++-gdc``, the paper's
+``uno++``, the learned fusions, the single experts and the oracle, clean and under two faults of each sensor, on
+two seeds. Full study: ``uno-gym evaluate uno_gym/Drive-v0 --seeds 1000-1029 --conditions all --front-ends all``.
 """
 
 from __future__ import annotations
@@ -40,9 +43,12 @@ __all__ = ["EvalConfig", "VIDEO_CONDITION", "record_video", "run_study", "summar
 
 STUDY_SCHEDULES: tuple[str, ...] = ("fog_rolling_in", "rgb_camera_failing")
 """Mid-episode schedules evaluated after the paper grid."""
-DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "fog_100", "snow", "impulse_noise", "depth_shot_noise",
-                                       "fog_rolling_in", "rgb_camera_failing")
-"""The quick default subset (about 10 minutes on 2 cores); ``--conditions all`` runs the whole grid."""
+DEFAULT_CONDITIONS: tuple[str, ...] = ("fog_0", "snow", "blackout", "depth_shot_noise", "depth_impulse_noise")
+"""The main job's conditions: clean, two RGB faults and two depth faults (out of distribution);
+``--conditions all`` runs the whole grid."""
+DEFAULT_FRONT_ENDS: tuple[str, ...] = (ORACLE, "uno++-gdc", catalog.HEADLINE, "ssma", "fusenet", "rgb", "depth")
+"""The main job's front-ends: the oracle, the project's method, the paper's UNO++, the learned fusions (SSMA, FuseNet)
+and the single experts; ``--front-ends all`` adds every other one (the paper's grid of rule fusions included)."""
 
 
 @dataclass
@@ -55,7 +61,7 @@ class EvalConfig:
     """Episodes per (condition, front-end); the full study uses at least 30."""
     conditions: tuple[str, ...] = DEFAULT_CONDITIONS
     """Condition or schedule names."""
-    front_ends: tuple[str, ...] = field(default_factory=catalog.study_front_ends)
+    front_ends: tuple[str, ...] = DEFAULT_FRONT_ENDS
     """Perception front-ends (each drives the same policy)."""
     seed: int = catalog.seed_block("development_study").start
     """Base episode seed, shared by every front-end: episode k has seed + k."""
@@ -63,8 +69,8 @@ class EvalConfig:
     """Worker processes (0: all cores); results do not depend on it."""
     semantic_size: int = 32
     """Side of the semantic map fed to the policy."""
-    video: bool = True
-    """Write the side-by-side GIF."""
+    video: bool = False
+    """Write the side-by-side GIF (``--video``; it runs one more episode per front-end, in one process)."""
     video_steps: int = 80
     """Length cap of the GIF episode."""
     env_kwargs: dict = field(default_factory=dict)
@@ -263,7 +269,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
     p.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS),
                    help="comma-separated conditions/schedules, or 'all' (paper grid + schedules)")
-    p.add_argument("--front-ends", default=",".join(catalog.study_front_ends()),
+    p.add_argument("--front-ends", default=",".join(DEFAULT_FRONT_ENDS),
                    help="comma-separated front-ends (plugins included), or 'all'")
     p.add_argument("--seeds", type=seed_range,
                    default=seeds_text(range(EvalConfig.seed, EvalConfig.seed + EvalConfig.episodes)),
@@ -276,7 +282,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="skip episodes already logged in --out (same config only; --no-resume starts over)")
     p.add_argument("--policy", default=None, help="policy zip (default: the shipped one)")
     p.add_argument("--out", default=None, help="results directory (default results/evaluate/<env>)")
-    p.add_argument("--no-video", action="store_true", help="skip the side-by-side GIF")
+    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=EvalConfig.video,
+                   help="also write the side-by-side GIF episode.gif (one more episode per front-end)")
     p.add_argument("--weights", default=None, help="perception weights directory (default: the shipped ones)")
     p.add_argument("--perception-backend", default=EvalConfig.perception_backend,
                    choices=("auto", "eager", "onnxruntime", "torch"),
@@ -289,7 +296,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                      conditions=comma_list(args.conditions, (*cond_lib.names(), *STUDY_SCHEDULES)),
                      front_ends=comma_list(args.front_ends, catalog.all_study_front_ends()), seed=args.seeds.start,
                      workers=args.workers,
-                     video=not args.no_video, weights=args.weights, perception_backend=args.perception_backend)
+                     video=args.video, weights=args.weights, perception_backend=args.perception_backend)
     validate(cfg)
     return cfg
 
@@ -305,6 +312,18 @@ def run(args: argparse.Namespace) -> int:
 
         gc.freeze()  # exit within 2 s: spares the interpreter's final collections over torch's/SB3's objects (~1 s)
         return 130
-    if (out / "results.md").exists():
-        print((out / "results.md").read_text())
+    print_summary(out)
     return 0 if results["pairs"] else 1
+
+
+def print_summary(out: Path) -> None:
+    """The study's short summary (``report.summary_lines``: at most 40 lines) from the results.json the report
+    wrote; the full report stays in ``out/results.md``."""
+    from .report import summary_lines
+
+    try:
+        report = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError) as err:
+        print(f"no summary ({err}); the episodes are in {out / 'episodes.jsonl'}", file=sys.stderr)
+        return
+    print("\n".join(summary_lines(report, out)))
