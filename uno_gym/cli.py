@@ -22,10 +22,10 @@ class Command(NamedTuple):
     """Its flat name before the groups; typing it exits 2 naming the new command."""
 
 
-# The one statement of the command tree. A new command is one more row (e.g. the reserved top-level
-# ``Command(None, "benchmark", "uno_gym.agents.study.benchmark")`` once that module exists).
+# The one statement of the command tree. A new command is one more row.
 COMMANDS: tuple[Command, ...] = (
     Command(None, "evaluate", "uno_gym.agents.study.run"),
+    Command(None, "benchmark", "uno_gym.agents.study.benchmark"),
     Command("perception", "collect", "uno_gym.perception.collect", "collect"),
     Command("perception", "train", "uno_gym.perception.train", "train-perception"),
     Command("perception", "eval", "uno_gym.perception.evaluate", "perception-eval"),

@@ -1,0 +1,271 @@
+"""The declared endpoints of a protocol, evaluated on a study's results exactly as the protocol states them.
+
+Every endpoint is paired by seed (the scene), the unit: per seed ``s`` the outcomes of ``a`` and ``b`` over the
+endpoint's conditions give sums ``A_s``, ``B_s`` over ``n_s`` cells. A reused, condition-independent measurement
+(the oracle) enters each condition of its seed with its one outcome, as in ``stats.compare``; it never adds seeds.
+
+* **superiority** (``a`` above ``b``): one-sided sign-flip permutation test of ``T = sum_s d_s``, ``d_s = (A_s -
+  B_s) / n_s`` (``p = P(T* >= T)`` over the ``2^m`` equally likely sign patterns of the nonzero ``d_s``; exact on
+  their lattice when it is small, else ``n_perm`` seeded draws). For one condition it is the exact one-sided sign
+  test on the discordant seeds (McNemar's). Interval: paired bootstrap over seeds of the pooled difference and
+  ratio (the conditions are fixed by the protocol; only seeds are resampled).
+* **non-inferiority** (``success(a) >= margin * success(b)``): one-sided paired bootstrap over seeds of ``D =
+  sum A / N - margin * sum B / N``, ``p = (1 + #{D* <= 0}) / (1 + draws)``; reported with the ratio's one-sided
+  95 % lower bound (its 5th percentile).
+
+Holm's step-down over all declared endpoints gives each its adjusted p; an endpoint is met when that is at most the
+protocol's alpha. ``best_learned`` is resolved by the protocol's rule (higher pooled OOD success in this run, ties
+to the first listed candidate) before any test.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uno_gym.provenance import sha256_file
+
+from . import stats
+from .protocol import BEST_LEARNED, Endpoint, Protocol, load_protocol
+
+TEST_SUPERIORITY = "one-sided seed sign-flip permutation"
+TEST_NON_INFERIORITY = "one-sided paired seed bootstrap"
+
+
+# ---------------------------------------------------------------------- tests
+def sign_flip_greater(numerators: list[int], denominators: list[int], n_perm: int = stats.N_PERM,
+                      seed: int = 0) -> tuple[float, str]:
+    """One-sided sign-flip test of ``sum_s numerators[s] / denominators[s] > 0``: ``(P(T* >= T), test name)``."""
+    lattice = math.lcm(*denominators) if denominators else 1
+    signed = [int(x) * (lattice // int(d)) for x, d in zip(numerators, denominators)]
+    v = [abs(x) for x in signed if x != 0]
+    t = sum(signed)
+    if not v:
+        return 1.0, f"exact {TEST_SUPERIORITY}"
+    total = sum(v)
+    if len(v) * (2 * total + 1) <= stats.EXACT_MAX_WORK:
+        dist = np.zeros(2 * total + 1)
+        dist[total] = 1.0
+        for x in v:
+            new = np.zeros_like(dist)
+            new[x:] += 0.5 * dist[:-x]
+            new[:-x] += 0.5 * dist[x:]
+            dist = new
+        return float(min(1.0, dist[np.arange(-total, total + 1) >= t].sum())), f"exact {TEST_SUPERIORITY}"
+    rng = np.random.default_rng(seed)
+    va = np.asarray(v, np.float64)
+    hits, left = 0, n_perm
+    while left:
+        k = min(left, 10_000)
+        hits += int(np.sum((rng.integers(0, 2, size=(k, len(v))) * 2 - 1) @ va >= t))
+        left -= k
+    return (1 + hits) / (1 + n_perm), f"Monte-Carlo {TEST_SUPERIORITY} ({n_perm} draws)"
+
+
+def holm(pvalues: list[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (same order as given)."""
+    m = len(pvalues)
+    order = sorted(range(m), key=lambda i: pvalues[i])
+    out, running = [0.0] * m, 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * pvalues[i]))
+        out[i] = running
+    return out
+
+
+def _seed_draws(n: int, n_boot: int, seed: int) -> np.ndarray:
+    """(n_boot, n) counts of how often each seed is drawn per resample."""
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(n_boot, n)) + (np.arange(n_boot) * n)[:, None]
+    return np.bincount(idx.ravel(), minlength=n_boot * n).reshape(n_boot, n).astype(np.float64)
+
+
+def _ratios(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(b > 0, a / np.where(b > 0, b, 1.0), np.where(a > 0, np.inf, 1.0))
+
+
+# ---------------------------------------------------------------------- per-seed sums
+def seed_sums(results: dict, a: str, b: str, conds: tuple[str, ...]) -> dict[str, Any]:
+    """Per seed both arms ran (on the cells both have): ``A``, ``B`` successes and ``n`` cells; ValueError if an arm
+    lacks a condition."""
+    _, _, grid = stats.study_grid(results)
+    cells: dict[str, dict[tuple[str, int], bool]] = {}
+    for fe in (a, b):
+        missing = [c for c in conds if (c, fe) not in grid]
+        if missing:
+            raise ValueError(f"the results have no episodes of {fe!r} under {missing}")
+        cells[fe] = {(c, s): ok for c in conds for s, (ok, _) in stats.outcomes(grid[(c, fe)], c).items()}
+    shared = sorted(k for k in cells[a] if k in cells[b])
+    seeds = sorted({s for _, s in shared})
+    at = {s: i for i, s in enumerate(seeds)}
+    A, B, n = (np.zeros(len(seeds)) for _ in range(3))
+    for c, s in shared:
+        A[at[s]] += cells[a][(c, s)]
+        B[at[s]] += cells[b][(c, s)]
+        n[at[s]] += 1
+    return {"seeds": seeds, "A": A, "B": B, "n": n}
+
+
+def analyse(results: dict, e: Endpoint, b: str, conds: tuple[str, ...], n_boot: int, n_perm: int,
+            seed: int) -> dict[str, Any]:
+    """One endpoint's estimate, interval and one-sided p (before the multiplicity rule)."""
+    d = seed_sums(results, e.a, b, conds)
+    A, B, n = d["A"], d["B"], d["n"]
+    if not len(n):
+        raise ValueError(f"endpoint {e.id}: {e.a!r} and {b!r} share no seed under {list(conds)}")
+    mean_a, mean_b = float(A.sum() / n.sum()), float(B.sum() / n.sum())
+    w = _seed_draws(len(n), n_boot, seed)
+    ba, bb = (w @ A) / (w @ n), (w @ B) / (w @ n)
+    ratios = _ratios(ba, bb)
+    out = {"n_seeds": len(n), "cells": int(n.sum()), "mean_a": mean_a, "mean_b": mean_b, "diff": mean_a - mean_b,
+           "diff_ci95": [float(np.quantile(ba - bb, q, method=m)) for q, m in ((0.025, "lower"), (0.975, "higher"))],
+           "ratio": stats.ratio(mean_a, mean_b),
+           "ratio_ci95": [float(np.quantile(ratios, q, method=m)) for q, m in ((0.025, "lower"), (0.975, "higher"))]}
+    if e.type == "superiority":
+        num = np.rint(A - B).astype(int).tolist()
+        out["p"], out["test"] = sign_flip_greater(num, np.rint(n).astype(int).tolist(), n_perm=n_perm, seed=seed)
+        out["seeds_better"] = [int((A / n > B / n).sum()), int((A / n < B / n).sum())]
+    else:
+        gap = ba - e.margin * bb
+        out["p"] = float((1 + np.sum(gap <= 0)) / (1 + len(gap)))
+        out["test"] = f"{TEST_NON_INFERIORITY} ({n_boot} draws)"
+        out["ratio_lower95"] = float(np.quantile(ratios, 0.05, method="lower"))
+        out["margin"] = e.margin
+    return out
+
+
+# ---------------------------------------------------------------------- the protocol on the results
+def best_learned(results: dict, proto: Protocol) -> str:
+    """The protocol's rule: the candidate with the higher pooled success over the OOD scope; a tie goes to the first
+    listed. ValueError if no candidate ran."""
+    conds = proto.scope_conditions("ood")
+    best, best_rate = None, -1.0
+    for fe in proto.best_learned_candidates:
+        s = stats.pooled_success(results, fe, conds)
+        if s is not None and s["success_rate"] > best_rate + 1e-12:
+            best, best_rate = fe, s["success_rate"]
+    if best is None:
+        raise ValueError(f"none of the best-learned candidates {list(proto.best_learned_candidates)} is in the results")
+    return best
+
+
+def check_results(results: dict, proto: Protocol, front_ends: tuple[str, ...] | None = None) -> str:
+    """ValueError unless ``results`` are a run of ``proto``: its environment, seeds, episodes and every declared
+    condition for ``front_ends`` (default: every front-end an endpoint names). Returns the env id."""
+    stats.check_seeds(results)
+    cfg = results.get("config") or {}
+    env = cfg.get("env_id")
+    if env not in proto.envs:
+        raise ValueError(f"the results are of {env!r}; protocol {proto.version} covers {list(proto.envs)}")
+    if cfg.get("seed") != proto.seed_start or cfg.get("episodes") != proto.episodes:
+        raise ValueError(f"the results ran seeds {cfg.get('seed')} + {cfg.get('episodes')} episodes; protocol "
+                         f"{proto.version} declares {proto.seed_start} + {proto.episodes}")
+    if dict(cfg.get("env_kwargs") or {}) != proto.env_kwargs:
+        raise ValueError(f"the results ran env_kwargs {cfg.get('env_kwargs')}; the protocol declares {proto.env_kwargs}")
+    _, fes, grid = stats.study_grid(results)
+    wanted = front_ends or tuple(dict.fromkeys(x for e in proto.endpoints for x in (e.a, e.b) if x != BEST_LEARNED))
+    missing = [f"{c}|{fe}" for fe in wanted for c in proto.conditions if (c, fe) not in grid]
+    if missing:
+        raise ValueError(f"the results lack pairs the protocol declares: {missing[:8]}"
+                         + (f" and {len(missing) - 8} more" if len(missing) > 8 else ""))
+    seeds = set(proto.seeds)
+    for (c, fe), pair in grid.items():
+        got = {int(ep["seed"]) for ep in stats.pair_episodes(pair)}
+        if c in proto.conditions and got != seeds:
+            raise ValueError(f"pair {c}|{fe} ran seeds {sorted(got - seeds)[:5] or sorted(seeds - got)[:5]}... "
+                             f"outside / short of the protocol's {proto.seeds.start}-{proto.seeds.stop - 1}")
+    return str(env)
+
+
+def evaluate_endpoints(results: dict, proto: Protocol) -> dict[str, Any]:
+    """Every declared endpoint of ``proto`` on ``results``: estimate, interval, one-sided p, Holm-adjusted p, met."""
+    env = check_results(results, proto)
+    bl = best_learned(results, proto)
+    rows = []
+    for e in proto.endpoints:
+        b = bl if e.b == BEST_LEARNED else e.b
+        conds = proto.scope_conditions(e.scope)
+        r = analyse(results, e, b, conds, proto.n_boot, proto.n_perm, proto.bootstrap_seed)
+        rows.append({"id": e.id, "primary": e.primary, "type": e.type, "a": e.a, "b": e.b, "b_front_end": b,
+                     "scope": e.scope, "conditions": list(conds), **r})
+    for r, p in zip(rows, holm([r["p"] for r in rows])):
+        r["p_holm"] = p
+        r["met"] = bool(p <= proto.alpha)
+    return {"protocol": proto.version, "status": proto.status, "frozen_commit": proto.frozen_commit, "env_id": env,
+            "alpha": proto.alpha, "multiplicity": f"{proto.multiplicity} over {len(rows)} declared endpoints",
+            "best_learned": bl, "best_learned_rule": proto.best_learned_rule, "unit": "seed",
+            "n_boot": proto.n_boot, "bootstrap_seed": proto.bootstrap_seed, "endpoints": rows}
+
+
+def _f(x: float | None, digits: int = 2) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _p(p: float) -> str:
+    return f"{p:.2g}" if p >= 1e-3 else f"{p:.1e}"
+
+
+def render_markdown(ev: dict) -> str:
+    """endpoints.md: one row per declared endpoint, met or missed by the protocol's analysis."""
+    lines = [f"# Declared endpoints of protocol {ev['protocol']} on {ev['env_id']}", "",
+             f"Protocol status {ev['status']}, frozen commit `{ev['frozen_commit']}`. Unit: the seed; paired by seed. "
+             f"Multiplicity: {ev['multiplicity']}, familywise alpha = {ev['alpha']:g}; met = Holm-adjusted one-sided "
+             f"p <= alpha. Best learned fusion by the declared rule ({ev['best_learned_rule']}): "
+             f"`{ev['best_learned']}`.", "",
+             "| endpoint | | hypothesis | scope | seeds | success a / b | a / b [95% CI] | lower bound | p (one-sided) "
+             "| Holm p | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in ev["endpoints"]:
+        b = f"{r['b']} ({r['b_front_end']})" if r["b"] == BEST_LEARNED else r["b"]
+        hyp = (f"{r['a']} > {b}" if r["type"] == "superiority" else f"{r['a']} >= {r['margin']:g} x {b}")
+        lb = _f(r.get("ratio_lower95")) if r["type"] == "non_inferiority" else ""
+        lines.append(f"| {r['id']} | {'primary' if r['primary'] else 'secondary'} | {hyp} | {r['scope']} | "
+                     f"{r['n_seeds']} | {_f(r['mean_a'])} / {_f(r['mean_b'])} | {_f(r['ratio'])} "
+                     f"[{_f(r['ratio_ci95'][0])}, {_f(r['ratio_ci95'][1])}] | {lb} | {_p(r['p'])} | "
+                     f"{_p(r['p_holm'])} | **{'met' if r['met'] else 'missed'}** |")
+    met = [r["id"] for r in ev["endpoints"] if r["met"]]
+    lines += ["", f"Met: {len(met)} of {len(ev['endpoints'])} ({', '.join(met) or 'none'}). Superiority: one-sided seed "
+              "sign-flip permutation test of the per-seed mean differences; non-inferiority: one-sided paired "
+              "bootstrap over seeds of success(a) - margin x success(b), lower bound = one-sided 95 % bound of the "
+              "ratio. Intervals: paired bootstrap over seeds.", ""]
+    return "\n".join(lines)
+
+
+def protocol_path(results: dict, given: str | Path | None = None) -> Path | None:
+    """The protocol to evaluate: ``given``, else the one recorded in the results (``results["protocol"]["file"]``)."""
+    if given:
+        return Path(given)
+    rec = results.get("protocol")
+    return Path(rec["file"]) if isinstance(rec, dict) and rec.get("file") else None
+
+
+def protocol_record(path: str | Path, proto: Protocol) -> dict:
+    """What a run records of its protocol: the file, its version and the file's hash."""
+    return {"file": str(path), "version": proto.version, "sha256": sha256_file(path)}
+
+
+def write_endpoints(results: dict, out_dir: str | Path, protocol: str | Path | None = None) -> dict | None:
+    """endpoints.json and endpoints.md in ``out_dir`` for the protocol given or recorded (None: no protocol)."""
+    path = protocol_path(results, protocol)
+    if path is None:
+        return None
+    proto = load_protocol(path)
+    ev = {**evaluate_endpoints(results, proto), "protocol_file": str(path), "protocol_sha256": sha256_file(path)}
+    out = Path(out_dir)
+    (out / "endpoints.json").write_text(json.dumps(_clean(ev), indent=2, allow_nan=False) + "\n")
+    (out / "endpoints.md").write_text(render_markdown(ev))
+    return ev
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

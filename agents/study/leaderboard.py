@@ -1,0 +1,197 @@
+"""The leaderboard of one environment, generated from a protocol run's results: a row per front-end, every figure
+with its interval, the privileged references marked and never ranked.
+
+Columns: clean success and pooled OOD success (each a seed-clustered Wilson interval, ``stats.pooled_success``),
+success per family (same), the worst single-sensor ratio to the healthy expert (over the protocol's
+non-inferiority conditions, the condition with the lowest ratio, with its one-sided 95 % lower bound from the paired
+seed bootstrap) and perception mIoU in distribution / OOD with ms per frame, read from
+``docs/results/perception/<env>/results.json`` when present (blank otherwise). Ranked rows are ordered by pooled OOD
+success. ``leaderboard_section`` is the README block (``uno_gym.readme.replace_block`` key ``leaderboard:<Env>``);
+``plot_leaderboard`` draws the front-ends x families heatmap.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uno_gym import catalog
+
+from . import stats
+from .endpoints import Endpoint, analyse
+from .protocol import Protocol
+
+PERCEPTION_ROOT = Path("docs/results/perception")
+
+
+def perception_figures(env_id: str, root: str | Path = PERCEPTION_ROOT) -> dict[str, dict[str, Any]]:
+    """front-end -> {miou_ind, miou_ind_ci95, miou_ood, miou_ood_ci95, ms_per_frame} from the committed perception
+    evaluation of ``env_id`` (empty if there is none)."""
+    path = Path(root) / catalog.env_entry(env_id).folder / "results.json"
+    if not path.is_file():
+        return {}
+    r = json.loads(path.read_text())
+    from uno_gym import conditions as cond_lib
+
+    conds = r.get("conditions") or []
+    ind = [c for c in conds if cond_lib.resolve(c).in_distribution]
+    ood = [c for c in conds if not cond_lib.resolve(c).in_distribution]
+    iv = r.get("intervals") or {}
+    out: dict[str, dict[str, Any]] = {}
+    names = set(r.get("miou", {}).get(conds[0], {})) if conds else set()
+    for fe in names:
+        def mean(cs: list[str], fe: str = fe) -> float | None:
+            vals = [r["miou"][c][fe] for c in cs if fe in r["miou"].get(c, {})]
+            return float(np.mean(vals)) if vals and len(vals) == len(cs) else None
+
+        out[fe] = {"miou_ind": mean(ind), "miou_ind_ci95": (iv.get("in_dist_average") or {}).get(fe),
+                   "miou_ood": mean(ood), "miou_ood_ci95": (iv.get("ood_average") or {}).get(fe),
+                   "ms_per_frame": ((r.get("cost") or {}).get(fe) or {}).get("ms_per_frame")}
+    return out
+
+
+def non_inferiority_conditions(proto: Protocol) -> dict[str, str]:
+    """condition -> healthy single expert, from the protocol's declared non-inferiority endpoints against a single
+    expert."""
+    out = {}
+    for e in proto.endpoints:
+        if e.type == "non_inferiority" and e.scope.startswith("condition:") and e.b in catalog.MODALITIES:
+            out[e.scope.split(":", 1)[1]] = e.b
+    return out
+
+
+def clean_conditions(proto: Protocol) -> tuple[str, ...]:
+    """The clean scope: the protocol's conditions without any degradation (fog 0)."""
+    return tuple(c for c in proto.conditions if stats.condition_kind(c) == "clean")
+
+
+def leaderboard_row(results: dict, proto: Protocol, fe: str, perception: dict | None = None) -> dict[str, Any]:
+    """One front-end's row on ``results`` (a run of ``proto``)."""
+    row: dict[str, Any] = {"front_end": fe, "privileged": fe in proto.privileged}
+    for key, conds in (("clean", clean_conditions(proto)), ("ood", proto.scope_conditions("ood"))):
+        s = stats.pooled_success(results, fe, conds) if conds else None
+        row[key] = None if s is None else {"rate": s["success_rate"], "ci95": s["success_ci95"]}
+    row["families"] = {}
+    for f in proto.families:
+        s = stats.pooled_success(results, fe, f.conditions)
+        row["families"][f.name] = None if s is None else {"rate": s["success_rate"], "ci95": s["success_ci95"]}
+    worst = None
+    for cond, healthy in non_inferiority_conditions(proto).items():
+        e = Endpoint(f"lb-{cond}", "non_inferiority", fe, healthy, f"condition:{cond}", False, 0.9)
+        r = analyse(results, e, healthy, (cond,), proto.n_boot, proto.n_perm, proto.bootstrap_seed)
+        if worst is None or r["ratio"] < worst["ratio"]:
+            worst = {"condition": cond, "healthy": healthy, "ratio": r["ratio"], "lower95": r["ratio_lower95"],
+                     "ci95": r["ratio_ci95"]}
+    row["worst_single_sensor"] = worst
+    row["perception"] = (perception or {}).get(fe)
+    return row
+
+
+def build_leaderboard(results: dict, proto: Protocol, perception_root: str | Path = PERCEPTION_ROOT,
+                      front_ends: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Every front-end's row (``front_ends``: default the results'), ranked by pooled OOD success; privileged rows
+    after the ranked ones, with rank None."""
+    _, fes, _ = stats.study_grid(results)
+    env = (results.get("config") or {}).get("env_id")
+    perception = perception_figures(env, perception_root) if env else {}
+    rows = [leaderboard_row(results, proto, fe, perception) for fe in (front_ends or fes)]
+    ranked = sorted((r for r in rows if not r["privileged"]), key=lambda r: -(r["ood"] or {"rate": -1})["rate"])
+    for i, r in enumerate(ranked):
+        r["rank"] = i + 1
+    priv = [r for r in rows if r["privileged"]]
+    for r in priv:
+        r["rank"] = None
+    return {"env_id": env, "protocol": proto.version, "families": [f.name for f in proto.families],
+            "rows": ranked + priv, "seeds": [proto.seeds.start, proto.seeds.stop - 1], "episodes": proto.episodes}
+
+
+def _v(x: dict | None, digits: int = 2) -> str:
+    if not x:
+        return ""
+    lo, hi = x["ci95"]
+    return f"{x['rate']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def _num(x: Any, digits: int = 1) -> str:
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}f}"
+
+
+COLUMNS = ("rank", "front-end", "clean (fog 0)", "pooled OOD", "<families>", "worst single-sensor / healthy [lower 95%]",
+           "mIoU ID", "mIoU OOD", "ms/frame")
+"""The leaderboard's columns, in order (``<families>``: one column per protocol family)."""
+
+
+def row_cells(r: dict, families: list[str]) -> list[str]:
+    """A row's Markdown cells."""
+    w = r["worst_single_sensor"]
+    worst = "" if w is None else (f"{_num(w['ratio'], 2)} [>= {_num(w['lower95'], 2)}] ({w['condition']} vs "
+                                  f"{w['healthy']})")
+    p = r.get("perception") or {}
+
+    def miou(key: str) -> str:
+        v, ci = p.get(key), p.get(f"{key}_ci95")
+        return "" if v is None else f"{v:.1f}" + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
+
+    name = f"{r['front_end']} (privileged, not ranked)" if r["privileged"] else r["front_end"]
+    return [str(r["rank"] or "-"), name, _v(r["clean"]), _v(r["ood"]), *[_v(r["families"].get(f)) for f in families],
+            worst, miou("miou_ind"), miou("miou_ood"), _num(p.get("ms_per_frame"))]
+
+
+def render_table(board: dict) -> list[str]:
+    fams = board["families"]
+    head = [c for c in COLUMNS if c != "<families>"]
+    head = [*head[:4], *fams, *head[4:]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(row_cells(r, fams)) + " |" for r in board["rows"]]
+    return lines
+
+
+def leaderboard_section(board: dict, results_dir: str | Path | None = None) -> str:
+    """The README block: the table with what its figures are."""
+    env = str(board["env_id"]).split("/")[-1]
+    lines = [f"<!-- generated by agents/study/leaderboard.py from protocol {board['protocol']}'s run; do not edit "
+             "by hand -->",
+             f"**{env}**, protocol {board['protocol']} (seeds {board['seeds'][0]}-{board['seeds'][1]}, "
+             f"{board['episodes']} paired episodes per pair). Success rates with seed-clustered 95 % Wilson intervals; "
+             "worst single-sensor ratio: the lowest success ratio to the healthy single expert over the one-sensor "
+             "conditions, with its one-sided 95 % paired-bootstrap lower bound; mIoU (95 % scene-bootstrap interval) "
+             "and ms per frame from the perception evaluation. Privileged references are shown, never ranked.", "",
+             *render_table(board), ""]
+    if results_dir is not None and (Path(results_dir) / "leaderboard.png").exists():
+        lines += [f"![{env} leaderboard]({Path(results_dir).as_posix()}/leaderboard.png)", ""]
+    return "\n".join(lines)
+
+
+def plot_leaderboard(board: dict, path: str | Path) -> None:
+    """Front-ends x families heatmap of pooled success (interval in each cell)."""
+    from uno_gym.plots import heatmap
+
+    cols = [*board["families"], "pooled OOD"]
+    rows, values, labels = [], [], []
+    for r in board["rows"]:
+        cells = [r["families"].get(f) for f in board["families"]] + [r["ood"]]
+        rows.append(r["front_end"] + (" *" if r["privileged"] else ""))
+        values.append([c["rate"] if c else np.nan for c in cells])
+        labels.append([f"{c['rate']:.2f}\n{c['ci95'][0]:.2f}-{c['ci95'][1]:.2f}" if c else "" for c in cells])
+    ranked = sum(not r["privileged"] for r in board["rows"])
+    heatmap(rows, cols, np.array(values, float), path,
+            f"{str(board['env_id']).split('/')[-1]}, protocol {board['protocol']}: success per family",
+            labels=labels, separators=[ranked] if ranked < len(rows) else [],
+            footnote="cells: pooled success, seed-clustered Wilson 95% interval below; * privileged, not ranked")
+
+
+def write_leaderboard(results: dict, proto: Protocol, out_dir: str | Path,
+                      perception_root: str | Path = PERCEPTION_ROOT) -> dict:
+    """leaderboard.json, leaderboard.md and leaderboard.png in ``out_dir``."""
+    from .endpoints import _clean
+
+    board = build_leaderboard(results, proto, perception_root)
+    out = Path(out_dir)
+    (out / "leaderboard.json").write_text(json.dumps(_clean(board), indent=2, allow_nan=False) + "\n")
+    plot_leaderboard(board, out / "leaderboard.png")
+    (out / "leaderboard.md").write_text(f"# Leaderboard, {board['env_id']}\n\n" + leaderboard_section(board, "."))
+    return board

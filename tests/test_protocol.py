@@ -1,0 +1,246 @@
+"""Protocols as data: the file format, its checks, the declared endpoints' analysis and the leaderboard."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uno_gym import catalog
+from uno_gym.agents.study import endpoints, leaderboard, protocol
+from uno_gym.agents.study.protocol import check_runnable, load_protocol, parse_protocol, read_block, render_markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "fixtures" / "tiny_protocol.md"
+V1 = ROOT / "docs" / "protocols" / "v1.md"
+
+
+def _tiny() -> dict:
+    return read_block(TINY.read_text())
+
+
+# ---------------------------------------------------------------------- the file
+@pytest.mark.parametrize("path", [TINY, V1])
+def test_protocol_files_are_rendered_from_their_data(path):
+    """The prose is generated from the JSON block: rendering the parsed block gives the file byte for byte."""
+    proto = load_protocol(path)
+    assert render_markdown(proto) == path.read_text()
+    assert read_block(path.read_text()) == proto.data
+
+
+def test_v1_draft_declares_what_a_reviewer_needs_and_is_not_runnable_yet():
+    proto = load_protocol(V1)
+    assert set(proto.envs) == set(catalog.ENV_IDS) and proto.version == "v1" and proto.frozen_commit == "TBD"
+    assert proto.episodes >= 30 and proto.seed_start >= 100_000
+    assert proto.seed_block == "confirmatory_study" and set(proto.seeds) <= set(catalog.seed_block(proto.seed_block).range)
+    protocol.check_fresh_seeds(proto, ROOT / "docs" / "results")  # no committed study used these seeds
+    used = protocol.used_seeds(ROOT / "docs" / "results")
+    assert any(r.start == 300_000 for r in used.values())  # the scan sees the confirmatory runs
+    assert {"oracle", "privileged-switch"} == set(proto.privileged) and proto.subject == "uno++-gdc"
+    assert {"delta-switch", "max-confidence", "ssma", "fusenet"} <= set(proto.front_ends)
+    primary = [e for e in proto.endpoints if e.primary]
+    assert {(e.b, e.scope, e.type) for e in primary} == {("best_learned", "ood", "superiority"),
+                                                        ("delta-switch", "ood", "superiority")}
+    ni = [e for e in proto.endpoints if e.type == "non_inferiority" and e.b in ("rgb", "depth")]
+    assert ni and all(e.margin == 0.9 for e in ni)
+    assert any(e.b == "oracle" and e.margin == 0.95 and e.scope == "condition:fog_0" for e in proto.endpoints)
+    grid = getattr(catalog, "PROTOCOL_GRIDS", {}).get("v1")
+    if grid:
+        assert {f.name: f.conditions for f in proto.families} == {k: tuple(v) for k, v in grid.items()}
+    with pytest.raises(ValueError, match="TBD"):
+        check_runnable(proto)
+
+
+def test_the_v1_draft_is_what_the_writer_makes():
+    assert protocol.parse_protocol(protocol.v1_data()).data == load_protocol(V1).data
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.pop("episodes_per_pair"), "missing 'episodes_per_pair'"),
+    (lambda d: d["endpoints"]["primary"][0].update(scope="family:nope"), r"primary\[0\]: protocol tiny: no family 'nope'"),
+    (lambda d: d["endpoints"]["secondary"][0].pop("margin"), "margin"),
+    (lambda d: d["endpoints"]["primary"][0].update(b="mystery"), "'mystery', which is not in front_ends.all"),
+    (lambda d: d["multiplicity"].update(method="bonferroni"), "holm"),
+    (lambda d: d.update(frozen_commit="yesterday"), "frozen_commit"),
+    (lambda d: d["seeds"].update(start=99_999), "must lie in the development_study block"),
+    (lambda d: d["endpoints"].update(primary=[]), "primary is empty"),
+    (lambda d: d["front_ends"].update(privileged=["ssma"]), "subject"),
+])
+def test_loader_names_what_is_wrong(edit, message):
+    data = _tiny()
+    edit(data)
+    with pytest.raises(ValueError, match=message):
+        parse_protocol(data)
+
+
+def test_a_file_without_exactly_one_json_block_is_refused(tmp_path):
+    (tmp_path / "p.md").write_text("# nothing here\n")
+    with pytest.raises(ValueError, match="exactly one ```json block"):
+        load_protocol(tmp_path / "p.md")
+
+
+def test_runnable_refuses_placeholders_unknown_names_and_small_confirmatory_runs():
+    data = _tiny()
+    data["families"]["joint"] = {"conditions": [f"{protocol.PLACEHOLDER}:joint"], "ood": True}
+    data["front_ends"]["all"].append("not-a-front-end")
+    data["status"] = "draft"
+    with pytest.raises(ValueError) as err:
+        check_runnable(parse_protocol(data))
+    text = str(err.value)
+    assert "placeholder conditions" in text and "not-a-front-end" in text and "episodes_per_pair 4 < 30" in text
+    assert "confirmatory_study" in text
+    check_runnable(parse_protocol(_tiny()))  # the test protocol is runnable
+
+
+def test_family_ood_flags_must_agree_with_the_conditions():
+    data = _tiny()
+    data["families"]["rgb"]["ood"] = False
+    with pytest.raises(ValueError, match="family 'rgb' says ood=False"):
+        check_runnable(parse_protocol(data))
+
+
+# ---------------------------------------------------------------------- the analysis
+def test_one_sided_sign_flip_is_exact():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        num = rng.integers(-3, 4, size=7).tolist()
+        den = rng.integers(1, 4, size=7).tolist()
+        d = [n / k for n, k in zip(num, den)]
+        t = sum(d)
+        hits = sum(sum(s * x for s, x in zip(signs, d)) >= t - 1e-12 for signs in itertools.product((-1, 1), repeat=7))
+        p, test = endpoints.sign_flip_greater(num, den)
+        assert p == pytest.approx(hits / 2**7) and test.startswith("exact")
+
+
+def test_holm():
+    assert endpoints.holm([0.01, 0.04, 0.03, 0.5]) == pytest.approx([0.04, 0.09, 0.09, 0.5])
+
+
+def _results(outcomes: dict[tuple[str, str], list[int]], proto, **cfg) -> dict:
+    """Synthetic results of ``proto``: outcomes[(condition, front-end)] = successes per seed."""
+    pairs = {}
+    for (c, fe), xs in outcomes.items():
+        eps = [{"seed": proto.seed_start + k, "success": bool(x), "steps": 10, "return": float(x)}
+               for k, x in enumerate(xs)]
+        pairs[f"{c}|{fe}"] = {"condition": c, "front_end": fe, "reused_from": None, "episodes": eps}
+    return {"config": {"env_id": proto.envs[0], "seed": proto.seed_start, "episodes": proto.episodes,
+                       "env_kwargs": dict(proto.env_kwargs), "conditions": list(proto.conditions),
+                       "front_ends": sorted({fe for _, fe in outcomes}), **cfg}, "pairs": pairs}
+
+
+def _tiny_30() -> protocol.Protocol:
+    data = _tiny()
+    data["episodes_per_pair"] = 30
+    return parse_protocol(data)
+
+
+def test_endpoints_are_evaluated_as_declared():
+    proto = _tiny_30()
+    rng = np.random.default_rng(0)
+    good = [1] * 27 + [0] * 3
+    out = {("fog_0", "ssma"): [1] * 30, ("fog_0", "rgb"): [1] * 30, ("fog_0", "depth"): [1] * 30,
+           ("blackout", "ssma"): good, ("blackout", "rgb"): [0] * 30, ("blackout", "depth"): list(rng.permutation(good))}
+    ev = endpoints.evaluate_endpoints(_results(out, proto), proto)
+    by = {r["id"]: r for r in ev["endpoints"]}
+    assert ev["best_learned"] == "ssma" and [r["id"] for r in ev["endpoints"]] == ["P1", "NI-blackout", "CLEAN-rgb"]
+    p1 = by["P1"]
+    assert p1["mean_a"] == 0.9 and p1["mean_b"] == 0.0 and p1["p"] == pytest.approx(0.5**27) and p1["met"]
+    assert p1["test"].startswith("exact one-sided") and p1["n_seeds"] == 30
+    ni = by["NI-blackout"]  # equal rates: a - 0.9 b = 0.09 > 0, but with 30 seeds the bound stays below 0.9
+    assert ni["ratio"] == 1.0 and ni["ratio_lower95"] < 1.0 and 0 < ni["p"] <= 1
+    assert by["CLEAN-rgb"]["met"] and by["CLEAN-rgb"]["ratio_lower95"] == 1.0  # every draw: 1 >= 0.95
+    ps = [r["p"] for r in ev["endpoints"]]
+    assert [r["p_holm"] for r in ev["endpoints"]] == pytest.approx(endpoints.holm(ps))
+    assert all(r["met"] == (r["p_holm"] <= 0.05) for r in ev["endpoints"])
+    md = endpoints.render_markdown(ev)
+    assert "| P1 | primary | ssma > rgb |" in md and "**met**" in md
+
+
+def test_a_worse_subject_misses_and_non_inferiority_is_one_sided():
+    proto = _tiny_30()
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    out[("blackout", "ssma")] = [1] * 20 + [0] * 10  # 0.67 of the healthy expert's 1.0
+    ev = endpoints.evaluate_endpoints(_results(out, proto), proto)
+    by = {r["id"]: r for r in ev["endpoints"]}
+    assert not by["NI-blackout"]["met"] and by["NI-blackout"]["p"] > 0.5
+    assert not by["P1"]["met"]  # 0.67 < 1.0 against rgb: one-sided p near 1
+    assert by["P1"]["p"] == pytest.approx(1.0)
+
+
+def test_results_of_another_run_are_refused():
+    proto = _tiny_30()
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    res = _results(out, proto)
+    bad = copy.deepcopy(res)
+    bad["config"]["seed"] = 2000
+    with pytest.raises(ValueError, match="declares 1000"):
+        endpoints.evaluate_endpoints(bad, proto)
+    bad = copy.deepcopy(res)
+    del bad["pairs"]["blackout|depth"]
+    with pytest.raises(ValueError, match="blackout|depth"):
+        endpoints.evaluate_endpoints(bad, proto)
+
+
+def test_report_reads_the_protocol_and_writes_endpoints(tmp_path):
+    from uno_gym.cli import main
+
+    proto = _tiny_30()
+    data = copy.deepcopy(proto.data)
+    path = protocol.write_protocol(data, tmp_path / "p.md") and tmp_path / "p.md"
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    res = _results(out, proto)
+    res["protocol"] = endpoints.protocol_record(path, proto)  # recorded by the run: no --protocol needed
+    (tmp_path / "study").mkdir()
+    (tmp_path / "study" / "results.json").write_text(json.dumps(res))
+    assert main(["study", "report", str(tmp_path / "study"), "--a", "ssma", "--n-boot", "200"]) == 0
+    ev = json.loads((tmp_path / "study" / "endpoints.json").read_text())
+    assert [r["id"] for r in ev["endpoints"]] == ["P1", "NI-blackout", "CLEAN-rgb"]
+    assert ev["protocol_sha256"] == res["protocol"]["sha256"]
+    assert "Declared endpoints of protocol tiny" in (tmp_path / "study" / "endpoints.md").read_text()
+
+
+# ---------------------------------------------------------------------- the leaderboard
+def test_leaderboard_rows_intervals_privileged_and_perception(tmp_path):
+    data = _tiny()
+    data["episodes_per_pair"] = 30
+    data["front_ends"]["all"].append("oracle")
+    data["front_ends"]["privileged"] = ["oracle"]
+    proto = parse_protocol(data)
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth", "oracle")}
+    out[("blackout", "rgb")] = [0] * 30
+    out[("blackout", "ssma")] = [1] * 15 + [0] * 15
+    board = leaderboard.write_leaderboard(_results(out, proto), proto, tmp_path,
+                                          perception_root=ROOT / "docs" / "results" / "perception")
+    rows = {r["front_end"]: r for r in board["rows"]}
+    assert [r["front_end"] for r in board["rows"]] == ["depth", "ssma", "rgb", "oracle"]  # ranked by pooled OOD
+    assert rows["oracle"]["rank"] is None and rows["depth"]["rank"] == 1
+    assert rows["ssma"]["worst_single_sensor"]["condition"] == "blackout"
+    assert rows["ssma"]["worst_single_sensor"]["ratio"] == 0.5 and rows["ssma"]["worst_single_sensor"]["lower95"] < 0.5
+    lo, hi = rows["ssma"]["ood"]["ci95"]
+    assert lo < 0.5 < hi
+    if (ROOT / "docs/results/perception/drive/results.json").is_file():
+        p = rows["ssma"]["perception"]
+        assert p["miou_ind"] > p["miou_ood"] > 0 and p["ms_per_frame"] > 0 and len(p["miou_ood_ci95"]) == 2
+    md = (tmp_path / "leaderboard.md").read_text()
+    assert "oracle (privileged, not ranked)" in md and "worst single-sensor" in md
+    assert (tmp_path / "leaderboard.png").stat().st_size > 1000
+    head = next(line for line in md.splitlines() if line.startswith("| rank"))
+    assert head.startswith("| rank | front-end | clean (fog 0) | pooled OOD | clean | rgb | worst single-sensor")
+
+
+def test_leaderboard_block_goes_into_a_readme(tmp_path):
+    from uno_gym.readme import markers, replace_block
+
+    proto = _tiny_30()
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    board = leaderboard.build_leaderboard(_results(out, proto), proto, perception_root=tmp_path)  # no perception
+    readme = tmp_path / "README.md"
+    start, end = markers("leaderboard:Drive-v0")
+    readme.write_text(f"x\n{start}\n{end}\n")
+    replace_block(readme, "leaderboard:Drive-v0", leaderboard.leaderboard_section(board))
+    text = readme.read_text()
+    assert "| 1 | " in text and "protocol tiny" in text
