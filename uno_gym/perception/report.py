@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from .evaluate import write_readme, write_tables
+from .tables import write_readme, write_tables
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
