@@ -27,22 +27,22 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--threads", default="1,2")
     p.add_argument("--weights", default=None, help="weights directory (default: the shipped ones)")
     p.add_argument("--tie-tolerance", default=None, metavar="ABS,REL",
-                   help="pooling tie tolerance to measure (default: the shipped rule; 0,0 is the plain argmax of "
-                        "the models before the tie rule)")
+                   help="pooling tie tolerance to measure (default: the shipped one; 0,0 is the plain argmax of "
+                        "the models before the continuous switches)")
     p.add_argument("--out", default=None, help="also write the figures as JSON here")
     args = p.parse_args(argv)
     if args.frames < 1:
         raise ValueError(f"--frames must be positive, got {args.frames}")
 
     from uno_gym import catalog
-    from uno_gym.models import blocks
+    from uno_gym.models import switches
     from uno_gym.perception.agreement import compare_paths, default_paths, path_outputs, rendered_frames
     from uno_gym.perception.loader import load_front_end
     from uno_gym.provenance import environment
 
     if args.tie_tolerance is not None:
         atol, rtol = (float(v) for v in args.tie_tolerance.split(","))
-        blocks.TIE_TOLERANCE = (atol, rtol)
+        switches.TIE_TOLERANCE = (atol, rtol)
     family = catalog.env_family(args.env_id)
     learned = [n for n in catalog.front_ends() if n != catalog.ORACLE]
     names = learned if args.front_ends == "all" else [n.strip() for n in args.front_ends.split(",") if n.strip()]
@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> dict:
         tqdm.write(f"| {name} | {100 * s['argmax_agree_worst']:.4f} % ({' / '.join(s['worst_agree_pair'])}) | "
                    f"{s['max_dp_worst']:.2g} ({' / '.join(s['worst_dp_pair'])}) | {'yes' if s['meets_target'] else 'NO'} |")
     result = {"env_id": args.env_id, "frames": int(len(rgb)), "fogs": sorted(set(fog.tolist())), "seed": args.seed,
-              "paths": [q.name for q in paths], "tie_tolerance": list(blocks.TIE_TOLERANCE), "results": report,
+              "paths": [q.name for q in paths], "tie_tolerance": list(switches.TIE_TOLERANCE),
+              "tie_band": switches.TIE_BAND, "results": report,
               "environment": environment(),
               "seconds": round(time.perf_counter() - start, 1)}
     if args.out:

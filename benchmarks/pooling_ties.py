@@ -1,9 +1,10 @@
 """Where the arithmetic paths part: every shipped network, layer by layer, on rendered frames.
 
 Runs each network (experts, TempNets, FuseNet, SSMA) eager on the same rendered frames at batch 64 and at
-batch 1, with the pooling tie rule of ``uno_gym.models.blocks`` and with a plain argmax (tolerance 0, the rule
-of the models before it), and records per layer, in execution order, the largest difference between the two
-batch sizes, plus the share of pooling indices that differ. Writes ``diagnosis.md`` and ``diagnosis.png``:
+batch 1, with the continuous pooling switches of ``uno_gym.models.switches`` and with a plain argmax
+(tolerance 0, the rule of the models before them), and records per layer, in execution order, the largest
+difference between the two batch sizes, plus the share of unpooling positions whose weight moved by > 0.5.
+Writes ``<env>-layers.json`` and ``<env>-layers.png``:
 
     python benchmarks/pooling_ties.py uno_gym/Drive-v0 --frames 70 --out docs/results/determinism
 """
@@ -20,16 +21,20 @@ from torch import nn
 
 
 def _record(model: nn.Module, run) -> tuple[list[str], list[torch.Tensor], list[torch.Tensor]]:
-    """Run ``run()`` with hooks on every convolution and unpooling: (layer names, outputs, unpooling indices)."""
-    names, outs, indices = [], [], []
+    """Run ``run()`` with hooks on every convolution and decoder block: (layer names, outputs, switches)."""
+    from uno_gym.models.blocks import DecoderBlock
+
+    names, outs, switches = [], [], []
     hooks = []
     for name, mod in model.named_modules():
-        if isinstance(mod, nn.Conv2d | nn.MaxUnpool2d):
+        if isinstance(mod, DecoderBlock):  # its input: what unpooling places where
+            def pre_hook(m, args, name=name):
+                switches.append(args[1].detach().clone())
+            hooks.append(mod.register_forward_pre_hook(pre_hook))
+        if isinstance(mod, nn.Conv2d):
             def hook(m, args, out, name=name):
                 names.append(name)
                 outs.append(out.detach().clone())
-                if isinstance(m, nn.MaxUnpool2d):
-                    indices.append(args[1].detach().clone())
             hooks.append(mod.register_forward_hook(hook))
     try:
         with torch.no_grad():
@@ -37,11 +42,12 @@ def _record(model: nn.Module, run) -> tuple[list[str], list[torch.Tensor], list[
     finally:
         for h in hooks:
             h.remove()
-    return names, outs, indices
+    return names, outs, switches
 
 
 def layer_divergence(model: nn.Module, inputs: tuple[torch.Tensor, ...], batch: int = 64) -> dict:
-    """Per layer max |batch-64 output - batch-1 output| (relative to the layer's largest value), index flips."""
+    """Per layer max |batch-64 output - batch-1 output| (relative to the layer's largest value), and per unpooling
+    the share of positions whose switch weight moved by more than 0.5 (a flip)."""
     n = inputs[0].shape[0]
     big = [_record(model, lambda i=i: model(*(x[i:i + batch] for x in inputs))) for i in range(0, n, batch)]
     one = [_record(model, lambda i=i: model(*(x[i:i + 1] for x in inputs))) for i in range(n)]
@@ -50,7 +56,7 @@ def layer_divergence(model: nn.Module, inputs: tuple[torch.Tensor, ...], batch: 
     a_out, b_out = cat(big, 1), cat(one, 1)
     a_idx, b_idx = cat(big, 2), cat(one, 2)
     rel = [float((a - b).abs().max() / a.abs().max().clamp_min(1e-12)) for a, b in zip(a_out, b_out)]
-    flips = [float((a != b).float().mean()) for a, b in zip(a_idx, b_idx)]
+    flips = [float(((a - b).abs() > 0.5).float().mean()) for a, b in zip(a_idx, b_idx)]
     first = next((nm for nm, r in zip(names, rel) if r > 1e-3), None)
     return {"layers": names, "relative_max_diff": rel, "index_flip_share": flips, "first_divergent_layer": first}
 
@@ -63,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
 
     from uno_gym import catalog
-    from uno_gym.models import blocks
+    from uno_gym.models import switches
     from uno_gym.perception.agreement import rendered_frames
     from uno_gym.perception.weights import load_models, shipped_dir
     from uno_gym.plots import plt
@@ -73,21 +79,21 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     models, manifest = load_models(shipped_dir(catalog.env_family(args.env_id)))
     rgb, depth = to_tensors(*rendered_frames(args.env_id, args.frames)[:2], manifest["max_depth"])
-    shipped = blocks.TIE_TOLERANCE
+    shipped = switches.TIE_TOLERANCE
     report: dict = {"env_id": args.env_id, "frames": int(len(rgb)), "tie_tolerance": list(shipped),
                     "clipped_depth_share": float((depth == 1).float().mean()), "networks": {},
                     "environment": environment("eager", threads=1)}
     for kind, model in models.items():
         inputs = (rgb, depth) if kind in ("fusenet", "ssma") else ((rgb,) if kind.endswith("rgb") else (depth,))
         row = {}
-        for label, tol in (("plain argmax", (0.0, 0.0)), ("tie rule", shipped)):
-            blocks.TIE_TOLERANCE = tol
+        for label, tol in (("plain argmax", (0.0, 0.0)), ("switches", shipped)):
+            switches.TIE_TOLERANCE = tol
             row[label] = layer_divergence(model, inputs)
-        blocks.TIE_TOLERANCE = shipped
+        switches.TIE_TOLERANCE = shipped
         report["networks"][kind] = row
         print(f"{kind}: first divergent layer (plain argmax) {row['plain argmax']['first_divergent_layer']}, "
               f"worst relative diff {max(row['plain argmax']['relative_max_diff']):.3g} -> "
-              f"{max(row['tie rule']['relative_max_diff']):.3g} with the tie rule", flush=True)
+              f"{max(row['switches']['relative_max_diff']):.3g} with the switches", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     name = args.env_id.split("/")[-1]
@@ -95,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.2), sharey=True)
     for ax, (kind, row) in zip(np.atleast_1d(axes), report["networks"].items()):
-        for label, style in (("plain argmax", "-o"), ("tie rule", "-s")):
+        for label, style in (("plain argmax", "-o"), ("switches", "-s")):
             ax.semilogy(np.maximum(row[label]["relative_max_diff"], 1e-9), style, ms=3, label=label)
         ax.set_title(kind, fontsize=9)
         ax.set_xlabel("layer (execution order)")

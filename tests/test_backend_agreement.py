@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from uno_gym.models import blocks
 from uno_gym.models.segnet import SegNet
+from uno_gym.models.switches import pool_switches, unpool_switches
 from uno_gym.perception.agreement import (
     AGREEMENT_TARGET,
     Path,
@@ -48,29 +48,44 @@ def test_shipped_drive_depth_expert_does_not_depend_on_batch_or_backend():
     assert compare_paths(outputs)["argmax_agree_worst"] == 1.0
 
 
-def test_tie_rule_index_does_not_move_with_rounding():
-    """Windows tied up to rounding: the first tied position wins whatever the noise, a clear maximum still wins."""
+def test_switches_do_not_move_with_rounding():
+    """Windows tied up to rounding: the first position takes the feature whatever the noise; a clear maximum
+    still takes it; a plain argmax (tolerance 0) jumps with the noise, which is what the switches fix."""
     g = torch.Generator().manual_seed(0)
     base = torch.full((2, 3, 8, 8), 0.7)
     base[0, 0, 0, 1] = 0.9  # a clear maximum in the first window
     noisy = [base + 1e-7 * torch.randn(base.shape, generator=g) for _ in range(4)]
-    indices = [blocks.max_pool2x2(x)[1] for x in noisy]
-    assert all(torch.equal(indices[0], i) for i in indices[1:])
-    assert int(indices[0][0, 0, 0, 0]) == 1 and int(indices[0][1, 2, 3, 3]) == 6 * 8 + 6
-    plain = [torch.nn.functional.max_pool2d(x, 2, 2, return_indices=True)[1] for x in noisy]
-    assert not all(torch.equal(plain[0], i) for i in plain[1:])  # what the rule fixes
+    switches = [pool_switches(x)[1] for x in noisy]
+    assert all(torch.equal(switches[0], s) for s in switches[1:])
+    assert switches[0][0, 0, :2, :2].tolist() == [[0.0, 1.0], [0.0, 0.0]]
+    assert switches[0][1, 2, 6:, 6:].tolist() == [[1.0, 0.0], [0.0, 0.0]]
+    plain = [pool_switches(x, tolerance=(0.0, 0.0))[1] for x in noisy]
+    assert not all(torch.equal(plain[0], s) for s in plain[1:])
 
 
-def test_tie_rule_keeps_the_max_and_its_gradient():
+def test_switches_blend_continuously_and_sum_to_one():
+    """A value passing from tied to not tied moves the feature gradually; the weights of a window sum to one."""
+    gaps = torch.linspace(0.0, 0.03, 61)
+    x = torch.ones(61, 1, 2, 2)
+    x[:, 0, 0, 0] = 1 - gaps  # the first position, ever further below the maximum at (0, 1)
+    s = pool_switches(x)[1]
+    first = s[:, 0, 0, 0]
+    assert float(first[0]) == 1.0 and float(first[-1]) == 0.0
+    assert bool((first[1:] <= first[:-1]).all()) and float((first[1:] - first[:-1]).abs().max()) < 0.1
+    torch.testing.assert_close(s.sum(dim=(2, 3)), torch.ones(61, 1))
+
+
+def test_pooled_values_and_gradient_are_max_pools():
     x = torch.rand(1, 2, 6, 6, requires_grad=True)
-    pooled, idx = blocks.max_pool2x2(x)
+    pooled, s = pool_switches(x)
     ref, ref_idx = torch.nn.functional.max_pool2d(x, 2, 2, return_indices=True)
-    assert torch.equal(pooled, ref) and torch.equal(idx, ref_idx)  # random values: no ties, plain argmax
+    assert torch.equal(pooled, ref) and not s.requires_grad
+    assert torch.equal(unpool_switches(ref.detach(), s), torch.nn.functional.max_unpool2d(ref.detach(), ref_idx, 2))
     pooled.sum().backward()
     assert float(x.grad.sum()) == pooled.numel()
 
 
-def test_segnet_training_eager_and_export_share_the_tie_rule():
+def test_segnet_eager_and_export_share_the_switches():
     """A SegNet on tied input (constant depth, the sky) gives the same map eager, folded and through ONNX."""
     from uno_gym.models.inference import CompiledGraph, FrontEndGraph, FusionGraph, inference_copy
 

@@ -88,18 +88,17 @@ def test_inference_copy_equals_the_eval_model(tiny, kind):
     assert (out - ref).abs().max() > 0 or kind.startswith("tempnet")  # folded for real (rounding differs)
 
 
-def test_export_pooling_keeps_the_first_maximum_on_ties(monkeypatch):
-    """The ONNX formulation of pool/unpool (argmax, one-hot, depth-to-space) equals max_pool2d's indices,
-    ties included: ReLU outputs are full of all-zero windows."""
+def test_pooling_switches_are_segnets_first_maximum_on_exact_ties():
+    """Where a window's values are exactly tied or clearly apart (ReLU outputs are full of all-zero windows),
+    the switches are one-hot at max_pool2d's first maximum, so unpooling is SegNet's max_unpool2d."""
     g = torch.Generator().manual_seed(0)
     x = torch.relu(torch.randn(2, 3, 8, 8, generator=g)).round()  # many ties, at 0 and at 1
     y = torch.randn(2, 3, 4, 4, generator=g)
     ref_p, ref_i = torch.nn.functional.max_pool2d(x, 2, 2, return_indices=True)
     ref = torch.nn.functional.max_unpool2d(y, ref_i, 2)
-    monkeypatch.setattr(torch.onnx, "is_in_onnx_export", lambda: True)
-    p, k = pool2x2(x)
+    p, switches = pool2x2(x)
     assert torch.equal(p, ref_p)
-    assert torch.equal(unpool2x2(y, k), ref)
+    assert torch.equal(unpool2x2(y, switches), ref)
 
 
 @pytest.mark.parametrize("backend", FAST)

@@ -1,53 +1,12 @@
 """Building blocks shared by the segmentation models: conv-BN-ReLU stacks, SegNet encoder/decoder
-blocks (max-pool with indices / max-unpool), the SSMA gated fusion block, and small helpers."""
+blocks (max-pool with switches / max-unpool, ``switches``), the SSMA gated fusion block, and small helpers."""
 
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-2)
-"""(absolute, relative) tolerance of the pooling tie rule: in a 2x2 window every value within
-``abs + rel·|max|`` of the maximum counts as tied, and the first of them (row-major) is the pooling index.
-
-Max-unpooling puts a feature where the encoder's maximum was. Clipped depth (sky, far field) and flat colour
-make whole windows equal up to float rounding, so with a plain argmax the index, and with it the decoded map,
-changed with batch size, backend and oneDNN (``docs/results/determinism``). The paths round within ~1e-6 of
-each other, far inside this band; 1 % (relative) was the largest band that cost no network accuracy on the
-shipped weights (the depth experts rely on the small gradients of smooth surfaces, which 5 % erases)."""
-
-
-def window_choice(x: torch.Tensor, tolerance: tuple[float, float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """2x2 max-pooling of ``x`` (B, C, H, W): ``(pooled, k)``, ``k`` (B, C, H/2, W/2) the chosen position
-    ``2·row + col`` in each window: the first value within ``tolerance`` of the window's maximum.
-
-    The pooled value is the window's maximum itself (continuous in ``x``; gradients as ``max_pool2d``'s);
-    only the index follows the tie rule. Pure tensor ops, so the ONNX export runs the same rule. ``tolerance``
-    defaults to ``TIE_TOLERANCE``, read at call time; ``(0, 0)`` is a plain argmax (the first exact maximum).
-    """
-    atol, rtol = TIE_TOLERANCE if tolerance is None else tolerance
-    n, c, h, w = x.shape
-    blocks = x.reshape(n, c, h // 2, 2, w // 2, 2).permute(0, 1, 2, 4, 3, 5).reshape(n, c, h // 2, w // 2, 4)
-    pooled = F.max_pool2d(x, 2, 2)
-    top = pooled.detach().unsqueeze(-1)
-    tied = blocks.detach() >= top - (atol + rtol * top.abs())
-    return pooled, tied.to(x.dtype).argmax(dim=-1)  # argmax returns the first of equal maxima
-
-
-def window_offsets(width: int, device: torch.device | None = None) -> torch.Tensor:
-    """Flat offsets of a 2x2 window's positions ``k = 0..3`` in a row-major plane of ``width`` columns."""
-    return torch.tensor([0, 1, width, width + 1], device=device)
-
-
-def max_pool2x2(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """2x2 max-pooling with indices for ``max_unpool2d`` (flat within each plane, as ``F.max_pool2d``'s),
-    the index chosen by the tie rule of ``window_choice`` so that rounding cannot move it."""
-    pooled, k = window_choice(x)
-    h, w = x.shape[-2:]
-    corner = (torch.arange(0, h, 2, device=x.device).reshape(-1, 1) * w
-              + torch.arange(0, w, 2, device=x.device).reshape(1, -1))
-    return pooled, corner + window_offsets(w, x.device)[k]
+from .switches import pool_switches, unpool_switches
 
 
 def count_parameters(module: nn.Module, trainable_only: bool = False) -> int:
@@ -100,19 +59,19 @@ def stream_pair(rgb_channels: int, depth_channels: int, chans: list[int]) -> tup
 
 
 def unpool_decode(decoders: nn.ModuleList, x: torch.Tensor, stack: list, dropout: nn.Module) -> torch.Tensor:
-    """SegNet decoding: pop (pooling indices, size) per level, unpool + convs, dropout between levels."""
+    """SegNet decoding: pop the pooling switches per level, unpool + convs, dropout between levels."""
     for i, dec in enumerate(decoders):
-        idx, size = stack.pop()
-        x = dec(x, idx, size)
+        x = dec(x, stack.pop())
         if i < len(decoders) - 1:
             x = dropout(x)
     return x
 
 
 class EncoderBlock(nn.Module):
-    """SegNet encoder block: conv stack, then 2x2 max-pool that remembers its indices (``max_pool2x2``).
+    """SegNet encoder block: conv stack, then 2x2 max-pool that remembers where each maximum was
+    (``switches.pool_switches``: continuous unpooling weights, one-hot except at near-ties).
 
-    ``forward(x) -> (features before pooling, pooled, indices)``; the pre-pool features serve as skip
+    ``forward(x) -> (features before pooling, pooled, switches)``; the pre-pool features serve as skip
     connections (SSMA) or fusion points (FuseNet).
     """
 
@@ -122,20 +81,19 @@ class EncoderBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         f = self.convs(x)
-        pooled, idx = max_pool2x2(f)
-        return f, pooled, idx
+        pooled, switches = pool_switches(f)
+        return f, pooled, switches
 
 
 class DecoderBlock(nn.Module):
-    """SegNet decoder block: 2x2 max-unpool with the encoder's indices, then a conv stack."""
+    """SegNet decoder block: 2x2 max-unpool with the encoder's switches, then a conv stack."""
 
     def __init__(self, in_channels: int, out_channels: int, n_convs: int = 2) -> None:
         super().__init__()
-        self.unpool = nn.MaxUnpool2d(2, 2)
         self.convs = conv_stack(in_channels, out_channels, n_convs, mid_channels=in_channels)
 
-    def forward(self, x: torch.Tensor, indices: torch.Tensor, size: torch.Size) -> torch.Tensor:
-        return self.convs(self.unpool(x, indices, output_size=size))
+    def forward(self, x: torch.Tensor, switches: torch.Tensor) -> torch.Tensor:
+        return self.convs(unpool_switches(x, switches))
 
 
 class SSMABlock(nn.Module):

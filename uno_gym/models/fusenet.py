@@ -6,13 +6,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .blocks import DecoderBlock, check_channels, check_divisible, max_pool2x2, stream_pair, unpool_decode
+from .blocks import DecoderBlock, check_channels, check_divisible, stream_pair, unpool_decode
+from .switches import pool_switches
 
 
 class FuseNet(nn.Module):
     """Two SegNet encoders (RGB, depth); at the end of each encoder block, before pooling, the depth
     features are added into the RGB stream; one SegNet decoder on the RGB stream, unpooling with the
-    RGB stream's indices. ``forward(rgb, depth) -> logits (B, C, H, W)``.
+    RGB stream's pooling switches. ``forward(rgb, depth) -> logits (B, C, H, W)``.
 
     Parameters at the default config (width 18, depth 3, 6 classes): 276 k, against 292 k for the
     two SegNet experts together.
@@ -47,8 +48,8 @@ class FuseNet(nn.Module):
         for i, (enc_rgb, enc_d) in enumerate(zip(self.rgb_enc, self.depth_enc)):
             fd = enc_d(d)
             f = enc_rgb(x) + fd
-            x, idx = max_pool2x2(f)
-            stack.append((idx, f.shape))
+            x, switches = pool_switches(f)
+            stack.append(switches)
             x = self.dropout(x)
             if i < self.depth - 1:
                 d = F.max_pool2d(fd, 2, 2)

@@ -7,7 +7,7 @@ forward is a flat sequence of tensor ops, traceable for ONNX export. Outputs equ
 up to float rounding (the folding reorders a multiply-add).
 
 Architectures are unchanged: the copy reads its layers from the trained model and runs the same graph
-(SegNet max-pool indices by the same tie rule and unpooling, FuseNet's depth-into-RGB sums, SSMA's gated fusion blocks and
+(SegNet max-pool switches and unpooling, FuseNet's depth-into-RGB sums, SSMA's gated fusion blocks and
 bilinear decoder).
 """
 
@@ -18,21 +18,12 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_weights
 
-from .blocks import (
-    ConvBNReLU,
-    DecoderBlock,
-    EncoderBlock,
-    SSMABlock,
-    check_channels,
-    check_divisible,
-    max_pool2x2,
-    window_choice,
-    window_offsets,
-)
+from .blocks import ConvBNReLU, DecoderBlock, EncoderBlock, SSMABlock, check_channels, check_divisible
 from .config import DEPTH_CHANNELS, RGB_CHANNELS
 from .fusenet import FuseNet
 from .segnet import SegNet
 from .ssma import SSMA
+from .switches import pool_switches, unpool_switches
 from .tempnet import TempNet
 
 
@@ -66,43 +57,13 @@ def _relu_stack(convs: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
 
 
 def pool2x2(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """2x2 max-pooling with indices for ``unpool2x2``, by the training models' tie rule (``blocks.window_choice``).
-
-    In torch: ``blocks.max_pool2x2`` (indices within each plane). During ONNX export (static shapes) the
-    indices are ONNX MaxUnpool's, over the whole tensor: the window's chosen position ``k`` looked up in a
-    constant table of offsets and added to the window's corner.
-    """
-    if torch.onnx.is_in_onnx_export():
-        n, c, h, w = (int(v) for v in x.shape)
-        pooled, k = window_choice(x)
-        corner = (torch.arange(n * c).reshape(n, c, 1, 1) * (h * w) + torch.arange(0, h, 2).reshape(1, 1, -1, 1) * w
-                  + torch.arange(0, w, 2).reshape(1, 1, 1, -1))
-        return pooled, corner + window_offsets(w)[k]
-    return max_pool2x2(x)
+    """2x2 max-pooling with the training models' switches (``switches.pool_switches``), for ``unpool2x2``."""
+    return pool_switches(x)
 
 
-def unpool2x2(x: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
-    """2x2 max-unpooling with ``pool2x2``'s indices: ``F.max_unpool2d(x, indices, 2)``.
-
-    During export the indices run over the whole tensor, so the unpooling is done on the tensor seen as one
-    ``(N·C·H, W)`` plane (row-major flat indices are the same), which exports to a single ONNX MaxUnpool.
-    """
-    n, c, h, w = (int(v) for v in x.shape)
-    if torch.onnx.is_in_onnx_export():
-        plane = torch._C._nn.max_unpool2d(x.reshape(1, 1, n * c * h, w), indices.reshape(1, 1, n * c * h, w),
-                                          [2 * n * c * h, 2 * w])
-        return plane.reshape(n, c, 2 * h, 2 * w)
-    return torch._C._nn.max_unpool2d(x, indices, [2 * h, 2 * w])
-
-
-def _max_unpool_symbolic(g, x, indices, size):
-    """``aten::max_unpool2d`` -> ONNX MaxUnpool (indices over the whole tensor, as ``pool2x2`` exports them)."""
-    from torch.onnx import symbolic_helper
-
-    n, c = symbolic_helper._get_tensor_sizes(x)[:2]
-    out = [int(n), int(c), *symbolic_helper._maybe_get_const(size, "is")]
-    return g.op("MaxUnpool", x, indices, g.op("Constant", value_t=torch.tensor(out, dtype=torch.long)),
-                kernel_shape_i=[2, 2], strides_i=[2, 2])
+def unpool2x2(x: torch.Tensor, switches: torch.Tensor) -> torch.Tensor:
+    """2x2 max-unpooling with ``pool2x2``'s switches (nearest upsampling times the weights; ONNX: Resize, Mul)."""
+    return unpool_switches(x, switches)
 
 
 class _Encoder(nn.Module):
@@ -119,8 +80,8 @@ class _Decoder(nn.Module):
         super().__init__()
         self.convs = _convs(block.convs)
 
-    def forward(self, x: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
-        return _relu_stack(self.convs, unpool2x2(x, indices))
+    def forward(self, x: torch.Tensor, switches: torch.Tensor) -> torch.Tensor:
+        return _relu_stack(self.convs, unpool2x2(x, switches))
 
 
 class SegNetInference(nn.Module):
@@ -416,7 +377,7 @@ class CompiledGraph:
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
             symbolics = {"softmax": _softmax_symbolic(False), "log_softmax": _softmax_symbolic(True),
-                         "mean": _mean_symbolic, "max_unpool2d": _max_unpool_symbolic}
+                         "mean": _mean_symbolic}
             for op, fn in symbolics.items():
                 torch.onnx.register_custom_op_symbolic(f"aten::{op}", fn, ONNX_OPSET)
             try:

@@ -34,7 +34,7 @@ def mc_dropout_samples(model: nn.Module, x: torch.Tensor, T: int, max_batch: int
 
 
 class SegNet(nn.Module):
-    """SegNet encoder/decoder: ``depth`` blocks of (conv3x3-BN-ReLU ×2, max-pool with indices), mirrored
+    """SegNet encoder/decoder: ``depth`` blocks of (conv3x3-BN-ReLU ×2, max-pool with switches), mirrored
     by max-unpool decoder blocks, then a 1x1 classifier. Channels ``width · 2**level``.
 
     ``nn.Dropout2d`` after every encoder block and every inner decoder block makes it a Bayesian
@@ -59,8 +59,8 @@ class SegNet(nn.Module):
         check_divisible(x, 2**self.depth, "SegNet")
         stack = []
         for enc in self.encoders:
-            f, x, idx = enc(x)
-            stack.append((idx, f.shape))
+            _, x, switches = enc(x)
+            stack.append(switches)
             x = self.dropout(x)
         return self.classifier(unpool_decode(self.decoders, x, stack, self.dropout))
 

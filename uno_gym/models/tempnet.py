@@ -11,7 +11,7 @@ from .blocks import DecoderBlock, EncoderBlock, check_channels, check_divisible
 
 class TempNet(nn.Module):
     """Spatial temperature network (paper §III-B): 2 down blocks, 2 up blocks (conv3x3-BN-ReLU ×2,
-    max-pool / unpool with indices), a 1-channel head, ``ReLU + floor`` so that ``t >= floor > 0``.
+    max-pool / unpool with switches), a 1-channel head, ``ReLU + floor`` so that ``t >= floor > 0``.
 
     Input is the expert's own input; output ``t`` ``(B, 1, H, W)`` multiplies the expert's logits
     (``softmax(logits · t)``). H and W must be divisible by 4. 9.1 k parameters at width 8, RGB input.
@@ -34,10 +34,10 @@ class TempNet(nn.Module):
         """Temperature map ``(B, 1, H, W)``, every value ``>= floor``."""
         check_channels(x, self.in_channels, "TempNet")
         check_divisible(x, 2**self.depth, "TempNet")
-        f1, x, i1 = self.down1(x)
-        f2, x, i2 = self.down2(x)
-        x = self.up2(x, i2, f2.shape)
-        x = self.up1(x, i1, f1.shape)
+        _, x, s1 = self.down1(x)
+        _, x, s2 = self.down2(x)
+        x = self.up2(x, s2)
+        x = self.up1(x, s1)
         return F.relu(self.head(x)) + self.floor
 
 

@@ -1,0 +1,64 @@
+"""SegNet's pooling switches as a continuous function: where max-unpooling puts each decoded feature.
+
+SegNet's encoder remembers, per 2x2 window, where the maximum was, and the decoder puts its feature there.
+With a plain argmax that place jumps when two values of a window are equal up to rounding, which clipped depth
+(sky, far field) and flat colour make common: the decoded map then changed with batch size, backend and oneDNN
+(``docs/results/determinism``). Here each position gets a weight instead of a yes/no:
+
+- a value is *tied* with the window's maximum m when it lies within ``tol = abs + rel·|m|`` of it, fully so
+  within ``(1 - band)·tol``, not at all beyond ``tol``, linearly in between (``t`` in [0, 1]);
+- the decoded feature goes to the first tied position (row-major): ``w_k = t_k · Π_{j<k} (1 - t_j)``.
+
+Where every value is clearly tied or clearly not (almost every window), ``w`` is one-hot and unpooling is
+SegNet's, with ties broken by position; in the narrow band it blends, so the output is continuous in the input
+and rounding moves it by a bounded amount instead of flipping it. The weights sum to one (the maximum itself is
+always tied). Pure tensor ops: training, the eager modules and the ONNX export compute the same thing.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-2)
+"""(absolute, relative) distance from a window's maximum within which a value counts as tied with it.
+Every arithmetic path rounds within ~1e-5 (relative) of the others, far inside it; 1 % was the widest tried
+band that cost the shipped networks no accuracy (the depth experts rely on the small gradients of smooth
+surfaces, which a 5 % band erases: ``docs/results/determinism``)."""
+TIE_BAND = 0.5
+"""Share of the tolerance over which a value passes from tied (gap <= (1 - band)·tol) to not tied (gap >= tol)."""
+
+
+def pool_switches(x: torch.Tensor, tolerance: tuple[float, float] | None = None,
+                  band: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """2x2 max-pooling of ``x`` (B, C, H, W) -> ``(pooled (B, C, H/2, W/2), switches (B, C, H, W))``.
+
+    ``pooled`` is ``max_pool2d``'s (gradients as usual); ``switches`` are the unpooling weights described in the
+    module docstring, without gradient (as SegNet's indices). ``tolerance`` and ``band`` default to
+    ``TIE_TOLERANCE`` and ``TIE_BAND``, read at call time; ``(0, 0)`` with any band is a plain first-maximum
+    argmax (the rule before this one).
+    """
+    atol, rtol = TIE_TOLERANCE if tolerance is None else tolerance
+    band = TIE_BAND if band is None else band
+    pooled = F.max_pool2d(x, 2, 2)
+    with torch.no_grad():
+        top = F.interpolate(pooled, scale_factor=2.0, mode="nearest")
+        tol = atol + rtol * top.abs()
+        gap = top - x
+        if atol == 0 and rtol == 0:  # plain argmax: tied only with itself
+            tied = (gap <= 0).to(x.dtype)
+        else:
+            tied = ((tol - gap) / (band * tol)).clamp(0.0, 1.0)
+        t00, t01, t10, t11 = tied[..., 0::2, 0::2], tied[..., 0::2, 1::2], tied[..., 1::2, 0::2], tied[..., 1::2, 1::2]
+        free01 = 1 - t00
+        free10 = free01 * (1 - t01)
+        free11 = free10 * (1 - t10)
+        weights = torch.stack([t00, t01 * free01, t10 * free10, t11 * free11], dim=2)  # (B, C, 4, H/2, W/2)
+        n, c, h, w = pooled.shape
+        switches = F.pixel_shuffle(weights.reshape(n, c * 4, h, w), 2)
+    return pooled, switches
+
+
+def unpool_switches(x: torch.Tensor, switches: torch.Tensor) -> torch.Tensor:
+    """2x2 max-unpooling of ``x`` (B, C, h, w) with ``pool_switches``' weights (B, C, 2h, 2w)."""
+    return F.interpolate(x, scale_factor=2.0, mode="nearest") * switches
