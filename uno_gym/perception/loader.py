@@ -92,9 +92,9 @@ class LearnedFrontEnd:
     copies of the networks with the fusion in the same graph (about 2x faster per frame at batch 1, see
     ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. On random inputs every
     backend gives the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to
-    1e-4); on real frames the shipped Drive depth network's maps change with the convolution's rounding (eager at
-    batch 1 against batched or fast: 7.7 % of test pixels, ``benchmarks/backend_agreement.py``), a defect of that
-    network. ``module`` stays the eager module.
+    1e-4), and on rendered frames every path (batch size, backend, oneDNN, threads) gives the same fused classes
+    (``benchmarks/backend_agreement.py``; the SegNet pooling switches are continuous, ``models/switches.py``).
+    ``module`` stays the eager module.
     """
 
     def __init__(self, name: str, module: torch.nn.Module, num_classes: int, max_depth: float,
@@ -257,8 +257,8 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
     ``loop``: the in-loop statistics and the links' k the loop-calibrated entries need; ``link_power`` overrides the
     entry's k (choosing it on validation degradations)."""
     entry = catalog.front_end(name)
-    if not entry.builtin or entry.kind == "oracle":
-        raise ValueError(f"front-end {name!r} is not composed from weights; composed ones: "
+    if not entry.builtin or entry.kind == "oracle" or entry.reads:
+        raise ValueError(f"front-end {name!r} is not composed from weights alone; composed ones: "
                          f"{', '.join(catalog.composed_front_ends())}")
     if entry.network:
         return _Single(entry.network, models[entry.network])
@@ -356,6 +356,14 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
                              f"(`uno-gym calibrate loop ENV --data DATA --out {path}`)")
         verify_sha256(path, manifest, [LOOP_CALIBRATION], required=is_shipped(path))
         loop = load_loop_calibration(path, num_classes, required=True)
+    if "degraded" in entry.reads:  # the privileged switch: the two experts, told where the sensors are degraded
+        from .reference import PrivilegedSwitch
+
+        experts = {m: LearnedFrontEnd(m, compose(m, models, stats, manifest["temperatures"]), num_classes,
+                                      float(manifest["max_depth"]), tuple(manifest["class_names"]),
+                                      frame_size=_frame_size(manifest), device=dev, backend=backend)
+                   for m in EXPERT_INPUTS}
+        return PrivilegedSwitch(name, experts, entry.fusion)
     module = compose(name, models, stats, manifest["temperatures"], loop=loop, link_power=link_power)
     return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]),
                            frame_size=_frame_size(manifest), device=dev, backend=backend)
