@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> dict:
     from uno_gym.models import switches
     from uno_gym.perception.agreement import compare_paths, default_paths, path_outputs, rendered_frames
     from uno_gym.perception.loader import load_front_end
-    from uno_gym.provenance import environment
+    from uno_gym.provenance import environment, write_json_atomic
 
     if args.tie_tolerance is not None:
         atol, rtol = (float(v) for v in args.tie_tolerance.split(","))
@@ -53,22 +53,19 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{len(rgb)} rendered frames, {len(paths)} paths per front-end")
     print("| front-end | argmax agree (worst pair) | max abs dp (worst pair) | meets target |")
     print("|---|---|---|---|")
+    result = {"env_id": args.env_id, "frames": int(len(rgb)), "fogs": sorted(set(fog.tolist())), "seed": args.seed,
+              "paths": [q.name for q in paths], "tie_tolerance": list(switches.TIE_TOLERANCE),
+              "tie_band": switches.TIE_BAND, "results": report, "environment": environment()}
     for name in tqdm(names, desc="front-ends", leave=False):
         outputs = path_outputs(lambda backend, n=name: load_front_end(n, family, weights=args.weights, backend=backend),
                                rgb, depth, paths)
         s = report[name] = compare_paths(outputs)
         tqdm.write(f"| {name} | {100 * s['argmax_agree_worst']:.4f} % ({' / '.join(s['worst_agree_pair'])}) | "
                    f"{s['max_dp_worst']:.2g} ({' / '.join(s['worst_dp_pair'])}) | {'yes' if s['meets_target'] else 'NO'} |")
-    result = {"env_id": args.env_id, "frames": int(len(rgb)), "fogs": sorted(set(fog.tolist())), "seed": args.seed,
-              "paths": [q.name for q in paths], "tie_tolerance": list(switches.TIE_TOLERANCE),
-              "tie_band": switches.TIE_BAND, "results": report,
-              "environment": environment(),
-              "seconds": round(time.perf_counter() - start, 1)}
-    if args.out:
-        from uno_gym.provenance import write_json_atomic
-
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(args.out, result)
+        result["seconds"] = round(time.perf_counter() - start, 1)
+        if args.out:  # after every front-end: an interrupted run keeps what it measured
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(args.out, result)
     return result
 
 
