@@ -114,6 +114,7 @@ def trained(tmp_path_factory) -> tuple[PolicyConfig, Path]:
     return cfg, path
 
 
+@pytest.mark.slow
 def test_training_writes_artifacts(trained):
     cfg, path = trained
     out = path.parent
@@ -129,6 +130,7 @@ def test_training_writes_artifacts(trained):
     assert list((out / "tb").rglob("events.out.tfevents*"))
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_under_seed(trained, tmp_path):
     _, path = trained
     other = train_policy(config_for(ENV_ID, timesteps=32, seed=5, **TINY), tmp_path, progress=False)
@@ -138,6 +140,7 @@ def test_training_is_deterministic_under_seed(trained, tmp_path):
         torch.testing.assert_close(a[k], b[k])
 
 
+@pytest.mark.slow
 def test_reloaded_policy_acts_identically(trained, tmp_path):
     _, path = trained
     model = load_policy(path)
@@ -154,6 +157,7 @@ def test_reloaded_policy_acts_identically(trained, tmp_path):
     np.testing.assert_array_equal(load_policy(path.parent).predict(batch, deterministic=True)[0], a)
 
 
+@pytest.mark.slow
 def test_resume_continues_timesteps(trained, tmp_path):
     _, path = trained
 
@@ -196,6 +200,7 @@ def test_cli_smoke(tmp_path):
     assert (tmp_path / "policy.zip").is_file()
 
 
+@pytest.mark.slow
 def test_behavior_cloning_imitates_the_autopilot():
     """After cloning, the policy's deterministic actions are closer to the autopilot's than before."""
     from stable_baselines3 import PPO
@@ -253,6 +258,7 @@ def test_subprocess_workers_use_one_torch_thread(monkeypatch):
         torch.set_num_threads(threads)
 
 
+@pytest.mark.slow
 def test_crash_after_behaviour_cloning_resumes_from_it(tmp_path, monkeypatch):
     """A crash before the first PPO checkpoint keeps the warm start: the rerun loads bc_policy.zip, no cloning."""
     import stable_baselines3
@@ -390,6 +396,7 @@ def test_cli_bad_arguments_exit_2(argv, message, capsys, tmp_path):
     assert "uno-gym policy train: error:" in err and re.search(message, err), err
 
 
+@pytest.mark.slow
 def test_policy_sha256_is_recorded_and_checked(trained, tmp_path):
     from uno_gym.perception.weights import sha256_file
 
@@ -446,6 +453,7 @@ def test_shipped_policy_fits_the_wrapped_environment(env_id):
     env.close()
 
 
+@pytest.mark.slow
 def test_damaged_checkpoint_is_a_clear_error(trained, tmp_path):
     _, path = trained
     run = tmp_path / "run"

@@ -34,6 +34,7 @@ def test_model_macs_script_reports_the_tempnet_share():
     assert "| tempnet_rgb |" in out and "TempNets / experts" in out
 
 
+@pytest.mark.slow
 def test_perception_cost_retimes_the_cost_column_only(tiny_study, tmp_path, capsys):
     import json
     import shutil
@@ -50,19 +51,41 @@ def test_perception_cost_retimes_the_cost_column_only(tiny_study, tmp_path, caps
     assert "uno++-gdc" in capsys.readouterr().out and "uno++-gdc" in (out / "tables.md").read_text()
 
 
-def test_backend_agreement_compares_eager_and_fast_frame_by_frame(tiny_study, tmp_path, capsys):
+@pytest.mark.slow
+def test_backend_agreement_compares_every_path_on_rendered_frames(tiny_study, tmp_path, capsys):
     import json
 
     root, _, _ = tiny_study
     out = tmp_path / "agreement.json"
-    report = _module("backend_agreement").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--frames", "2",
-                                                "--front-ends", "depth,uno++", "--weights", str(root / "weights"),
+    result = _module("backend_agreement").main(["uno_gym/Navigate-v0", "--frames", "1", "--front-ends", "depth,uno++",
+                                                "--batches", "1,2", "--threads", "1", "--weights", str(root / "weights"),
                                                 "--out", str(out)])
-    assert set(report) == {"depth", "uno++"} and json.loads(out.read_text())["results"] == report
-    for per_fog in report.values():
-        for s in per_fog.values():
-            assert s["frames"] == 2 and 0.0 <= s["argmax_agree_min"] <= s["argmax_agree_mean"] <= 1.0
-    assert {"max_dd_rgb", "max_dd_depth"} <= set(next(iter(report["uno++"].values())))
-    assert "| uno++ (" in capsys.readouterr().out
+    assert json.loads(out.read_text())["results"] == result["results"] and set(result["results"]) == {"depth", "uno++"}
+    assert result["frames"] == 3 and result["fogs"] == [0.0, 50.0, 100.0] and len(result["paths"]) == 6
+    for s in result["results"].values():
+        assert s["paths"] == 6 and 0.0 <= s["argmax_agree_worst"] <= 1.0 and s["max_dp_worst"] >= 0.0
+    assert {"versions", "cpu", "threads"} <= set(result["environment"])
+    assert "| uno++ |" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--frames"):
-        _module("backend_agreement").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--frames", "0"])
+        _module("backend_agreement").main(["uno_gym/Navigate-v0", "--frames", "0"])
+
+
+@pytest.mark.slow
+def test_switches_miou_and_layer_diagnosis_and_page(tiny_study, tmp_path):
+    import json
+
+    root, _, _ = tiny_study
+    folder = tmp_path / "determinism"
+    folder.mkdir()
+    miou = _module("switches_miou").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--front-ends", "depth",
+                                          "--weights", str(root / "weights"), "--out", str(folder / "Navigate-v0-miou.json")])
+    row = miou["results"]["depth"]
+    assert set(row) == {"plain argmax", "switches"} and 0 <= row["switches"]["in_distribution"] <= 100
+    layers = _module("pooling_ties").layer_divergence(torch.nn.Identity(), (torch.zeros(2, 1, 4, 4),), batch=2)
+    assert layers["layers"] == [] and layers["first_divergent_layer"] is None
+    agreement = _module("backend_agreement").main(["uno_gym/Navigate-v0", "--frames", "1", "--front-ends", "depth",
+                                                   "--batches", "1", "--threads", "1", "--weights", str(root / "weights"),
+                                                   "--out", str(folder / "Navigate-v0.json")])
+    assert agreement["results"]["depth"]["paths"] == 3
+    text = _module("determinism_report").main([str(folder)])
+    assert "## Navigate-v0" in text and "| depth |" in text and json.loads((folder / "Navigate-v0.json").read_text())

@@ -99,6 +99,7 @@ def test_unofusion_checks_what_consistency_needs():
         UNOFusion(experts, inputs, metrics=(CONSISTENCY_METRIC,))
 
 
+@pytest.mark.slow
 def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     import shutil
 

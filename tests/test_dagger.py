@@ -52,6 +52,7 @@ def straight(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_tiny_run_writes_policy_and_manifest(straight):
     m = json.loads((straight / "manifest.json").read_text())
     assert m["seed"] == 0 and m["command"] == f"uno-gym policy dagger {ENV}" and m["config"]["iterations"] == 2
@@ -64,6 +65,7 @@ def test_tiny_run_writes_policy_and_manifest(straight):
     load_policy(straight / "policy.zip")  # the shipped format: loads with the study's loader
 
 
+@pytest.mark.slow
 def test_dataset_holds_training_conditions_only(straight):
     names = set()
     for i in range(2):
@@ -89,6 +91,7 @@ def test_guard_reads_the_environment_not_the_config():
     assert data.size == 0
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_iterations(straight, tmp_path, monkeypatch):
     dagger.train_dagger(tiny_config(iterations=1), tmp_path, progress=False, front_end_overrides=OVERRIDES)
     chunk0 = tmp_path / "checkpoints" / "iter_000" / "data.npz"

@@ -93,6 +93,7 @@ def test_same_seed_same_scene_and_noise_whatever_the_actions():
     env.close()
 
 
+@pytest.mark.slow
 def test_skipping_the_segmentation_pass_changes_nothing_for_learned_front_ends(tiny_study, tiny_policy):
     from uno_gym.agents.policy.actor import PolicyActor
     from uno_gym.agents.policy.load import load_policy
@@ -127,6 +128,7 @@ def test_log_survives_a_torn_line(tmp_path):
     assert sorted(k[2] for k in log.load()) == [1, 2, 3]
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_workers(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     one = run_study(_cfg(root, workers=1), tmp_path / "one", tiny_policy, progress=False)
@@ -136,6 +138,7 @@ def test_results_do_not_depend_on_workers(tiny_study, tiny_policy, tmp_path):
     assert one["config_hash"] == two["config_hash"]  # workers is not part of the results' config
 
 
+@pytest.mark.slow
 def test_ray_backend_matches_local(tiny_study, tiny_policy, tmp_path):
     ray = pytest.importorskip("ray")  # the optional extra uno-gym[ray]
     root, _, _ = tiny_study
@@ -149,6 +152,7 @@ def test_ray_backend_matches_local(tiny_study, tiny_policy, tmp_path):
     assert via_ray["pairs"] == local["pairs"] and via_ray["run"]["backend"] == "ray"
 
 
+@pytest.mark.slow
 def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = _cfg(root, episodes=3, front_ends=("rgb", "uno"))
@@ -175,6 +179,7 @@ def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, t
     assert resumed["pairs"] == ref["pairs"]
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = _cfg(root, episodes=1, conditions=("fog_0",), front_ends=("oracle",))
@@ -190,6 +195,7 @@ def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):
     assert res.returncode == 2 and "different config" in res.stderr
 
 
+@pytest.mark.slow
 def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):
     """A second run into a folder another process is writing to is refused; a killed holder frees it."""
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.study.store import OutputLock\n"
@@ -216,6 +222,7 @@ def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_policy_actor_acts_exactly_as_predict(tiny_study, tiny_policy):
     """The workers' PolicyActor skips predict's per-call eval switch; its actions must be bit-identical."""
     from uno_gym.agents.policy.actor import PolicyActor

@@ -24,6 +24,7 @@ def test_wilson_interval_known_values():
         wilson_interval(3, 2)
 
 
+@pytest.mark.slow
 def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     root, _, _ = tiny_study
     cfg = EvalConfig(env_id=ENV, episodes=2, conditions=("fog_0", "rgb_camera_failing"), front_ends=("oracle", "uno++"),

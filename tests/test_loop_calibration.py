@@ -84,6 +84,7 @@ def test_relative_link_mutes_the_leak_with_the_failing_expert(fixed_delta):
     torch.testing.assert_close(rel, torch.softmax(z[1] * 0.9, dim=1), atol=1e-6, rtol=0)
 
 
+@pytest.mark.slow
 def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
     import shutil
 
@@ -118,6 +119,7 @@ def test_relative_link_choice_rule():
     assert k == 2.0 and summary["6"]["validation"] == 1.0 and summary["0"]["in_distribution"] == 1.0
 
 
+@pytest.mark.slow
 def test_cl_front_ends_need_the_loop_file(tiny_study, tmp_path):
     import shutil
 

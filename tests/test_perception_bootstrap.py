@@ -103,6 +103,7 @@ def test_collect_rejects_scene_sizes_that_split_a_state_and_seeds_outside_the_bl
         collect(ENV, str(tmp_path), 12, "val", seed=10_000, width=16, height=16, progress=False)
 
 
+@pytest.mark.slow
 def test_evaluation_records_scenes_and_intervals_shaped_like_the_tables(tiny_study):
     _, _, results = tiny_study
     assert set(results["scenes"]) == {"train", "val", "test"}

@@ -62,6 +62,7 @@ def test_test_split_renders_each_state_at_every_fog(tmp_path):
         assert (segs == segs[0]).all(), "fog must not change the ground truth"
 
 
+@pytest.mark.slow
 def test_tiny_study_produces_every_table(tiny_study):
     root, manifest, results = tiny_study
     grid = conditions.names()
@@ -102,6 +103,7 @@ def test_tiny_study_produces_every_table(tiny_study):
     assert manifest["command"] == "test" and set(manifest["validation"]) >= {"rgb", "depth", "ssma", "fusenet"}
 
 
+@pytest.mark.slow
 def test_tiny_weights_give_every_front_end(tiny_study):
     root, _, _ = tiny_study
     rgb = np.random.default_rng(0).integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
@@ -117,6 +119,7 @@ def test_tiny_weights_give_every_front_end(tiny_study):
         assert single.shape == (1, 6, 32, 32)
 
 
+@pytest.mark.slow
 def test_training_resumes_from_checkpoints(tiny_study, tmp_path, monkeypatch):
     """A rerun over finished checkpoints trains no epoch again; a lost checkpoint retrains that model only."""
     import shutil
@@ -159,6 +162,7 @@ def _drop_sha256(path):
     (path / "manifest.json").write_text(json.dumps(manifest))
 
 
+@pytest.mark.slow
 def test_unknown_and_damaged_inputs_raise_clear_errors(tiny_study, tmp_path):
     root, _, _ = tiny_study
     with pytest.raises(ValueError, match="unknown front-end 'unoo'.*uno\\+\\+"):
@@ -207,6 +211,7 @@ def test_unknown_and_damaged_inputs_raise_clear_errors(tiny_study, tmp_path):
         load_front_end("rgb", weights=tmp_path / "file")
 
 
+@pytest.mark.slow
 def test_save_weights_records_sha256_of_every_file(tiny_study):
     from uno_gym.perception.weights import sha256_file
 
@@ -265,6 +270,7 @@ class _DeviceTensor:
         raise TypeError("can't convert cuda:0 device type tensor to numpy. Use Tensor.cpu() first")
 
 
+@pytest.mark.slow
 def test_front_end_device(tiny_study, monkeypatch):
     from uno_gym.perception.loader import LearnedFrontEnd
 
@@ -295,6 +301,7 @@ def test_front_end_device(tiny_study, monkeypatch):
             load_front_end("rgb", weights=root / "weights", device="cuda")
 
 
+@pytest.mark.slow
 def test_uno_delta_falls_under_blackout(tiny_study, tmp_path):
     """Behaviour, not plumbing: a briefly trained RGB expert + TempNet give delta < 1 under blackout, 1 at fog 0."""
     from uno_gym.perception.train import _tensors, train_model

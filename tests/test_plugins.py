@@ -193,6 +193,7 @@ def test_a_missing_plugin_module_is_a_clear_cli_error():
 
 
 # ---------------------------------------------------------------------- end to end, no other edit
+@pytest.mark.slow
 def test_plugins_run_through_the_study_report_and_perception_eval(plugin_file, tiny_study, tiny_policy, tmp_path):
     from uno_gym.agents.study.report import build_report
     from uno_gym.agents.study.run import EvalConfig, run_study
