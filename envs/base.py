@@ -195,6 +195,8 @@ class UnoMujocoEnv(gym.Env):
         self._chase: SensorRenderer | None = None
         self._bound_model: bool | None = None
         self._noise_rng = np.random.default_rng(0)
+        self._region_seed = 0
+        self._masks: dict[str, dict[str, np.ndarray]] = {}
         self.steps = 0
 
     # ------------------------------------------------------------------ conditions
@@ -313,7 +315,10 @@ class UnoMujocoEnv(gym.Env):
         self._bound_model = None  # the renderers must bind the new model
         self._ego_geoms = np.flatnonzero(self.model.geom_contype == EGO_CONTYPE)
         self._cam_ids = (self.model.camera("ego_cam").id, self.model.camera("chase_cam").id)
-        self._noise_rng = np.random.default_rng(rng.integers(2**63))
+        noise_seed = rng.integers(2**63)
+        self._noise_rng = np.random.default_rng(noise_seed)
+        self._region_seed = int(noise_seed)  # where a composite's regions fall this episode (no draw of its own)
+        self._masks = {}
         self.steps = 0
         self._reset_task(rng)
         mujoco.mj_forward(self.model, self.data)
@@ -371,7 +376,18 @@ class UnoMujocoEnv(gym.Env):
 
     def _info(self, seg: np.ndarray) -> dict[str, Any]:
         c = self.active_condition()
-        return {"segmentation": seg, "condition": self._condition_label(c), "fog": self._effective_fog(c)}
+        return {"segmentation": seg, "condition": self._condition_label(c), "fog": self._effective_fog(c),
+                "degraded": self.degraded_masks(c)}
+
+    def degraded_masks(self, c: cond_lib.Condition | None = None) -> dict[str, np.ndarray]:
+        """Per modality, a bool (H, W) mask of the pixels the condition in force degrades this episode
+        (``info["degraded"]``, fresh arrays each call; privileged: for reference front-ends, never for the method under
+        test)."""
+        c = self.active_condition() if c is None else c
+        key = f"{c.name}|{c.corruption}|{c.severity}|{self._effective_fog(c):g}"
+        if key not in self._masks:
+            self._masks[key] = cond_lib.degraded_masks(c, self.height, self.width, self._region_seed, self.fog)
+        return {m: a.copy() for m, a in self._masks[key].items()}
 
     def _bind_renderer(self) -> SensorRenderer:
         if self._renderer is None:
@@ -392,7 +408,7 @@ class UnoMujocoEnv(gym.Env):
             else:  # for perception that never reads the ground truth: skip its render pass
                 rgb, depth = self._render_rgbd(self._effective_fog(c))
                 seg = np.full((self.height, self.width), self.background_class, np.int64)
-            rgb, depth = cond_lib.corrupt(c, rgb, depth, self._noise_rng, self.max_depth)
+            rgb, depth = cond_lib.corrupt(c, rgb, depth, self._noise_rng, self.max_depth, self._region_seed)
         else:  # segmentation-only mode for ground-truth (oracle) policies: one render pass
             r = self._bind_renderer()
             seg = r.segmentation(self.data, self._ego_cam, self.geom_class, self.background_class, update=True)

@@ -263,6 +263,12 @@ class FrontEndEntry:
     """Position in the default study (``uno-gym evaluate``); None: only with ``--front-ends all`` or by name."""
     summary: bool = True
     """Shown in the short perception tables (README) and the perception bar chart."""
+    reads: tuple[str, ...] = ()
+    """Side information from the environment's ``info`` the perception wrapper passes it (``SIDE_INPUTS``:
+    ``"degraded"``, the condition's per-modality degradation masks); such a front-end is privileged."""
+    privileged: bool = False
+    """Told something a deployed robot does not know (ground truth, where its sensors are degraded): a reference,
+    never ranked against the others (``ranked_front_ends``)."""
 
     def __post_init__(self) -> None:
         def bad(what: str) -> ValueError:
@@ -276,6 +282,13 @@ class FrontEndEntry:
             raise bad(f"inputs must be distinct streams of {list(MODALITIES)}, got {list(self.inputs)}")
         if (self.kind == "plugin") != (self.factory is not None):
             raise bad("a plugin needs a factory, and only a plugin has one")
+        if any(r not in SIDE_INPUTS for r in self.reads) or len(set(self.reads)) != len(self.reads):
+            raise bad(f"reads must be distinct side inputs of {list(SIDE_INPUTS)}, got {list(self.reads)}")
+        if self.reads and not self.privileged:
+            raise bad(f"a front-end that reads {list(self.reads)} is told where the sensors are degraded: mark it "
+                      "privileged=True")
+        if self.privileged and self.study_rank not in (None, 0):
+            raise bad("a privileged front-end is a reference, never ranked: leave study_rank None")
         if self.kind in ("oracle", "plugin"):
             if self.network or self.leak or self.link or self.calibration != "none":
                 raise bad(f"a {self.kind} front-end is not composed from weights: network, leak, link and "
@@ -326,13 +339,17 @@ class FrontEndEntry:
         return tuple(out)
 
 
+SIDE_INPUTS: tuple[str, ...] = ("degraded",)
+"""What a privileged front-end may read beside the sensor streams: ``"degraded"``, ``info["degraded"]`` (per modality,
+the bool (H, W) mask of the pixels the condition degrades)."""
+
 ORACLE = "oracle"
 """Ground truth as one-hot probabilities: the upper bound on what perception can give a policy."""
 HEADLINE = "uno++"
 """The front-end the reports compare against every other one (the paper's full method)."""
 
 _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
-    FrontEndEntry(ORACLE, "oracle", inputs=(), study_rank=0, summary=False),
+    FrontEndEntry(ORACLE, "oracle", inputs=(), study_rank=0, summary=False, privileged=True),
     FrontEndEntry("rgb", "single", ("rgb",), network="rgb", study_rank=7),
     FrontEndEntry("depth", "single", ("depth",), network="depth", study_rank=8),
     FrontEndEntry("softmult", "rule_fusion", fusion="soft_mult", study_rank=5),
@@ -348,6 +365,11 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("uno-gd", "uno", calibration="loop", link=Link("relative")),
     FrontEndEntry("uno++-gd", "uno", calibration="loop", leak=True, link=Link("relative", choose=True)),
     FrontEndEntry("uno++-gdc", "uno", calibration="loop", leak=True, link=Link("consistency", choose=True)),
+    # reference rules that tell fusion from switching (the v1 benchmark): not in the paper
+    FrontEndEntry("delta-switch", "rule_fusion", fusion="delta_switch", calibration="split", summary=False),
+    FrontEndEntry("max-confidence", "rule_fusion", fusion="max_confidence", summary=False),
+    FrontEndEntry("privileged-switch", "rule_fusion", fusion="noisy_or", reads=("degraded",), privileged=True,
+                  summary=False),
 )
 """The built-in front-ends in the perception tables' order (Table II). A new variant is one entry here."""
 
@@ -415,8 +437,24 @@ def perceiving_front_ends() -> tuple[str, ...]:
 
 
 def composed_front_ends() -> tuple[str, ...]:
-    """The front-ends composed from a weights directory (built-ins and variants; not the oracle, not plugins)."""
-    return tuple(n for n in perceiving_front_ends() if _FRONT_ENDS[n].builtin)
+    """The front-ends composed from a weights directory (built-ins and variants; not the oracle, not plugins, not
+    those that read side information: they need the environment's ``info``)."""
+    return tuple(n for n in perceiving_front_ends() if _FRONT_ENDS[n].builtin and not _FRONT_ENDS[n].reads)
+
+
+def privileged_front_ends() -> tuple[str, ...]:
+    """The references told what a robot does not know (the oracle, the privileged switch): never ranked."""
+    return tuple(n for n, e in _table().items() if e.privileged)
+
+
+def ranked_front_ends() -> tuple[str, ...]:
+    """The front-ends a leaderboard ranks: every perceiving front-end that is not privileged."""
+    return tuple(n for n in perceiving_front_ends() if not _FRONT_ENDS[n].privileged)
+
+
+def front_end_reads(name: str) -> tuple[str, ...]:
+    """The side inputs ``name`` reads from the environment's ``info`` (``SIDE_INPUTS``)."""
+    return front_end(name).reads
 
 
 def summary_front_ends() -> tuple[str, ...]:
@@ -508,6 +546,62 @@ VALIDATION_SENSOR_FAILURES: tuple[str, ...] = ("signal_loss", "flatline", "depth
 """Validation sensor failures: a sensor that returns noise or one stuck value. Disjoint from the study's dead
 sensors (``blackout``: black frame; the failing depth sensor: ``depth_dropout``); with the degradations above
 they choose the ``-gd`` front-ends' link by closed-loop episodes."""
+
+COMPOSITE_CONDITIONS: Mapping[str, str] = MappingProxyType({
+    # joint: both sensors partly degraded at once; severities chosen on the perception validation split so that each
+    # single expert keeps 35-75 % of its clean mIoU (benchmarks/choose_joint_severities.py, docs/results/v1_grid/)
+    "joint_blur_gaussian": "motion_blur:3+depth_gaussian_noise:3",
+    "joint_snow_shot": "snow:3+depth_shot_noise:3",
+    "joint_frost_impulse": "frost:3+depth_impulse_noise:3",
+    "joint_impulse_dropout": "impulse_noise:3+depth_dropout:3",
+    # complementary: each sensor dead in its own part of the frame, the split drawn per episode
+    "comp_blackout_lr": "blackout:5@left_moving+depth_blackout:5@right_moving",
+    "comp_blackout_tb": "depth_blackout:5@top_moving+blackout:5@bottom_moving",
+    # their validation counterparts, from validation degradations only
+    "val_joint_contrast_holes": "contrast:3+depth_holes:3",
+    "val_joint_defocus_quantization": "defocus_blur:3+depth_quantization:3",
+    "val_joint_gaussian_holes": "gaussian_noise:3+depth_holes:3",
+    "val_joint_shot_quantization": "shot_noise:3+depth_quantization:3",
+    "val_comp_signal_loss_lr": "signal_loss:5@left_moving+depth_signal_loss:5@right_moving",
+    "val_comp_flatline_tb": "depth_flatline:5@top_moving+flatline:5@bottom_moving",
+})
+"""Named composite conditions -> their parts (``uno_gym.conditions.composite``: ``<part>[:<severity>][@<region>]``
+joined by ``+``; regions ``uno_gym.parts.REGIONS``)."""
+
+PROTOCOL_GRIDS: Mapping[str, Mapping[str, tuple[str, ...]]] = MappingProxyType({
+    "v1": MappingProxyType({
+        "clean": ("fog_0", "fog_50"),
+        "rgb": ("fog_100", "motion_blur", "frost", "snow", "brightness", "blackout", "impulse_noise",
+                "fog_rolling_in", "rgb_camera_failing"),
+        "depth": ("depth_gaussian_noise", "depth_shot_noise", "depth_impulse_noise", "depth_sensor_failing"),
+        "joint": ("joint_blur_gaussian", "joint_snow_shot", "joint_frost_impulse", "joint_impulse_dropout"),
+        "complementary": ("comp_blackout_lr", "comp_blackout_tb"),
+    }),
+})
+"""Study grids by version: family -> condition (or schedule) names. ``clean``: in distribution; ``rgb`` / ``depth``:
+one sensor fails; ``joint``: both sensors partly degraded; ``complementary``: each sensor dead in a different region
+that moves between episodes, so any whole-frame choice of one sensor loses part of the scene."""
+
+VALIDATION_GRIDS: Mapping[str, Mapping[str, tuple[str, ...]]] = MappingProxyType({
+    "v1": MappingProxyType({
+        "rgb": tuple(n for n in (*VALIDATION_DEGRADATIONS, *VALIDATION_SENSOR_FAILURES) if not n.startswith("depth_")),
+        "depth": tuple(n for n in (*VALIDATION_DEGRADATIONS, *VALIDATION_SENSOR_FAILURES) if n.startswith("depth_")),
+        "joint": ("val_joint_contrast_holes", "val_joint_defocus_quantization", "val_joint_gaussian_holes",
+                  "val_joint_shot_quantization"),
+        "complementary": ("val_comp_signal_loss_lr", "val_comp_flatline_tb"),
+    }),
+})
+"""The validation counterpart of each study grid (same families, validation degradations only): free parameters
+meant for robustness are chosen here, never on the study grid."""
+
+
+def protocol_grid(version: str = "v1", validation: bool = False) -> tuple[str, ...]:
+    """Every condition name of a grid version (study or validation), family by family."""
+    grids = VALIDATION_GRIDS if validation else PROTOCOL_GRIDS
+    if version not in grids:
+        raise ValueError(f"unknown grid version {version!r}; valid: {list(grids)}")
+    return tuple(n for names in grids[version].values() for n in names)
+
 
 SEED_BLOCKS: Mapping[str, SeedBlock] = MappingProxyType({b.name: b for b in (
     SeedBlock("policy_validation", 500, 1000, "DAgger / PPO policy selection (validation episodes)"),

@@ -15,7 +15,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from uno_gym.catalog import MODALITIES, TRAIN_FOGS
+from uno_gym.catalog import COMPOSITE_CONDITIONS, MODALITIES, TRAIN_FOGS
+from uno_gym.parts import Part, parse_part, part_only_names, valid_parts
 
 DEFAULT_SEVERITY = 3
 FOG_RANGE = (0.0, 100.0)
@@ -55,12 +56,22 @@ class Condition:
     """Corruption severity, 1 (mild) to 5 (strong)."""
     in_distribution: bool = False
     """True for the conditions perception and policies are trained on (fog 0 and fog 50)."""
+    parts: tuple[Part, ...] = ()
+    """A composite condition's degradations (``uno_gym.parts.Part``), applied in order; ``()``: the single
+    (``modality``, ``corruption``, ``severity``) above. For a composite, ``corruption`` is the parts' labels joined
+    by ``+`` and ``modality`` the one modality they degrade (None when they degrade both)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"condition name must be a non-empty str, got {self.name!r}")
         object.__setattr__(self, "fog", check_fog(self.fog))
         object.__setattr__(self, "severity", check_severity(self.severity))
+        if self.parts:
+            object.__setattr__(self, "parts", _check_parts(self.parts))
+            mods = {p.modality for p in self.parts}
+            object.__setattr__(self, "modality", mods.pop() if len(mods) == 1 else None)
+            object.__setattr__(self, "corruption", "+".join(p.label for p in self.parts))
+            return
         if self.modality not in (None, *MODALITIES):
             raise ValueError(f"modality must be one of {list(MODALITIES)} or None, got {self.modality!r}")
         if (self.modality is None) != (self.corruption is None):
@@ -73,8 +84,38 @@ class Condition:
                 raise ValueError(f"unknown {self.modality} corruption {self.corruption!r}; valid: {list(valid)}")
 
     def with_severity(self, severity: int) -> Condition:
-        """The same condition at another severity (validated)."""
-        return replace(self, severity=check_severity(severity))
+        """The same condition at another severity (validated); a composite's parts all take it."""
+        severity = check_severity(severity)
+        if self.parts:
+            return replace(self, severity=severity, parts=tuple(replace(p, severity=severity) for p in self.parts))
+        return replace(self, severity=severity)
+
+    @property
+    def degradations(self) -> tuple[Part, ...]:
+        """Its degradations as parts, single-part conditions included (``()`` for pure fog)."""
+        if self.parts:
+            return self.parts
+        if self.corruption is None:
+            return ()
+        return (Part(self.modality, self.corruption, self.severity),)
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        """The sensor streams its corruptions degrade (fog aside), in ``MODALITIES`` order."""
+        hit = {p.modality for p in self.degradations}
+        return tuple(m for m in MODALITIES if m in hit)
+
+
+def _check_parts(parts: object) -> tuple[Part, ...]:
+    """A composite's parts as a tuple; ValueError for a non-part or a part listed twice, naming the valid parts."""
+    if not isinstance(parts, (tuple, list)) or not all(isinstance(p, Part) for p in parts):
+        raise ValueError(f"parts must be a sequence of uno_gym.parts.Part, got {parts!r}; valid parts: {valid_parts()}")
+    seen = [(p.modality, p.corruption) for p in parts]
+    twice = sorted({p.part_name for p, k in zip(parts, seen) if seen.count(k) > 1})
+    if twice:
+        raise ValueError(f"part(s) {twice} listed twice in one condition; give each part once (valid parts: "
+                         f"{valid_parts()})")
+    return tuple(parts)
 
 
 def _fog(level: int, in_dist: bool) -> Condition:
@@ -149,6 +190,10 @@ def resolve(name: str | Condition, severity: int | None = None) -> Condition:
         if not 0 <= level <= 100:
             raise ValueError(f"fog level must be within 0..100, got {level:g} in {name!r}")
         cond = Condition(name=name, fog=level, in_distribution=level in TRAIN_FOGS)
+    elif name in COMPOSITE_CONDITIONS:
+        cond = composite(COMPOSITE_CONDITIONS[name], name=name)
+    elif any(ch in name for ch in "+:@") or name in part_only_names():
+        cond = composite(name)
     elif (plugin := degrade.registry.plugin_modality(name)) is not None:  # a registered degradation: its own name
         cond = Condition(name=name, modality=plugin, corruption=name)
     elif name.startswith("depth_") and name[len("depth_") :] in degrade.names("depth"):
@@ -158,12 +203,50 @@ def resolve(name: str | Condition, severity: int | None = None) -> Condition:
     else:
         raise ValueError(
             f"unknown condition {name!r}; valid: the paper grid {list(_BY_NAME)}, 'fog_N' (N in 0..100), "
-            f"an RGB corruption {list(degrade.names('rgb'))}, or 'depth_' + a depth corruption "
-            f"{list(degrade.names('depth'))}"
+            f"an RGB corruption {list(degrade.names('rgb'))}, 'depth_' + a depth corruption "
+            f"{list(degrade.names('depth'))}, a named composite {list(COMPOSITE_CONDITIONS)}, or parts joined by "
+            "'+' (<part>[:<severity>][@<region>])"
         )
     if severity is not None:
         cond = cond.with_severity(severity)
     return cond
+
+
+def composite(spec: str | tuple | list, name: str | None = None) -> Condition:
+    """A condition of several parts: ``spec`` a name like ``"snow:2+depth_shot_noise@right_moving"`` (parts joined by
+    ``+``, each ``<part>[:<severity>][@<region>]``, ``uno_gym.parts``) or a sequence of ``Part``; ``name`` defaults to
+    the spec. One whole-frame part is the plain single-part condition (same pixels as its own name). ValueError for
+    an unknown part or region, a bad severity or a part listed twice, naming the valid parts."""
+    if isinstance(spec, str):
+        if not spec or any(not t for t in spec.split("+")):
+            raise ValueError(f"bad composite condition {spec!r}: parts joined by '+', each "
+                             f"<part>[:<severity>][@<region>]; valid parts: {valid_parts()}")
+        parts = tuple(parse_part(t) for t in spec.split("+"))
+        name = spec if name is None else name
+    else:
+        parts = _check_parts(spec)
+        if name is None:
+            name = "+".join(p.label for p in parts)
+    if not parts:
+        raise ValueError(f"a composite condition needs at least one part; valid parts: {valid_parts()}")
+    _check_parts(parts)
+    if len(parts) == 1 and parts[0].region is None and parts[0].part_name not in part_only_names():
+        p = parts[0]
+        return Condition(name=name, modality=p.modality, corruption=p.corruption, severity=p.severity)
+    return Condition(name=name, parts=parts)
+
+
+def degraded_masks(cond: Condition, height: int, width: int, region_seed: int = 0,
+                   base_fog: float = 0.0) -> dict[str, np.ndarray]:
+    """Per modality, the bool (H, W) mask of the pixels ``cond`` degrades in the episode of ``region_seed``: the union
+    of its parts' regions (a whole-frame part: everywhere) and, for RGB, everywhere when the fog in force lies above
+    the training levels."""
+    out = {m: np.zeros((height, width), np.bool_) for m in MODALITIES}
+    for p in cond.degradations:
+        out[p.modality] = out[p.modality] | p.mask(height, width, region_seed)
+    if effective_fog(cond, base_fog) > max(TRAIN_FOGS):
+        out["rgb"][:] = True
+    return out
 
 
 SCHEDULES: dict[str, tuple[tuple[int, str], ...]] = {
@@ -245,6 +328,8 @@ def stream_view(cond: Condition, modality: str, base_fog: float = 0.0) -> tuple:
     """What one condition does to one sensor stream, as a comparable value (fog is an RGB effect: depth is the
     z-buffer, fog-free). Equal views give bit-identical inputs for the same seed."""
     corrupted = (cond.corruption, cond.severity) if cond.modality == modality else None
+    if cond.parts:  # the parts share one noise stream: a stream a part degrades depends on every part before it
+        corrupted = ("parts", cond.parts) if modality in cond.modalities else None
     if modality == "rgb":
         return (round(effective_fog(cond, base_fog), 6), corrupted)
     return (corrupted,)
@@ -256,12 +341,24 @@ def is_out_of_distribution(name: str) -> bool:
 
 
 def corrupt(
-    cond: Condition, rgb: np.ndarray, depth: np.ndarray, rng: np.random.Generator, max_depth: float
+    cond: Condition, rgb: np.ndarray, depth: np.ndarray, rng: np.random.Generator, max_depth: float,
+    region_seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Apply a condition's image corruption (if any) to one RGB-D frame; fog is the simulator's job."""
+    """Apply a condition's image corruption (if any) to one RGB-D frame; fog is the simulator's job.
+
+    A composite applies its parts in order from the one ``rng``, each inside its region of the episode whose
+    region seed is ``region_seed``."""
     if cond.corruption is None:
         return rgb, depth
     from uno_gym import degrade
+
+    if cond.parts:
+        frames = {"rgb": rgb, "depth": depth}
+        h, w = rgb.shape[:2]
+        for p in cond.parts:
+            mask = None if p.region is None else p.mask(h, w, region_seed)
+            frames[p.modality] = p.apply(frames[p.modality], rng, max_depth, mask)
+        return frames["rgb"], frames["depth"]
 
     if cond.modality == "rgb":
         return degrade.apply(cond.corruption, rgb, cond.severity, rng, modality="rgb"), depth

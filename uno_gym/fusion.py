@@ -157,6 +157,51 @@ def combine_average(ps: Sequence[torch.Tensor]) -> torch.Tensor:
     return total.div_(len(ps))
 
 
+def first_max(score: torch.Tensor) -> torch.Tensor:
+    """Bool mask along dim 0 of the first maximum of ``score`` (ties go to the first entry); no host sync."""
+    top = score == score.amax(dim=0, keepdim=True)
+    return top & (top.to(torch.int32).cumsum(dim=0) == 1)
+
+
+def combine_max_confidence(ps: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Per pixel, the distribution of the expert whose top class is most probable (ties: the first expert)."""
+    if not ps:
+        raise ValueError("fusion needs at least one expert; got none")
+    stacked = torch.stack(list(ps))
+    return (stacked * first_max(stacked.amax(dim=2, keepdim=True))).sum(dim=0)
+
+
+def combine_delta_switch(ps: Sequence[torch.Tensor], delta: torch.Tensor) -> torch.Tensor:
+    """Per image, the distribution of the expert with the highest deviation ratio ``delta`` ``(E, B)`` (ties: the
+    first expert), alone."""
+    if not ps:
+        raise ValueError("fusion needs at least one expert; got none")
+    stacked = torch.stack(list(ps))
+    pick = first_max(delta.to(stacked.dtype))
+    return (stacked * pick.reshape(*pick.shape, *([1] * (stacked.ndim - 2)))).sum(dim=0)
+
+
+def max_confidence(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None,
+                   validate: bool = True) -> torch.Tensor:
+    """Per-pixel maximum confidence: each pixel takes the distribution of the expert (or leak) whose top class is
+    most probable there (``combine_max_confidence``)."""
+    return combine_max_confidence(_inputs(experts, leak, validate))
+
+
+def delta_switch(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None, validate: bool = True,
+                 deltas: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+    """Switch by deviation ratio: per image, the expert with the highest δ (``deltas``: name -> ``(B,)``), alone."""
+    if deltas is None:
+        raise ValueError("delta_switch chooses an expert by deviation ratio: pass deltas (expert name -> (B,))")
+    if leak is not None:
+        raise ValueError("delta_switch chooses among the modality experts; it takes no leak expert")
+    ps = _inputs(experts, None, validate)
+    missing = [n for n in experts if n not in deltas]
+    if missing:
+        raise ValueError(f"no deviation ratio for expert(s) {missing}")
+    return combine_delta_switch(ps, torch.stack([torch.as_tensor(deltas[n]) for n in experts]))
+
+
 def noisy_or(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None, validate: bool = True) -> torch.Tensor:
     """Noisy-Or fusion: ``I_c = 1 − Π_i (1 − p_i,c)`` (leak = one more factor), ``p_c = I_c / Σ_j I_j``.
 
@@ -207,6 +252,10 @@ class FusionRule:
     links: bool = False
     """Each expert's Noisy-Or link probability (``uno_fuse``'s ``link_power``) weights its probabilities before
     ``combine``; a link on a rule without links is refused."""
+    by_delta: bool = False
+    """A choice among the experts by deviation ratio rather than a rule over their probabilities: ``combine(inputs,
+    delta)`` gets each expert's own softmax (not scaled by δ) and δ ``(E, B)``; ``apply`` needs ``deltas=``. Such
+    rules live in ``SELECTION_RULES`` (the probability-map rules' properties do not hold for them)."""
 
     def __call__(self, experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None,
                  validate: bool = True) -> torch.Tensor:
@@ -220,22 +269,33 @@ FUSION_RULES: dict[str, FusionRule] = {r.name: r for r in (
 )}
 """Fusion rules by name (``FusionRule``: ``rule(experts, leak=None, validate=True) -> (B, C, ...)``, and UNO's
 ``combine``). Add a ``FusionRule`` here (``register_fusion_rule``) and ``UNOFusion(fusion=name)`` uses it."""
-_BUILTIN_RULES: tuple[str, ...] = tuple(FUSION_RULES)
+SELECTION_RULES: dict[str, FusionRule] = {r.name: r for r in (
+    FusionRule("delta_switch", delta_switch, combine_delta_switch, by_delta=True),
+    FusionRule("max_confidence", max_confidence, combine_max_confidence),
+)}
+"""Switches: rules that select one expert's distribution instead of combining them, per image by deviation ratio
+(``delta_switch``, ``FusionRule.by_delta``) or per pixel by confidence (``max_confidence``). Looked up by the same
+``get_fusion_rule``, so ``UNOFusion(fusion=name)`` and the catalogue's specs use them like the rules above."""
+_BUILTIN_RULES: tuple[str, ...] = (*FUSION_RULES, *SELECTION_RULES)
 
 
 def register_fusion_rule(rule: FusionRule) -> None:
-    """Add ``rule`` to ``FUSION_RULES`` (a built-in name is refused: ValueError)."""
+    """Add ``rule`` to ``FUSION_RULES`` (``SELECTION_RULES`` for a ``by_delta`` rule; a built-in name is refused:
+    ValueError)."""
     if not isinstance(rule, FusionRule):
         raise ValueError(f"register_fusion_rule takes a FusionRule, got {type(rule).__name__}")
     if rule.name in _BUILTIN_RULES:
         raise ValueError(f"fusion rule {rule.name!r} is a built-in; choose another name")
-    FUSION_RULES[rule.name] = rule
+    (SELECTION_RULES if rule.by_delta else FUSION_RULES)[rule.name] = rule
 
 
 def get_fusion_rule(name: str) -> FusionRule:
     """The fusion rule called ``name`` (ValueError listing the known ones)."""
+    if name in SELECTION_RULES:
+        return SELECTION_RULES[name]
     if name not in FUSION_RULES:
-        raise ValueError(f"unknown fusion rule {name!r}; known: {sorted(FUSION_RULES)}")
+        raise ValueError(f"unknown fusion rule {name!r}; known: {sorted(FUSION_RULES)}, switches "
+                         f"{sorted(SELECTION_RULES)}")
     return FUSION_RULES[name]
 
 

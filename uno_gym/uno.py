@@ -141,6 +141,8 @@ def uno_fuse(
             leak_scale = leak_delta * inv_t[e]
     groups = ([(logits, scale)] if e else []) + ([(leak_logits[None], leak_scale[None])] if leak_logits is not None else [])
     fusion = get_fusion_rule(rule)  # the one table of rules (ValueError naming the known ones)
+    if fusion.by_delta:  # a choice among the experts by δ: each expert's own softmax, the chosen one alone
+        return fusion.combine(list(torch.softmax(logits, dim=2).unbind(0)), delta), delta
     if fusion.log_space:
         inputs = [lp for z, s in groups for lp in torch.log_softmax(z * s[..., None, None, None], dim=-3).unbind(0)]
     else:
@@ -218,6 +220,9 @@ class UNOFusion(nn.Module):
         self.metrics = _check_metrics(metrics)
         self.fusion = fusion
         self._rule = get_fusion_rule(fusion)
+        if self._rule.by_delta and (leak is not None or not (stats is not None and metrics)):
+            raise ValueError(f"fusion {fusion!r} chooses a modality expert by deviation ratio: it needs stats and "
+                             "metrics, and takes no leak expert")
         if not (isinstance(link_power, (int, float)) and 0.0 <= float(link_power) < 100.0):
             raise ValueError(f"link_power must be a number in [0, 100), got {link_power!r}")
         self.link_power = float(link_power)

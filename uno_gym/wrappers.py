@@ -168,12 +168,20 @@ class _Perceiver:
         self.front_end = front_end
         self.size = size
         self.uses_segmentation = _uses_segmentation(front_end)
+        self.reads_degraded = bool(getattr(front_end, "reads_degraded", False))
+        """The front-end declares it reads ``info["degraded"]`` (a privileged reference): it gets the masks."""
 
-    def __call__(self, obs: dict[str, np.ndarray], seg: np.ndarray | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def __call__(self, obs: dict[str, np.ndarray], seg: np.ndarray | None,
+                 degraded: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         if self.uses_segmentation:
             if seg is None:
                 raise KeyError("the oracle front-end needs info['segmentation'] from the environment")
             probs, deltas = self.front_end.predict_segmentation(np.asarray(seg))
+        elif self.reads_degraded:
+            if degraded is None:
+                raise KeyError(f"front-end {getattr(self.front_end, 'name', '?')!r} reads info['degraded'] (the "
+                               "degradation masks per modality) from the environment")
+            probs, deltas = self.front_end.predict(obs["rgb"], obs["depth"], degraded=degraded)
         else:
             probs, deltas = self.front_end.predict(obs["rgb"], obs["depth"])
         probs = np.asarray(probs, np.float32)
@@ -229,7 +237,8 @@ class PerceptionObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
     def _transform(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, np.ndarray]:
         batch = {k: obs[k][None] for k in ("rgb", "depth") if k in obs}
         seg = info.get("segmentation")
-        semantic, deltas = self._perceive(batch, None if seg is None else np.asarray(seg)[None])
+        semantic, deltas = self._perceive(batch, None if seg is None else np.asarray(seg)[None],
+                                          _batched_masks(info.get("degraded"), None))
         info["deviation"] = {k: float(v[0]) for k, v in deltas.items()}
         state = obs["state"] if self._perceived_state is None else self._perceived_state(semantic[0])
         return {"semantic": semantic[0], "state": state}
@@ -305,7 +314,8 @@ class VectorPerceptionObservation(VectorWrapper):
         return np.asarray(infos["segmentation"])[:n]
 
     def _transform(self, obs: dict[str, np.ndarray], infos: dict[str, Any]) -> dict[str, np.ndarray]:
-        semantic, deltas = self._perceive(obs, self._segmentation(infos, self.num_envs))
+        semantic, deltas = self._perceive(obs, self._segmentation(infos, self.num_envs),
+                                          _batched_masks(infos.get("degraded"), slice(None)))
         infos["deviation"] = _vector_info(deltas, self.num_envs)
         infos["_deviation"] = np.ones(self.num_envs, np.bool_)
         return {"semantic": semantic, "state": obs["state"]}
@@ -324,7 +334,7 @@ class VectorPerceptionObservation(VectorWrapper):
             if "segmentation" not in final_info:
                 raise KeyError("the oracle front-end needs infos['final_info']['segmentation'] for terminal frames")
             seg = np.asarray(final_info["segmentation"])[idx]
-        semantic, deltas = self._perceive(batch, seg)
+        semantic, deltas = self._perceive(batch, seg, _batched_masks(final_info.get("degraded"), idx))
         for j, i in enumerate(idx):
             infos["final_obs"][i] = {"semantic": semantic[j], "state": batch["state"][j]}
         dev = final_info.get("deviation", {})
@@ -347,6 +357,16 @@ class VectorPerceptionObservation(VectorWrapper):
         if "final_obs" in infos:
             self._transform_final(infos)
         return out, rewards, terminations, truncations, infos
+
+
+def _batched_masks(degraded: Any, index: Any) -> dict[str, np.ndarray] | None:
+    """``info["degraded"]`` as per-modality (B, H, W) masks: one env's (``index`` None) gets a batch axis, a vector
+    env's are indexed by ``index``; None when absent."""
+    if not isinstance(degraded, dict) or any(m not in degraded for m in catalog.MODALITIES):
+        return None
+    if index is None:
+        return {m: np.asarray(degraded[m])[None] for m in catalog.MODALITIES}
+    return {m: np.asarray(degraded[m])[index] for m in catalog.MODALITIES}
 
 
 def _vector_info(deltas: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:

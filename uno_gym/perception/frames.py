@@ -21,12 +21,15 @@ def condition_indices(test: dict[str, np.ndarray], cond: cond_lib.Condition,
 def condition_frames(test: dict[str, np.ndarray], cond: cond_lib.Condition, max_depth: float,
                      seed: int, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The test frames of one condition: fog conditions select the frames rendered at that fog; a corruption
-    degrades the fog-0 frames (deterministically in ``seed`` and the condition name)."""
+    degrades the fog-0 frames (deterministically in ``seed`` and the condition name; a composite's regions are drawn
+    per frame, as per episode in the environment)."""
     sel = condition_indices(test, cond, max_frames)
     rgb, depth, seg = test["rgb"][sel], test["depth"][sel], test["segmentation"][sel]
     if cond.corruption is not None:
         rng = np.random.default_rng([seed, *cond.name.encode()])
         rgb, depth = rgb.copy(), depth.copy()
+        regions = any(p.region is not None for p in cond.parts)  # a composite's regions move from frame to frame
         for i in range(len(sel)):
-            rgb[i], depth[i] = cond_lib.corrupt(cond, rgb[i], depth[i], rng, max_depth)
+            seed_i = int(rng.integers(2**63)) if regions else 0
+            rgb[i], depth[i] = cond_lib.corrupt(cond, rgb[i], depth[i], rng, max_depth, seed_i)
     return rgb, depth, seg
