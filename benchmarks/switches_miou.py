@@ -18,6 +18,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("env_id")
     p.add_argument("--data", required=True, help="dataset directory with a test/ split (`uno-gym perception collect`)")
     p.add_argument("--front-ends", default=",".join(FRONT_ENDS))
+    p.add_argument("--weights", default=None, help="weights directory (default: the shipped ones)")
     p.add_argument("--out", required=True, help="JSON file to write")
     args = p.parse_args(argv)
 
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> dict:
         out[name] = {}
         for label, tol in (("plain argmax", (0.0, 0.0)), ("switches", shipped)):
             switches.TIE_TOLERANCE = tol
-            fe = load_front_end(name, args.env_id, backend="eager")
+            fe = load_front_end(name, args.env_id, weights=args.weights, backend="eager")
             row = {}
             for cond, (rgb, depth, seg) in frames.items():
                 probs = np.concatenate([fe.predict(rgb[i:i + 50], depth[i:i + 50])[0] for i in range(0, len(rgb), 50)])

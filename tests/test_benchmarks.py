@@ -78,7 +78,8 @@ def test_switches_miou_and_layer_diagnosis_and_page(tiny_study, tmp_path):
     folder = tmp_path / "determinism"
     folder.mkdir()
     miou = _module("switches_miou").main(["uno_gym/Navigate-v0", "--data", str(root / "data"), "--front-ends", "depth",
-                                          "--weights", str(root / "weights"), "--out", str(folder / "Navigate-v0-miou.json")])
+                                          "--weights", str(root / "weights"),
+                                          "--out", str(folder / "Navigate-v0-miou.json")])
     row = miou["results"]["depth"]
     assert set(row) == {"plain argmax", "switches"} and 0 <= row["switches"]["in_distribution"] <= 100
     layers = _module("pooling_ties").layer_divergence(torch.nn.Identity(), (torch.zeros(2, 1, 4, 4),), batch=2)
