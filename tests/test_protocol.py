@@ -244,3 +244,24 @@ def test_leaderboard_block_goes_into_a_readme(tmp_path):
     replace_block(readme, "leaderboard:Drive-v0", leaderboard.leaderboard_section(board))
     text = readme.read_text()
     assert "| 1 | " in text and "protocol tiny" in text
+
+
+def test_leaderboard_command_writes_beside_the_results_and_into_the_readme(tmp_path):
+    proto = _tiny_30()
+    path = tmp_path / "p.md"
+    protocol.write_protocol(copy.deepcopy(proto.data), path)
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    res = {**_results(out, proto), "protocol": endpoints.protocol_record(path, proto)}
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "results.json").write_text(json.dumps(res))
+    from uno_gym.readme import markers
+
+    start, end = markers("leaderboard:Drive-v0")
+    (tmp_path / "README.md").write_text(f"{start}\n{end}\n")
+    assert leaderboard._main([str(tmp_path / "run"), "--readme", str(tmp_path / "README.md")]) == 0
+    text = (tmp_path / "README.md").read_text()
+    assert "| 1 | " in text and "![Drive-v0 leaderboard](run/leaderboard.png)" in text
+    assert "`python -m uno_gym.agents.study.leaderboard run --readme README.md`" in text
+    del res["protocol"]
+    (tmp_path / "run" / "results.json").write_text(json.dumps(res))
+    assert leaderboard._main([str(tmp_path / "run")]) == 2  # no protocol recorded, none given

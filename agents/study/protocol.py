@@ -310,6 +310,11 @@ def check_runnable(proto: Protocol, source: str = "protocol") -> None:
     unknown = [f for f in proto.front_ends if f not in known]
     if unknown:
         problems.append(f"unknown front-ends {unknown} (register them, or pass --plugins)")
+    flagged = [f for f in proto.front_ends if f in known and getattr(catalog.front_end(f), "privileged", False)
+               and f not in proto.privileged]
+    if flagged:
+        problems.append(f"front-ends {flagged} read privileged information (the catalogue says so) but are not listed "
+                        "as privileged")
     if proto.frozen_commit == TBD:
         problems.append("frozen_commit is TBD (the code is not frozen yet)")
     if proto.episodes < MIN_EPISODES and proto.status != "test":
