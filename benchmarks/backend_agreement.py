@@ -25,6 +25,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--front-ends", default="all", help="comma-separated names (default: every learned front-end)")
     p.add_argument("--batches", default="1,7,64")
     p.add_argument("--threads", default="1,2")
+    p.add_argument("--paths", default=None, help="explicit paths instead of every combination of --batches and "
+                   "--threads, e.g. 'eager/1,eager/64/no-onednn,auto/7/t2' (SPANNING_PATHS pairs every kind)")
     p.add_argument("--weights", default=None, help="weights directory (default: the shipped ones)")
     p.add_argument("--tie-tolerance", default=None, metavar="ABS,REL",
                    help="pooling tie tolerance to measure (default: the shipped one; 0,0 is the plain argmax of "
@@ -36,7 +38,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     from uno_gym import catalog
     from uno_gym.models import switches
-    from uno_gym.perception.agreement import compare_paths, default_paths, path_outputs, rendered_frames
+    from uno_gym.perception.agreement import compare_paths, default_paths, parse_paths, path_outputs, rendered_frames
     from uno_gym.perception.loader import load_front_end
     from uno_gym.provenance import environment, write_json_atomic
 
@@ -46,7 +48,8 @@ def main(argv: list[str] | None = None) -> dict:
     family = catalog.env_family(args.env_id)
     learned = [n for n in catalog.front_ends() if n != catalog.ORACLE]
     names = learned if args.front_ends == "all" else [n.strip() for n in args.front_ends.split(",") if n.strip()]
-    paths = default_paths([int(b) for b in args.batches.split(",")], [int(t) for t in args.threads.split(",")])
+    paths = (parse_paths(args.paths) if args.paths else
+             default_paths([int(b) for b in args.batches.split(",")], [int(t) for t in args.threads.split(",")]))
     start = time.perf_counter()
     rgb, depth, fog = rendered_frames(args.env_id, args.frames, seed=args.seed)
     report: dict[str, dict] = {}

@@ -64,7 +64,9 @@ def render(folder: Path) -> str:
         after = _load(folder / f"{env}.json")
         if after is None:
             continue
-        before, miou, layers = (_load(folder / f"{env}-{k}.json") for k in ("before", "miou", "layers"))
+        before, miou, layers, rest = (_load(folder / f"{env}-{k}.json") for k in ("before", "miou", "layers", "rest"))
+        if rest and rest["paths"] == after["paths"]:  # the same paths run for more front-ends in a second job
+            after = {**after, "results": {**after["results"], **rest["results"]}}
         md += [f"## {env}", "",
                f"Agreement over {after['frames']} rendered frames (fog {', '.join(f'{f:g}' for f in after['fogs'])}), "
                f"worst pair of {len(after['paths'])} paths ({', '.join(after['paths'])}); target >= 99.99 % of "
@@ -83,7 +85,8 @@ def render(folder: Path) -> str:
 
 def main(argv: list[str] | None = None) -> str:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folder", help="folder with <env>.json, <env>-before.json, <env>-miou.json, <env>-layers.json")
+    p.add_argument("folder", help="folder with <env>.json (and <env>-rest.json), <env>-before.json, <env>-miou.json, "
+                   "<env>-layers.json")
     args = p.parse_args(argv)
     text = render(Path(args.folder))
     (Path(args.folder) / "README.md").write_text(text)

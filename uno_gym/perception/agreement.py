@@ -46,6 +46,29 @@ def default_paths(batches: Iterable[int] = (1, 7, 64), threads: Iterable[int] = 
     return tuple(out)
 
 
+SPANNING_PATHS = "eager/1,eager/7,eager/64,eager/64/no-onednn,eager/7/t2,auto/1,auto/7/t2,auto/64"
+"""Fewer paths that still pair every kind of difference: batch 1, 7, 64; eager and fast; oneDNN off; 2 threads."""
+
+
+def parse_paths(text: str) -> tuple[Path, ...]:
+    """``"eager/1,eager/64/no-onednn,auto/7/t2"`` -> paths: backend/batch, then optional ``no-onednn`` and ``tN``."""
+    out = []
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        backend, batch, *flags = item.split("/")
+        if backend not in ("eager", "auto") or not batch.isdigit() or int(batch) < 1:
+            raise ValueError(f"bad path {item!r}: backend/batch[/no-onednn][/tN], backend eager or auto, batch >= 1")
+        onednn, threads = True, 1
+        for flag in flags:
+            if flag == "no-onednn":
+                onednn = False
+            elif flag.startswith("t") and flag[1:].isdigit() and int(flag[1:]) >= 1:
+                threads = int(flag[1:])
+            else:
+                raise ValueError(f"bad path flag {flag!r} in {item!r}: valid flags are no-onednn and tN (threads)")
+        out.append(Path(backend, int(batch), onednn, threads))
+    return tuple(out)
+
+
 @contextmanager
 def _torch_state(onednn: bool, threads: int):
     """torch's oneDNN flag and thread count set for a block, restored afterwards."""
