@@ -100,3 +100,14 @@ def test_segnet_eager_and_export_share_the_switches():
         exported = onnx(torch.zeros(3, 3, 16, 16), x)[0]
     assert torch.equal(eager.argmax(1), exported.argmax(1))
     assert float((eager - exported).abs().max()) < 1e-4
+
+
+def test_paths_parse_and_bad_ones_name_the_valid_form():
+    from uno_gym.perception.agreement import SPANNING_PATHS, parse_paths
+
+    paths = parse_paths(SPANNING_PATHS)
+    assert Path("eager", 64, onednn=False) in paths and Path("auto", 7, threads=2) in paths and len(paths) == 8
+    with pytest.raises(ValueError, match="backend eager or auto"):
+        parse_paths("gpu/1")
+    with pytest.raises(ValueError, match="no-onednn and tN"):
+        parse_paths("eager/1/fast")
