@@ -150,7 +150,7 @@ def comparison_rows(merged: dict, proto: Protocol, fe: str, others: list[str]) -
 
 
 def _f(x: Any, d: int = 2) -> str:
-    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{d}f}"
+    return "n/a" if x is None or math.isnan(x) else "inf" if math.isinf(x) else f"{x:.{d}f}"
 
 
 def render(report: dict) -> str:
@@ -217,7 +217,7 @@ def benchmark(env_id: str, front_ends: tuple[str, ...], out: str | Path, protoco
                          f"reference run: {env}. Run on the recorded environment (or a new protocol version's run)")
     out = Path(out)
     cfg = _config(proto, env_id, ref, tuple(front_ends), workers)
-    new = run_study(cfg, out / "run", policy_for(ref, env_id), progress=progress)
+    new = run_study(cfg, out / "run", policy_for(ref, env_id), progress=progress, resume=True)  # a rerun continues
     merged = merge_results(ref, new)
     merged["protocol"] = protocol_record(protocol, proto)
     write_json_atomic(out / "merged_results.json", merged)
@@ -257,7 +257,7 @@ def make_reference(env_id: str, protocol: str | Path = CURRENT, workers: int = 0
     check_runnable(proto, str(protocol))
     out = proto.reference_run(env_id)
     cfg = _config(proto, env_id, {}, proto.front_ends, workers)
-    results = run_study(cfg, out, policy, progress=progress)
+    results = run_study(cfg, out, policy, progress=progress, resume=True)
     results["protocol"] = protocol_record(protocol, proto)
     write_json_atomic(out / "results.json", results)
     write_endpoints(results, out, protocol)

@@ -203,7 +203,7 @@ def evaluate_endpoints(results: dict, proto: Protocol) -> dict[str, Any]:
 
 
 def _f(x: float | None, digits: int = 2) -> str:
-    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+    return "n/a" if x is None or math.isnan(x) else "inf" if math.isinf(x) else f"{x:.{digits}f}"
 
 
 def _p(p: float) -> str:
