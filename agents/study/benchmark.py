@@ -85,12 +85,16 @@ def load_reference(proto: Protocol, env_id: str, reference: str | Path | None = 
 
 def sample_cells(ref: dict, proto: Protocol, n_episodes: int = SAMPLE_EPISODES,
                  n_front_ends: int = SAMPLE_FRONT_ENDS) -> list[dict]:
-    """The reference episodes to re-run: ``n_front_ends`` front-ends spread over the protocol's order (the oracle
-    last, it reads no sensor), ``ceil(n_episodes / n_front_ends)`` measured episodes of each, drawn with a generator
-    seeded by the protocol's first seed (so every user re-runs the same ones)."""
+    """The reference episodes to re-run: ``n_front_ends`` front-ends spread over the protocol's order of the ranked
+    front-ends (perception arithmetic is what differs between machines; the privileged ones and the oracle only if
+    too few), ``ceil(n_episodes / n_front_ends)`` measured episodes of each, drawn with a generator seeded by the
+    protocol's first seed (so every user re-runs the same ones)."""
     _, fes, grid = stats.study_grid(ref)
-    order = [f for f in proto.front_ends if f in fes and f != catalog.ORACLE] + \
+    ranked = [f for f in proto.ranked if f in fes and f != catalog.ORACLE]
+    order = ranked + [f for f in proto.front_ends if f in fes and f not in ranked and f != catalog.ORACLE] + \
         ([catalog.ORACLE] if catalog.ORACLE in fes else [])
+    if len(ranked) >= n_front_ends:
+        order = ranked
     if len(order) < n_front_ends:
         raise ValueError(f"the reference has {len(order)} front-ends; the check needs {n_front_ends}")
     picks = [order[round(i * (len(order) - 1) / max(n_front_ends - 1, 1))] for i in range(n_front_ends)]
