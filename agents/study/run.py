@@ -8,9 +8,10 @@ collision rate, mean return and mean deviation ratio per expert; writes Markdown
 success per condition and front-end, and (``--video``) a side-by-side GIF of one episode per front-end. The terminal gets a
 short summary (the success table and where the report is); the full report is ``results.md``.
 
-The default run is the main job, a quick look (under 2 minutes on 2 cores): the project's ``uno++-gdc``, the paper's
-``uno++``, the learned fusions, the single experts and the oracle, clean and under two faults of each sensor, on
-two seeds. Full study: ``uno-gym evaluate uno_gym/Drive-v0 --seeds 1000-1029 --conditions all --front-ends all``.
+The default run is the main job, a quick look (about 160 s of CPU, under 2 minutes on 2 idle cores): the project's
+``uno++-gdc``, the paper's ``uno++``, the learned fusions, the single experts and the oracle, clean and under two
+faults of each sensor, on two seeds. Full study:
+``uno-gym evaluate uno_gym/Drive-v0 --seeds 1000-1029 --conditions all --front-ends all``.
 """
 
 from __future__ import annotations
