@@ -20,14 +20,13 @@ to the first listed candidate) before any test.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from uno_gym.provenance import sha256_file
+from uno_gym.provenance import sha256_file, write_json_atomic
 
 from . import stats
 from .protocol import BEST_LEARNED, Endpoint, Protocol, load_protocol
@@ -256,7 +255,7 @@ def write_endpoints(results: dict, out_dir: str | Path, protocol: str | Path | N
     proto = load_protocol(path)
     ev = {**evaluate_endpoints(results, proto), "protocol_file": str(path), "protocol_sha256": sha256_file(path)}
     out = Path(out_dir)
-    (out / "endpoints.json").write_text(json.dumps(_clean(ev), indent=2, allow_nan=False) + "\n")
+    write_json_atomic(out / "endpoints.json", _clean(ev), newline=True, allow_nan=False)
     (out / "endpoints.md").write_text(render_markdown(ev))
     return ev
 

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.provenance import write_json_atomic
 
 from . import stats
 from .endpoints import Endpoint, analyse
@@ -192,7 +193,7 @@ def write_leaderboard(results: dict, proto: Protocol, out_dir: str | Path,
 
     board = build_leaderboard(results, proto, perception_root)
     out = Path(out_dir)
-    (out / "leaderboard.json").write_text(json.dumps(_clean(board), indent=2, allow_nan=False) + "\n")
+    write_json_atomic(out / "leaderboard.json", _clean(board), newline=True, allow_nan=False)
     plot_leaderboard(board, out / "leaderboard.png")
     section = leaderboard_section(board, "leaderboard.png")
     (out / "leaderboard.md").write_text(f"# Leaderboard, {board['env_id']}\n\n{section}")
