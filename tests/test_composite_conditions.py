@@ -119,7 +119,7 @@ def test_complementary_regions_move_between_episodes_and_repeat_per_seed():
 def test_composites_in_reset_options_and_schedules():
     with _make("fog_0") as env:
         _, info = env.reset(seed=0, options={"condition": "joint_snow_shot"})
-        assert info["condition"] == "joint_snow_shot" and info["degraded"]["depth"].all()
+        assert info["condition"] == "joint_snow_shot" and 0 < info["degraded"]["depth"].mean() < 0.5
         env.reset(seed=0, options={"schedule": [(0, "fog_0"), (2, "snow+depth_impulse_noise")]})
         for _ in range(2):
             *_, info = env.step(np.zeros(2))
@@ -176,7 +176,8 @@ def test_reuse_never_pairs_a_two_sensor_composite_with_a_one_sensor_condition():
     assert ("snow+depth_shot_noise", "depth") not in reuse and ("snow+depth_shot_noise", "rgb") not in reuse
     assert ("snow+depth_shot_noise", "uno") not in reuse
     assert reuse[("snow+motion_blur", "depth")] == "snow"  # RGB parts only: depth is the clean stream
-    assert input_signature("joint_snow_shot", "depth") == input_signature("snow+depth_shot_noise", "depth")
+    spec = catalog.COMPOSITE_CONDITIONS["joint_snow_shot"]  # a named composite is one measurement with its spec
+    assert input_signature("joint_snow_shot", "depth") == input_signature(spec, "depth")
 
 
 def test_perception_frames_of_a_composite():

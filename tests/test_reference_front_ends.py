@@ -111,3 +111,18 @@ def test_the_wrapper_passes_the_masks(experts):
     assert dead_rgb.any()
     np.testing.assert_allclose(obs["semantic"][:, dead_rgb], p_depth[:, dead_rgb], **TOL)
     wrapped.close()
+
+
+def test_the_vector_wrapper_passes_the_masks():
+    from gymnasium.vector import SyncVectorEnv
+
+    from uno_gym.wrappers import VectorPerceptionObservation
+
+    envs = SyncVectorEnv([lambda: gym.make("uno_gym/Drive-v0", condition="comp_blackout_lr")] * 2)
+    wrapped = VectorPerceptionObservation(envs, "privileged-switch", size=(16, 16))
+    obs, infos = wrapped.reset(seed=[1, 2])
+    assert obs["semantic"].shape[0] == 2 and obs["semantic"].shape[2:] == (16, 16)
+    assert infos["degraded"]["rgb"].shape[0] == 2
+    obs, *_ = wrapped.step(np.zeros((2, 2)))
+    assert np.isfinite(obs["semantic"]).all()
+    wrapped.close()

@@ -548,20 +548,21 @@ sensors (``blackout``: black frame; the failing depth sensor: ``depth_dropout``)
 they choose the ``-gd`` front-ends' link by closed-loop episodes."""
 
 COMPOSITE_CONDITIONS: Mapping[str, str] = MappingProxyType({
-    # joint: both sensors partly degraded at once; severities chosen on the perception validation split so that each
-    # single expert keeps 35-75 % of its clean mIoU (benchmarks/choose_joint_severities.py, docs/results/v1_grid/)
-    "joint_blur_gaussian": "motion_blur:3+depth_gaussian_noise:3",
-    "joint_snow_shot": "snow:3+depth_shot_noise:3",
-    "joint_frost_impulse": "frost:3+depth_impulse_noise:3",
-    "joint_impulse_dropout": "impulse_noise:3+depth_dropout:3",
+    # joint: both sensors partly degraded at once; each part's strength (severity, and the share of the frame a random
+    # patch covers) chosen on the perception validation split so that its single expert keeps 35-75 % of its clean
+    # mIoU in both environments (benchmarks/choose_joint_severities.py, docs/results/v1_grid/severities.md)
+    "joint_snow_shot": "snow:1@patch75+depth_shot_noise:3@patch25",
+    "joint_frost_impulse": "frost:2@patch50+depth_impulse_noise:3@patch25",
+    "joint_impulse_dropout": "impulse_noise:2+depth_dropout:3@patch25",
+    "joint_snow_gaussian": "snow:1@patch75+depth_gaussian_noise:3@patch25",
     # complementary: each sensor dead in its own part of the frame, the split drawn per episode
     "comp_blackout_lr": "blackout:5@left_moving+depth_blackout:5@right_moving",
     "comp_blackout_tb": "depth_blackout:5@top_moving+blackout:5@bottom_moving",
     # their validation counterparts, from validation degradations only
-    "val_joint_contrast_holes": "contrast:3+depth_holes:3",
-    "val_joint_defocus_quantization": "defocus_blur:3+depth_quantization:3",
-    "val_joint_gaussian_holes": "gaussian_noise:3+depth_holes:3",
-    "val_joint_shot_quantization": "shot_noise:3+depth_quantization:3",
+    "val_joint_contrast_holes": "contrast:3+depth_holes:4",
+    "val_joint_gaussian_holes": "gaussian_noise:3@patch50+depth_holes:4",
+    "val_joint_shot_quantization": "shot_noise:3@patch50+depth_quantization:2@patch50",
+    "val_joint_occlusion_quantization": "occlusion:4+depth_quantization:2@patch50",
     "val_comp_signal_loss_lr": "signal_loss:5@left_moving+depth_signal_loss:5@right_moving",
     "val_comp_flatline_tb": "depth_flatline:5@top_moving+flatline:5@bottom_moving",
 })
@@ -574,7 +575,7 @@ PROTOCOL_GRIDS: Mapping[str, Mapping[str, tuple[str, ...]]] = MappingProxyType({
         "rgb": ("fog_100", "motion_blur", "frost", "snow", "brightness", "blackout", "impulse_noise",
                 "fog_rolling_in", "rgb_camera_failing"),
         "depth": ("depth_gaussian_noise", "depth_shot_noise", "depth_impulse_noise", "depth_sensor_failing"),
-        "joint": ("joint_blur_gaussian", "joint_snow_shot", "joint_frost_impulse", "joint_impulse_dropout"),
+        "joint": ("joint_snow_shot", "joint_frost_impulse", "joint_impulse_dropout", "joint_snow_gaussian"),
         "complementary": ("comp_blackout_lr", "comp_blackout_tb"),
     }),
 })
@@ -586,8 +587,8 @@ VALIDATION_GRIDS: Mapping[str, Mapping[str, tuple[str, ...]]] = MappingProxyType
     "v1": MappingProxyType({
         "rgb": tuple(n for n in (*VALIDATION_DEGRADATIONS, *VALIDATION_SENSOR_FAILURES) if not n.startswith("depth_")),
         "depth": tuple(n for n in (*VALIDATION_DEGRADATIONS, *VALIDATION_SENSOR_FAILURES) if n.startswith("depth_")),
-        "joint": ("val_joint_contrast_holes", "val_joint_defocus_quantization", "val_joint_gaussian_holes",
-                  "val_joint_shot_quantization"),
+        "joint": ("val_joint_contrast_holes", "val_joint_gaussian_holes", "val_joint_shot_quantization",
+                  "val_joint_occlusion_quantization"),
         "complementary": ("val_comp_signal_loss_lr", "val_comp_flatline_tb"),
     }),
 })
