@@ -94,7 +94,7 @@ def test_unknown_front_end_raises_before_any_work():
         assert name in str(err.value)
     assert set(catalog.front_ends()) == {"oracle", "rgb", "depth", "softmult", "softmult_t", "noisyor", "noisyor_t",
                                          "fusenet", "ssma", "uno", "uno++", "uno-cl", "uno++-cl", "uno-gd", "uno++-gd",
-                                         "uno++-gdc"}
+                                         "uno++-gdc", "delta-switch", "max-confidence", "privileged-switch"}
     with pytest.raises(ValueError, match="valid"):
         VectorPerceptionObservation(object(), "no-such-net")
 

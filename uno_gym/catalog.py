@@ -356,6 +356,11 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("softmult_t", "rule_fusion", fusion="soft_mult", calibration="temperature", summary=False),
     FrontEndEntry("noisyor", "rule_fusion", study_rank=6),
     FrontEndEntry("noisyor_t", "rule_fusion", calibration="temperature"),
+    # reference rules that tell fusion from switching (the v1 benchmark): not in the paper
+    FrontEndEntry("delta-switch", "rule_fusion", fusion="delta_switch", calibration="split", summary=False),
+    FrontEndEntry("max-confidence", "rule_fusion", fusion="max_confidence", summary=False),
+    FrontEndEntry("privileged-switch", "rule_fusion", fusion="noisy_or", reads=("degraded",), privileged=True,
+                  summary=False),
     FrontEndEntry("fusenet", "learned_fusion", network="fusenet", study_rank=4),
     FrontEndEntry("ssma", "learned_fusion", network="ssma", study_rank=3),
     FrontEndEntry("uno", "uno", calibration="split", study_rank=2),
@@ -365,11 +370,6 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("uno-gd", "uno", calibration="loop", link=Link("relative")),
     FrontEndEntry("uno++-gd", "uno", calibration="loop", leak=True, link=Link("relative", choose=True)),
     FrontEndEntry("uno++-gdc", "uno", calibration="loop", leak=True, link=Link("consistency", choose=True)),
-    # reference rules that tell fusion from switching (the v1 benchmark): not in the paper
-    FrontEndEntry("delta-switch", "rule_fusion", fusion="delta_switch", calibration="split", summary=False),
-    FrontEndEntry("max-confidence", "rule_fusion", fusion="max_confidence", summary=False),
-    FrontEndEntry("privileged-switch", "rule_fusion", fusion="noisy_or", reads=("degraded",), privileged=True,
-                  summary=False),
 )
 """The built-in front-ends in the perception tables' order (Table II). A new variant is one entry here."""
 
