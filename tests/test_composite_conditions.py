@@ -190,3 +190,9 @@ def test_perception_frames_of_a_composite():
     assert (dead_rgb | dead_depth).all() and not (dead_rgb & dead_depth).any()
     again = condition_frames(test, cond_lib.resolve("comp_blackout_lr"), 50.0, seed=0)
     np.testing.assert_array_equal(rgb, again[0])
+
+
+@pytest.mark.parametrize("name", ["a+b", "x:2", "y@left", "joint_snow_shot", "depth_blackout"])
+def test_plugin_degradation_names_cannot_clash_with_composites(name):
+    with pytest.raises(ValueError, match="must not contain|clashes"):
+        uno_gym.register_degradation(name, lambda image, severity, rng: image, modality="rgb")

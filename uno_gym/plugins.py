@@ -316,7 +316,11 @@ def register_degradation(name: str, fn: Callable[..., np.ndarray] | str, *, moda
     builtin = {*degrade.registry.builtin_names("rgb"), *degrade.registry.builtin_names("depth"),
                *(f"depth_{n}" for n in degrade.registry.builtin_names("depth")), *conditions.SCHEDULES,
                *conditions.names(), "clean", "none", "fog"}
-    if name in builtin or conditions._FOG_RE.match(name) or name in catalog.front_ends():
+    if any(ch in name for ch in "+:@"):
+        raise ValueError(f"degradation name {name!r} must not contain '+', ':' or '@' (they join and qualify the parts "
+                         "of a composite condition name)")
+    if (name in builtin or conditions._FOG_RE.match(name) or name in catalog.front_ends()
+            or name in catalog.COMPOSITE_CONDITIONS or name in conditions.part_only_names()):
         raise ValueError(f"degradation {name!r} clashes with a built-in condition, corruption, schedule or "
                          "front-end name; choose another name")
     func = resolve_factory(fn)
