@@ -97,8 +97,10 @@ def test_privileged_switch_takes_the_healthy_expert(frames, experts):
     clean_rgb, clean_depth, clean_masks = frames["fog_0"]  # neither degraded: the Noisy-Or of the two (noisyor)
     np.testing.assert_allclose(fe.predict(clean_rgb, clean_depth, degraded=clean_masks)[0],
                                load_front_end("noisyor", "Drive").predict(clean_rgb, clean_depth)[0], **TOL)
+    np.testing.assert_allclose(fe.predict(clean_rgb, clean_depth)[0],  # told nothing: nothing is degraded
+                               fe.predict(clean_rgb, clean_depth, degraded=clean_masks)[0], **TOL)
     with pytest.raises(ValueError, match="degradation masks"):
-        fe.predict(rgb, depth)
+        fe.predict(rgb, depth, degraded={"rgb": degraded["rgb"]})
 
 
 def test_the_wrapper_passes_the_masks(experts):

@@ -254,11 +254,13 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
     """The torch module of front-end ``name`` (rgb, depth) -> (probs, deltas) from trained parts, as its catalogue
     entry says.
 
+    A front-end that reads side information (``privileged-switch``) gets the module of its fusion rule, what it runs
+    where the side information decides nothing (``load_front_end`` wraps it).
     ``loop``: the in-loop statistics and the links' k the loop-calibrated entries need; ``link_power`` overrides the
     entry's k (choosing it on validation degradations)."""
     entry = catalog.front_end(name)
-    if not entry.builtin or entry.kind == "oracle" or entry.reads:
-        raise ValueError(f"front-end {name!r} is not composed from weights alone; composed ones: "
+    if not entry.builtin or entry.kind == "oracle":
+        raise ValueError(f"front-end {name!r} is not composed from weights; composed ones: "
                          f"{', '.join(catalog.composed_front_ends())}")
     if entry.network:
         return _Single(entry.network, models[entry.network])

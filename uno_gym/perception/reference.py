@@ -18,12 +18,15 @@ from uno_gym.fusion import get_fusion_rule
 
 
 def _masks(degraded: Mapping[str, np.ndarray] | None, shape: tuple[int, ...]) -> dict[str, np.ndarray]:
-    """Per modality a bool (B, 1, H, W) mask for probabilities of ``shape`` (B, C, H, W); ValueError if malformed."""
+    """Per modality a bool (B, 1, H, W) mask for probabilities of ``shape`` (B, C, H, W); ValueError if malformed.
+    ``None``: nothing is known to be degraded (all False)."""
+    b, _, h, w = shape
+    if degraded is None:
+        return {m: np.zeros((b, 1, h, w), np.bool_) for m in MODALITIES}
     if not isinstance(degraded, Mapping) or any(m not in degraded for m in MODALITIES):
         raise ValueError(f"the privileged switch reads the degradation masks: predict(rgb, depth, degraded={{"
                          f"{', '.join(repr(m) + ': bool (B, H, W)' for m in MODALITIES)}}}) (the environment's "
                          f"info['degraded']), got {type(degraded).__name__}")
-    b, _, h, w = shape
     out = {}
     for m in MODALITIES:
         a = np.asarray(degraded[m])
@@ -36,7 +39,9 @@ def _masks(degraded: Mapping[str, np.ndarray] | None, shape: tuple[int, ...]) ->
 
 
 class PrivilegedSwitch:
-    """``predict(rgb, depth, degraded)``: the healthy expert alone where one sensor is degraded, else the fusion."""
+    """``predict(rgb, depth, degraded)``: the healthy expert alone where one sensor is degraded, else the fusion;
+    without ``degraded`` nothing is known to be degraded, so it is the fusion everywhere (the perception wrappers
+    always pass the environment's masks, and refuse an environment without them)."""
 
     reads_degraded = True
 
