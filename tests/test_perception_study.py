@@ -302,32 +302,25 @@ def test_front_end_device(tiny_study, monkeypatch):
 
 
 @pytest.mark.slow
-def test_uno_delta_falls_under_blackout(tiny_study, tmp_path):
-    """Behaviour, not plumbing: a briefly trained RGB expert + TempNet give delta < 1 under blackout, 1 at fog 0."""
-    from uno_gym.perception.train import _tensors, train_model
-    from uno_gym.uno import UNOFusion, fit_calibration
+@pytest.mark.parametrize("env_id", ["uno_gym/Drive-v0", "uno_gym/Navigate-v0"])
+def test_uno_delta_falls_under_blackout(env_id):
+    """Behaviour, not plumbing: the shipped RGB expert + TempNet give delta ~1 on clean frames and well under it
+    under blackout (rendered frames; measured 1.00 -> 0.44 on Drive, 0.99 -> 0.40 on Navigate). A 10-epoch tiny
+    network trained through the pooling switches does not show it reliably (0.96 under blackout), so this
+    holds the trained networks to it."""
+    import gymnasium as gym
 
-    root, _, _ = tiny_study
-    data = root / "data"
-    train_np, meta = load_split(data, "train")
-    val_np, _ = load_split(data, "val")
-    test_np, _ = load_split(data, "test")
-    train, val = _tensors(train_np, meta.max_depth), _tensors(val_np, meta.max_depth)
-    cfg = TrainConfig(epochs=10, tempnet_epochs=10, batch_size=8, lr=1e-2, tempnet_lr=1e-2,
-                      model=ModelConfig(**TINY_MODEL))
-    (tmp_path / "checkpoints").mkdir()
-    n = len(meta.class_names)
-    expert, _ = train_model("rgb", cfg, train, val, n, tmp_path, progress=False)
-    tempnet, _ = train_model("tempnet_rgb", cfg, train, val, n, tmp_path, expert=expert, progress=False)
-    uno = UNOFusion({"rgb": expert}, {"rgb": "rgb"}, tempnets={"rgb": tempnet}).eval()  # min(Ave.Temp, Ave.En)
-    uno.stats = fit_calibration(uno, [val[:2]], num_classes=n)
+    from uno_gym.perception.loader import load_front_end
+
+    uno = load_front_end("uno", env_id)
     delta = {}
     for name in ("fog_0", "blackout"):
-        rgb, depth, _ = condition_frames(test_np, conditions.resolve(name), meta.max_depth, seed=0)
-        with torch.no_grad():
-            _, d = uno(*to_tensors(rgb, depth, meta.max_depth))
+        env = gym.make(env_id, condition=name)
+        frames = [env.reset(seed=1000 + i)[0] for i in range(4)]
+        env.close()
+        _, d = uno.predict(np.stack([f["rgb"] for f in frames]), np.stack([f["depth"] for f in frames]))
         delta[name] = float(d["rgb"].mean())
-    assert delta["blackout"] < delta["fog_0"] - 0.2, delta
+    assert delta["fog_0"] > 0.95 and delta["blackout"] < delta["fog_0"] - 0.2, delta
 
 
 @pytest.mark.parametrize("env", ["Drive", "Navigate"])
