@@ -76,7 +76,9 @@ def test_switches_blend_continuously_and_sum_to_one():
 
 
 def test_pooled_values_and_gradient_are_max_pools():
-    x = torch.rand(1, 2, 6, 6, requires_grad=True)
+    """Distinct values more than 1 % apart (no near-ties): the switches are max_pool2d's indices exactly."""
+    g = torch.Generator().manual_seed(0)
+    x = (torch.randperm(72, generator=g).float().reshape(1, 2, 6, 6) * 0.1).requires_grad_(True)
     pooled, s = pool_switches(x)
     ref, ref_idx = torch.nn.functional.max_pool2d(x, 2, 2, return_indices=True)
     assert torch.equal(pooled, ref) and not s.requires_grad

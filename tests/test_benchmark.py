@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -16,6 +17,22 @@ from uno_gym.agents.study.protocol import load_protocol, read_block, write_proto
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "uno_gym/Drive-v0"
+
+
+@pytest.fixture(autouse=True)
+def _forget_plugins(monkeypatch):
+    """Plugins a test loads (``--plugins`` or ``load_plugins``) are unregistered and forgotten afterwards, so later
+    tests' studies neither list them nor import them in their workers."""
+    from uno_gym import catalog, plugins
+
+    monkeypatch.setattr(plugins, "_LOADED", [])
+    before, modules = set(catalog.front_ends()), set(sys.modules)
+    yield
+    for name in set(catalog.front_ends()) - before:
+        plugins.unregister(name)
+    for name in set(sys.modules) - modules:  # imported again (registering anew) by the next test that loads them
+        if str(getattr(sys.modules[name], "__file__", "") or "").startswith(str(ROOT / "examples")):
+            del sys.modules[name]
 
 
 @pytest.fixture(scope="module")
