@@ -69,7 +69,8 @@ def render(folder: Path) -> str:
           "FuseNet), never in SSMA (bilinear decoder). The fix: continuous pooling switches (the first value "
           "within 1 % of the window's maximum takes the feature, blended over a narrow band), the same in "
           "training, the eager modules and the ONNX export. What is left is rounding amplified by a bounded "
-          "factor: at most 3 pixels in a million change class between any two paths, and probabilities still move by up to a few 1e-3.", ""]
+          "factor: at most 3 pixels in a million change class between any two paths, and probabilities "
+          "still move by up to a few 1e-3.", ""]
     for env in ENVS:
         after = _load(folder / f"{env}.json")
         if after is None:
