@@ -42,20 +42,20 @@ def pool_switches(x: torch.Tensor, tolerance: tuple[float, float] | None = None,
     band = TIE_BAND if band is None else band
     pooled = F.max_pool2d(x, 2, 2)
     with torch.no_grad():
-        top = F.interpolate(pooled, scale_factor=2.0, mode="nearest")
+        top = pooled.detach()
         tol = atol + rtol * top.abs()
-        gap = top - x
+        # the window's four positions in row-major order, each (B, C, H/2, W/2) like ``pooled``
+        corners = (x[..., 0::2, 0::2], x[..., 0::2, 1::2], x[..., 1::2, 0::2], x[..., 1::2, 1::2])
         if atol == 0 and rtol == 0:  # plain argmax: tied only with itself
-            tied = (gap <= 0).to(x.dtype)
+            tied = [(v >= top).to(x.dtype) for v in corners]
         else:
-            tied = ((tol - gap) / (band * tol)).clamp(0.0, 1.0)
-        t00, t01, t10, t11 = tied[..., 0::2, 0::2], tied[..., 0::2, 1::2], tied[..., 1::2, 0::2], tied[..., 1::2, 1::2]
-        free01 = 1 - t00
-        free10 = free01 * (1 - t01)
-        free11 = free10 * (1 - t10)
-        weights = torch.stack([t00, t01 * free01, t10 * free10, t11 * free11], dim=2)  # (B, C, 4, H/2, W/2)
+            tied = [((tol - (top - v)) / (band * tol)).clamp(0.0, 1.0) for v in corners]
+        weights, free = [], torch.ones_like(top)
+        for t in tied:  # w_k = t_k · Π_{j<k} (1 - t_j)
+            weights.append(t * free)
+            free = free * (1 - t)
         n, c, h, w = pooled.shape
-        switches = F.pixel_shuffle(weights.reshape(n, c * 4, h, w), 2)
+        switches = F.pixel_shuffle(torch.stack(weights, dim=2).reshape(n, c * 4, h, w), 2)
     return pooled, switches
 
 
