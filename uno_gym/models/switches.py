@@ -22,9 +22,11 @@ import torch.nn.functional as F
 
 TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-2)
 """(absolute, relative) distance from a window's maximum within which a value counts as tied with it.
-Every arithmetic path rounds within ~1e-5 (relative) of the others, far inside it; 1 % was the widest tried
-band that cost the shipped networks no accuracy (the depth experts rely on the small gradients of smooth
-surfaces, which a 5 % band erases: ``docs/results/determinism``)."""
+Every arithmetic path rounds within ~1e-5 (relative) of the others, far inside it, and the unpooling's
+sensitivity to rounding falls as the band widens. The depth experts rely on the small gradients of smooth
+surfaces, which wide bands erase: validation-split mIoU of the shipped depth experts at 0 / 0.1 / 1 / 2 / 5 %
+is 70.8 / 71.0 / 71.0 / 70.4 / 68.3 (Drive) and 83.8 / 83.7 / 83.4 / 83.0 / 82.5 (Navigate). 1 % was first
+picked on the test split; on validation it is Drive's best and costs Navigate 0.4 points."""
 TIE_BAND = 0.5
 """Share of the tolerance over which a value passes from tied (gap <= (1 - band)·tol) to not tied (gap >= tol)."""
 
