@@ -51,6 +51,15 @@ def reference(tmp_path_factory):
 def test_reference_run_records_its_protocol_and_endpoints(reference):
     tmp, results, _ = reference
     assert results["protocol"]["version"] == "tiny" and len(results["protocol"]["sha256"]) == 64
+    from uno_gym.provenance import git_state, sha256_file, source_root
+
+    code = git_state(source_root(), exclude=(tmp / "reference",))
+    assert results["git"]["commit"] == code["commit"] and results["git"]["clean"] == code["clean"]
+    assert results["protocol"] == {"file": str(tmp / "protocol.md"), "version": "tiny",
+                                   "sha256": sha256_file(tmp / "protocol.md"), "frozen_commit": "0000000",
+                                   "head_commit": code["commit"], "clean": code["clean"]}  # a test protocol: unchecked
+    run = json.loads((tmp / "reference" / "run.json").read_text())
+    assert run["config"]["protocol"] == {"sha256": results["protocol"]["sha256"], "frozen_commit": "0000000"}
     ev = json.loads((tmp / "reference" / "endpoints.json").read_text())
     assert [r["id"] for r in ev["endpoints"]] == ["P1", "NI-blackout", "CLEAN-rgb"]
     assert (tmp / "reference" / "leaderboard.md").is_file() and (tmp / "reference" / "leaderboard.png").is_file()
@@ -125,3 +134,104 @@ def test_sample_is_spread_over_front_ends_and_fixed_by_the_protocol():
     one, two = bench.sample_cells(ref, proto), bench.sample_cells(ref, proto)
     assert one == two and len(one) >= 10 and len({e["front_end"] for e in one}) >= 3
     assert len({(e["condition"], e["front_end"], e["seed"]) for e in one}) == len(one)
+
+
+@pytest.mark.slow
+def test_an_edited_plugin_does_not_resume_into_its_old_episodes(reference, tmp_path):
+    """The benchmark's resume config holds the plugin's source hash: the same --out after an edit is refused."""
+    from uno_gym.plugins import load_plugins
+
+    tmp, _, _ = reference
+    plugin = tmp_path / "maxconf_edited_plugin.py"
+    plugin.write_text((ROOT / "examples" / "max_confidence_fusion.py").read_text())
+    load_plugins(str(plugin))
+    bench.benchmark(ENV, ("maxconf",), tmp_path / "out", tmp / "protocol.md", workers=2, progress=False)
+    plugin.write_text(plugin.read_text() + "\n# edited after the first run\n")
+    with pytest.raises(ValueError, match=r"different config \(differs in \['plugins_sha256'\]\)"):
+        bench.benchmark(ENV, ("maxconf",), tmp_path / "out", tmp / "protocol.md", workers=2, progress=False)
+    sys.modules.pop("uno_gym_plugin_maxconf_edited_plugin", None)
+
+
+# ---------------------------------------------------------------------- the protocol's run is on the frozen code
+def _git(root, *args: str) -> str:
+    import subprocess
+
+    return subprocess.run(["git", "-C", str(root), *args], check=True, capture_output=True, text=True).stdout.strip()
+
+
+@pytest.fixture
+def frozen(tmp_path):
+    """A checkout frozen as the protocol says: commit X (the code), then Y = X + the protocol file naming X."""
+    from dataclasses import replace
+
+    from uno_gym.agents.study.protocol import parse_protocol
+
+    repo = tmp_path / "repo"
+    (repo / "docs").mkdir(parents=True)
+    _git(repo, "init", "-q")
+    for k, v in (("user.email", "t@example.com"), ("user.name", "t"), ("commit.gpgsign", "false")):
+        _git(repo, "config", k, v)
+    (repo / "code.py").write_text("x = 1\n")
+    _git(repo, "add", "code.py")
+    _git(repo, "commit", "-q", "-m", "X: the frozen code")
+    x = _git(repo, "rev-parse", "HEAD")
+    proto = replace(parse_protocol(read_block((ROOT / "tests" / "fixtures" / "tiny_protocol.md").read_text())),
+                    status="frozen", frozen_commit=x)
+    (repo / "docs" / "protocol.md").write_text(f"frozen_commit {x}\n")
+    _git(repo, "add", "docs/protocol.md")
+    _git(repo, "commit", "-q", "-m", "Y: the protocol")
+    return repo, proto, x, _git(repo, "rev-parse", "HEAD")
+
+
+def test_the_frozen_code_check_accepts_the_frozen_commit_and_the_protocol_commit(frozen):
+    repo, proto, x, y = frozen
+    file = repo / "docs" / "protocol.md"
+    state = bench.check_frozen_code(proto, file, exclude=(repo / "out",), root=repo)
+    assert state == {"commit": y, "clean": True, "dirty": []}
+    (repo / "out").mkdir()
+    (repo / "out" / "episodes.jsonl").write_text("{}\n")  # the run's own output
+    bench.check_frozen_code(proto, file, exclude=(repo / "out",), root=repo)
+    _git(repo, "checkout", "-q", x)  # HEAD = the frozen commit itself
+    bench.check_frozen_code(proto, repo / "elsewhere.md", exclude=(repo / "out",), root=repo)
+
+
+def test_the_frozen_code_check_names_commits_changed_and_dirty_paths(frozen, tmp_path):
+    from dataclasses import replace
+
+    repo, proto, x, y = frozen
+    file = repo / "docs" / "protocol.md"
+    (repo / "notes.txt").write_text("")  # untracked
+    (repo / "code.py").write_text("x = 2\n")  # modified
+    with pytest.raises(ValueError) as err:
+        bench.check_frozen_code(proto, file, exclude=(repo / "out",), root=repo)
+    assert "uncommitted changes" in str(err.value) and "'code.py'" in str(err.value) and "notes.txt" in str(err.value)
+    _git(repo, "commit", "-q", "-am", "Z: a change to the code after the freeze")
+    (repo / "notes.txt").unlink()
+    z = _git(repo, "rev-parse", "HEAD")
+    with pytest.raises(ValueError) as err:
+        bench.check_frozen_code(proto, file, root=repo)
+    text = str(err.value)
+    assert f"HEAD {z} differs from the frozen commit {x} in 1 path(s)" in text and "['code.py']" in text
+    assert "uncommitted" not in text
+    _git(repo, "checkout", "-q", "--orphan", "other")  # a history that does not contain X
+    _git(repo, "commit", "-q", "-m", "unrelated")
+    w = _git(repo, "rev-parse", "HEAD")
+    with pytest.raises(ValueError, match=f"HEAD {w} is neither the frozen commit {x} nor a descendant of it"):
+        bench.check_frozen_code(proto, file, root=repo)
+    with pytest.raises(ValueError, match="the frozen commit 1234abc is not a commit of the checkout"):
+        bench.check_frozen_code(replace(proto, frozen_commit="1234abc"), file, root=repo)
+    with pytest.raises(ValueError, match="is not a git checkout"):
+        bench.check_frozen_code(proto, file, root=tmp_path / "nothing")
+
+
+def test_make_reference_refuses_a_frozen_protocol_on_other_code_before_any_episode(tmp_path):
+    """A protocol that is not of status ``test`` runs only on its frozen code (here: a commit that does not exist)."""
+    data = read_block((ROOT / "tests" / "fixtures" / "tiny_protocol.md").read_text())
+    data.update(status="frozen", frozen_commit="f" * 40, episodes_per_pair=30,
+                seeds={"block": "confirmatory_study", "start": 500_000},
+                reference_runs={ENV: str(tmp_path / "reference")})
+    write_protocol(data, tmp_path / "protocol.md")
+    with pytest.raises(ValueError, match=f"frozen_commit {'f' * 40}.*the code is not the frozen code: the frozen "
+                                         f"commit {'f' * 40} is not a commit"):
+        bench.make_reference(ENV, tmp_path / "protocol.md", workers=1, progress=False)
+    assert not (tmp_path / "reference").exists()

@@ -32,9 +32,10 @@ def test_protocol_files_are_rendered_from_their_data(path):
     assert read_block(path.read_text()) == proto.data
 
 
-def test_v1_draft_declares_what_a_reviewer_needs_and_is_not_runnable_yet():
+def test_v1_declares_what_a_reviewer_needs_and_is_runnable_only_once_frozen():
     proto = load_protocol(V1)
-    assert set(proto.envs) == set(catalog.ENV_IDS) and proto.version == "v1" and proto.frozen_commit == "TBD"
+    assert set(proto.envs) == set(catalog.ENV_IDS) and proto.version == "v1"
+    assert (proto.status, proto.frozen_commit == "TBD") in (("draft", True), ("frozen", False))
     assert proto.episodes >= 30 and proto.seed_start >= 100_000
     assert proto.seed_block == "confirmatory_study" and set(proto.seeds) <= set(catalog.seed_block(proto.seed_block).range)
     protocol.check_fresh_seeds(proto, ROOT / "docs" / "results")  # no committed study used these seeds
@@ -51,12 +52,31 @@ def test_v1_draft_declares_what_a_reviewer_needs_and_is_not_runnable_yet():
     grid = getattr(catalog, "PROTOCOL_GRIDS", {}).get("v1")
     if grid:
         assert {f.name: f.conditions for f in proto.families} == {k: tuple(v) for k, v in grid.items()}
-    with pytest.raises(ValueError, match="TBD"):
+    if proto.status == "draft":
+        with pytest.raises(ValueError, match="TBD"):
+            check_runnable(proto)
+    else:
         check_runnable(proto)
+    assert proto.multiplicity_scope == "env" and "joint" in proto.data["front_ends"]["subject_history"]
 
 
-def test_the_v1_draft_is_what_the_writer_makes():
-    assert protocol.parse_protocol(protocol.v1_data()).data == load_protocol(V1).data
+def test_v1_is_what_the_writer_makes_frozen_or_not():
+    """The file is the writer's draft, with at most its status and frozen commit set by ``freeze``."""
+    data = dict(load_protocol(V1).data)
+    if data["status"] == "frozen":
+        data.update(status="draft", frozen_commit="TBD")
+    assert protocol.parse_protocol(protocol.v1_data()).data == data
+
+
+def test_freeze_sets_status_and_commit_and_refuses_a_second_freeze(tmp_path, capsys):
+    path = tmp_path / "v1.md"
+    protocol.write_protocol(protocol.v1_data(), path)
+    assert protocol._main(["freeze", str(path), "abc1234"]) == 0
+    proto = load_protocol(path)
+    assert (proto.status, proto.frozen_commit) == ("frozen", "abc1234")
+    assert render_markdown(proto) == path.read_text()
+    assert protocol._main(["freeze", str(path), "def5678"]) == 1 and "only a draft" in capsys.readouterr().out
+    assert load_protocol(path).frozen_commit == "abc1234"
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -152,7 +172,9 @@ def test_endpoints_are_evaluated_as_declared():
     assert p1["test"].startswith("exact one-sided") and p1["n_seeds"] == 30
     ni = by["NI-blackout"]  # equal rates: a - 0.9 b = 0.09 > 0, but with 30 seeds the bound stays below 0.9
     assert ni["ratio"] == 1.0 and ni["ratio_lower95"] < 1.0 and 0 < ni["p"] <= 1
-    assert by["CLEAN-rgb"]["met"] and by["CLEAN-rgb"]["ratio_lower95"] == 1.0  # every draw: 1 >= 0.95
+    clean = by["CLEAN-rgb"]  # 30/30 against 30/30 at margin 0.95: as likely as not under p_a = 0.95, never met
+    assert clean["p"] == pytest.approx(0.95**30) and not clean["met"]
+    assert clean["ratio_lower95"] == pytest.approx(0.05 ** (1 / 30), abs=2e-3)  # theta^30 = 0.05
     ps = [r["p"] for r in ev["endpoints"]]
     assert [r["p_holm"] for r in ev["endpoints"]] == pytest.approx(endpoints.holm(ps))
     assert all(r["met"] == (r["p_holm"] <= 0.05) for r in ev["endpoints"])
@@ -265,3 +287,52 @@ def test_leaderboard_command_writes_beside_the_results_and_into_the_readme(tmp_p
     del res["protocol"]
     (tmp_path / "run" / "results.json").write_text(json.dumps(res))
     assert leaderboard._main([str(tmp_path / "run")]) == 2  # no protocol recorded, none given
+
+
+# ---------------------------------------------------------------------- a run is evaluated only against its protocol
+def test_evaluators_refuse_a_run_of_another_protocol_file_or_frozen_commit(tmp_path, capsys):
+    from dataclasses import replace
+
+    from uno_gym.provenance import sha256_file
+
+    proto = _tiny_30()
+    path = tmp_path / "p.md"
+    protocol.write_protocol(copy.deepcopy(proto.data), path)
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    res = {**_results(out, proto), "protocol": endpoints.protocol_record(path, proto)}
+    assert res["protocol"]["frozen_commit"] == proto.frozen_commit == "0000000"
+    endpoints.check_protocol_record(res, proto, path)  # the run of this very file
+    recorded = res["protocol"]["sha256"]
+    edited = copy.deepcopy(proto.data)
+    edited["multiplicity"]["alpha"] = 0.1
+    protocol.write_protocol(edited, path)  # the file changed after its run
+    for call in (lambda: endpoints.write_endpoints(res, tmp_path, path),
+                 lambda: endpoints.evaluate_endpoints(res, proto, path),
+                 lambda: leaderboard.write_leaderboard(res, proto, tmp_path, protocol_file=path)):
+        with pytest.raises(ValueError, match=f"sha256: recorded '{recorded}', protocol tiny \\({path}\\) has "
+                                             f"'{sha256_file(path)}'"):
+            call()
+    assert not (tmp_path / "endpoints.json").exists() and not (tmp_path / "leaderboard.json").exists()
+    protocol.write_protocol(copy.deepcopy(proto.data), path)  # the file as it was, but another frozen commit
+    other = copy.deepcopy(proto.data)
+    other["frozen_commit"] = "abcdef1"
+    other_path = tmp_path / "other.md"
+    protocol.write_protocol(other, other_path)
+    with pytest.raises(ValueError) as err:
+        endpoints.write_endpoints(res, tmp_path, other_path)
+    assert "sha256: recorded" in str(err.value) and "frozen_commit: recorded '0000000', protocol tiny" in str(err.value)
+    assert "has 'abcdef1'" in str(err.value)
+    with pytest.raises(ValueError, match="frozen_commit: recorded '0000000', protocol tiny has 'abcdef1'"):
+        endpoints.evaluate_endpoints(res, replace(proto, frozen_commit="abcdef1"))  # no file: the commit still counts
+    bare = {k: v for k, v in res.items() if k != "protocol"}
+    with pytest.raises(ValueError, match="the results record no protocol, so they are not a run of protocol tiny"):
+        endpoints.write_endpoints(bare, tmp_path, path)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "results.json").write_text(json.dumps(bare))
+    assert leaderboard._main([str(tmp_path / "run"), "--protocol", str(path)]) == 2
+    assert "record no protocol" in capsys.readouterr().err
+    (tmp_path / "run" / "results.json").write_text(json.dumps({**res, "protocol": {**res["protocol"],
+                                                                                   "frozen_commit": "1111111"}}))
+    assert leaderboard._main([str(tmp_path / "run")]) == 2  # the recorded file, another frozen commit
+    assert "frozen_commit: recorded '1111111'" in capsys.readouterr().err
+    assert not (tmp_path / "run" / "leaderboard.json").exists()

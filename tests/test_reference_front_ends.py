@@ -1,4 +1,8 @@
-"""The reference front-ends that tell fusion from switching: delta-switch, max-confidence, privileged-switch."""
+"""The reference front-ends that tell fusion from switching: delta-switch, max-confidence, privileged-switch.
+
+The two switches are compared with the protocol's subject (``uno++-gdc``), so they read its calibration, the in-loop
+statistics: a comparison then measures fusion against switching, not one calibration against another.
+"""
 
 from __future__ import annotations
 
@@ -11,16 +15,23 @@ import uno_gym  # noqa: F401  (registers the environments)
 from uno_gym import catalog
 from uno_gym.fusion import delta_switch, get_fusion_rule, max_confidence
 from uno_gym.perception import load_front_end
+from uno_gym.perception.loader import EXPERT_INPUTS, compose, load_loop_calibration
+from uno_gym.perception.weights import load_models, shipped_dir
+from uno_gym.preprocess import to_tensors
+from uno_gym.uncertainty import CalibrationStats
 from uno_gym.wrappers import PerceptionObservation
 
 TOL = dict(atol=1e-4, rtol=1e-4)
+SUBJECT = "uno++-gdc"
+"""The v1 protocol's subject (``docs/protocols/v1.md``): the method the two switches are compared with."""
+SWITCHES = ("delta-switch", "max-confidence")
 
 
 @pytest.fixture(scope="module")
 def frames():
-    """Rendered Drive frames: clean, RGB blacked out, and the complementary condition (with its masks)."""
+    """Rendered Drive frames: clean, RGB blacked out, the complementary condition (with its masks), noisy depth."""
     out = {}
-    for cond in ("fog_0", "blackout", "comp_blackout_lr"):
+    for cond in ("fog_0", "blackout", "comp_blackout_lr", "depth_impulse_noise"):
         with gym.make("uno_gym/Drive-v0", condition=cond) as env:
             obs, info = env.reset(seed=11)
             for _ in range(3):
@@ -37,7 +48,10 @@ def experts():
 def test_catalogue_rows():
     for name in ("delta-switch", "max-confidence", "privileged-switch"):
         assert name in catalog.front_ends() and catalog.front_end(name).study_rank is None
-    assert catalog.front_end("delta-switch").calibration == "split"
+    for name in SWITCHES:  # the subject's calibration, the in-loop statistics
+        assert catalog.front_end(name).calibration == catalog.front_end(SUBJECT).calibration == "loop"
+        assert catalog.loop_calibrated(name) and catalog.front_end(name).link is None
+        assert not catalog.front_end(name).leak
     assert set(catalog.privileged_front_ends()) == {"oracle", "privileged-switch"}
     assert "privileged-switch" not in catalog.ranked_front_ends() and "delta-switch" in catalog.ranked_front_ends()
     assert "privileged-switch" not in catalog.composed_front_ends()  # it needs the environment's info
@@ -61,6 +75,48 @@ def test_rules_on_toy_maps():
         get_fusion_rule("delta_switch")({"a": a})
 
 
+@pytest.fixture(scope="module")
+def batch(frames):
+    """The clean, RGB-blackout and noisy-depth frames as one batch, and the δ the subject reports on them."""
+    names = ("fog_0", "blackout", "depth_impulse_noise")
+    rgb, depth = (np.stack([frames[c][i] for c in names]) for i in (0, 1))
+    _, deltas = load_front_end(SUBJECT, "Drive").predict(rgb, depth)
+    return rgb, depth, deltas
+
+
+def test_switches_hold_the_subjects_statistics():
+    """Composed from one weights directory, the switches and the subject hold the same in-loop statistics object
+    (not the perception validation split's); loaded, the same values and the same metrics."""
+    path = shipped_dir("Drive")
+    models, manifest = load_models(path)
+    n = len(manifest["class_names"])
+    split = CalibrationStats.load(path / catalog.CALIBRATION_FILE, experts=list(EXPERT_INPUTS), num_classes=n)
+    loop = load_loop_calibration(path, n, required=True)
+    assert loop.stats.to_dict() != split.to_dict()  # else this test could not tell the two apart
+    modules = {name: compose(name, models, split, manifest["temperatures"], loop=loop) for name in (SUBJECT, *SWITCHES)}
+    for name in SWITCHES:
+        assert modules[name].uses_deviation and modules[name].stats is loop.stats is modules[SUBJECT].stats
+        assert modules[name].metrics == modules[SUBJECT].metrics
+    subject = load_front_end(SUBJECT, "Drive", backend="eager").module
+    for name in SWITCHES:
+        module = load_front_end(name, "Drive", backend="eager").module
+        assert module.stats.to_dict() == subject.stats.to_dict() == loop.stats.to_dict()
+        assert module.metrics == subject.metrics
+
+
+def test_delta_switch_picks_the_expert_with_the_higher_loop_delta(batch, experts):
+    """Per frame, the expert whose in-loop δ (as the subject reports it) is higher, alone, with its own softmax."""
+    rgb, depth, subject_deltas = batch
+    probs, deltas = load_front_end("delta-switch", "Drive").predict(rgb, depth)
+    for m in EXPERT_INPUTS:  # the same δ as the subject's, frame by frame
+        np.testing.assert_allclose(deltas[m], subject_deltas[m], **TOL)
+    p = {m: experts[m].predict(rgb, depth)[0] for m in EXPERT_INPUTS}
+    chosen = ["rgb" if subject_deltas["rgb"][i] >= subject_deltas["depth"][i] else "depth" for i in range(len(rgb))]
+    for i, m in enumerate(chosen):
+        np.testing.assert_allclose(probs[i], p[m][i], **TOL)
+    assert chosen[1] == "depth" and chosen[2] == "rgb"  # the blacked-out camera, the noisy depth sensor lose
+
+
 @pytest.mark.parametrize("cond", ["fog_0", "blackout"])
 def test_delta_switch_is_one_experts_map(frames, experts, cond):
     rgb, depth, _ = frames[cond]
@@ -74,14 +130,29 @@ def test_delta_switch_is_one_experts_map(frames, experts, cond):
         assert chosen == "depth" and deltas["rgb"][0] < deltas["depth"][0]
 
 
-def test_max_confidence_picks_per_pixel(frames, experts):
-    rgb, depth, _ = frames["fog_0"]
-    probs, _ = load_front_end("max-confidence", "Drive").predict(rgb, depth)
-    p_rgb, p_depth = (experts[m].predict(rgb, depth)[0] for m in ("rgb", "depth"))
-    rgb_wins = p_rgb.max(1, keepdims=True) >= p_depth.max(1, keepdims=True)
-    close = np.isclose(p_rgb.max(1), p_depth.max(1), atol=1e-4)[:, None]  # near ties may go either way
-    np.testing.assert_allclose(np.where(close, 0, probs), np.where(close, 0, np.where(rgb_wins, p_rgb, p_depth)), **TOL)
-    assert 0 < rgb_wins.mean() < 1  # both experts win somewhere on a rendered frame
+def test_max_confidence_picks_per_pixel_among_the_calibrated_softmaxes(batch):
+    """Per pixel, the distribution ``softmax(logits · δ)`` (δ = δ_min, in-loop, as the subject reports it) of the
+    expert whose top class is more probable, computed here from the experts' own logits."""
+    rgb, depth, subject_deltas = batch
+    fe = load_front_end("max-confidence", "Drive", backend="eager")  # the folded fast path: tests/test_fast_inference.py
+    probs, deltas = fe.predict(rgb, depth)
+    for m in EXPERT_INPUTS:
+        np.testing.assert_allclose(deltas[m], subject_deltas[m], **TOL)
+    r, d = to_tensors(rgb, depth, fe.max_depth)
+    with torch.no_grad():
+        logits = {m: load_front_end(m, "Drive", backend="eager").module.model(r if m == "rgb" else d)
+                  for m in EXPERT_INPUTS}
+    raw = {m: torch.softmax(z, 1).numpy() for m, z in logits.items()}
+    cal = {m: torch.softmax(z * torch.as_tensor(subject_deltas[m])[:, None, None, None], 1).numpy()
+           for m, z in logits.items()}
+    top = {m: p.max(1, keepdims=True) for m, p in cal.items()}
+    rgb_wins = top["rgb"] >= top["depth"]
+    close = np.isclose(top["rgb"], top["depth"], atol=1e-4)  # near ties may go either way
+    np.testing.assert_allclose(np.where(close, 0, probs), np.where(close, 0, np.where(rgb_wins, cal["rgb"], cal["depth"])),
+                               **TOL)
+    assert 0 < rgb_wins[0].mean() < 1  # both experts win somewhere on the clean frame
+    raw_rgb_wins = raw["rgb"].max(1, keepdims=True) >= raw["depth"].max(1, keepdims=True)
+    assert (rgb_wins != raw_rgb_wins).any()  # on these frames the calibration changes the choice somewhere
 
 
 def test_privileged_switch_takes_the_healthy_expert(frames, experts):

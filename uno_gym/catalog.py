@@ -86,8 +86,8 @@ def env_family(env: str) -> str:
 # ---------------------------------------------------------------------- front-ends
 FRONT_END_KINDS: tuple[str, ...] = ("oracle", "single", "learned_fusion", "rule_fusion", "uno", "plugin")
 """oracle: ground truth; single: one modality's expert; learned_fusion: a network trained on both (FuseNet,
-SSMA); rule_fusion: a fixed rule over the experts (SoftMult, Noisy-Or); uno: deviation-ratio calibrated
-Noisy-Or; plugin: registered by a user."""
+SSMA); rule_fusion: a fixed rule over the experts (SoftMult, Noisy-Or, the switches delta-switch and
+max-confidence); uno: deviation-ratio calibrated Noisy-Or; plugin: registered by a user."""
 
 
 @dataclass(frozen=True)
@@ -134,7 +134,8 @@ CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
     Calibration("split", True, Artefact(CALIBRATION_FILE),
                 "deviation ratios against the perception validation split's statistics (the paper's)"),
     Calibration("loop", True, Artefact(LOOP_FILE, writer="uno-gym calibrate loop ENV --data DATA --out WEIGHTS"),
-                "deviation ratios against the in-loop statistics, the frames the shipped policy sees (the -cl front-ends)"),
+                "deviation ratios against the in-loop statistics, the frames the shipped policy sees (the -cl, -gd and "
+                "-gdc front-ends, and the switches compared with them: delta-switch, max-confidence)"),
 )})
 """The calibrations a fusion front-end can use, by name."""
 
@@ -356,9 +357,12 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("softmult_t", "rule_fusion", fusion="soft_mult", calibration="temperature", summary=False),
     FrontEndEntry("noisyor", "rule_fusion", study_rank=6),
     FrontEndEntry("noisyor_t", "rule_fusion", calibration="temperature"),
-    # reference rules that tell fusion from switching (the v1 benchmark): not in the paper
-    FrontEndEntry("delta-switch", "rule_fusion", fusion="delta_switch", calibration="split", summary=False),
-    FrontEndEntry("max-confidence", "rule_fusion", fusion="max_confidence", summary=False),
+    # reference rules that tell fusion from switching (the v1 benchmark): not in the paper. A comparator reads the
+    # calibration of the method it is compared with (the subject uno++-gdc: the in-loop statistics), so a comparison
+    # measures fusion against switching, not one calibration against another: delta-switch picks, per frame, the
+    # expert with the higher in-loop δ; max-confidence picks, per pixel, among softmax(logits · δ_min), δ in-loop
+    FrontEndEntry("delta-switch", "rule_fusion", fusion="delta_switch", calibration="loop", summary=False),
+    FrontEndEntry("max-confidence", "rule_fusion", fusion="max_confidence", calibration="loop", summary=False),
     FrontEndEntry("privileged-switch", "rule_fusion", fusion="noisy_or", reads=("degraded",), privileged=True,
                   summary=False),
     FrontEndEntry("fusenet", "learned_fusion", network="fusenet", study_rank=4),
@@ -480,8 +484,9 @@ def all_study_front_ends() -> tuple[str, ...]:
 
 
 def loop_calibrated(name: str) -> bool:
-    """Whether ``name`` reads the in-loop calibration (the ``-cl``, ``-gd``, ``-gdc`` front-ends): it needs a policy
-    before it can exist, so policy training and loop calibration leave it out."""
+    """Whether ``name`` reads the in-loop calibration (the ``-cl``, ``-gd``, ``-gdc`` front-ends, and the switches
+    compared with them, ``delta-switch`` and ``max-confidence``): it needs a policy before it can exist, so policy
+    training and loop calibration leave it out."""
     return any(a.file == LOOP_FILE for a in front_end(name).artefacts())
 
 

@@ -411,6 +411,29 @@ def loaded_modules() -> tuple[str, ...]:
     return tuple(_LOADED)
 
 
+def plugin_file(ref: str) -> Path | None:
+    """The source file of a loaded plugin: a ``.py`` reference's path, else its module's ``__file__`` (the module of
+    a ``"module:function"`` reference); None if it has none (a namespace package)."""
+    if ref.endswith(".py"):
+        return Path(ref).resolve()
+    module = sys.modules.get(ref.partition(":")[0]) or importlib.import_module(ref.partition(":")[0])
+    path = getattr(module, "__file__", None)
+    return Path(path).resolve() if path else None
+
+
+def plugin_hashes(refs: Sequence[str], root: Path | None = None) -> dict[str, str | None]:
+    """The SHA-256 of each plugin's source file (``plugin_file``), keyed as results record the plugin
+    (``recorded_refs``); None for one without a file. A study hashes these into its resume config, so editing a
+    plugin between two runs into one directory refuses to resume rather than mixing two versions' episodes."""
+    from uno_gym.provenance import sha256_file
+
+    out: dict[str, str | None] = {}
+    for ref, key in zip(refs, recorded_refs(refs, root)):
+        path = plugin_file(ref)
+        out[key] = sha256_file(path) if path is not None and path.is_file() else None
+    return out
+
+
 def recorded_refs(refs: Sequence[str], root: Path | None = None) -> list[str]:
     """How a results file records the plugins it ran with: a ``.py`` path under ``root`` (default: the working
     directory) relative to it, so a clone at another path finds it again; module names unchanged."""

@@ -11,6 +11,7 @@ import json
 import os
 import platform
 import shlex
+import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -34,6 +35,69 @@ def short_file_hash(path: str | Path) -> str:
 def config_hash(config: dict) -> str:
     """Stable short hash of a JSON-able config."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def source_root() -> Path:
+    """The project's source root: the folder above the imported ``uno_gym`` package (the checkout whose code runs,
+    which is not necessarily the working directory)."""
+    import uno_gym
+
+    return Path(uno_gym.__file__).resolve().parents[1]
+
+
+def git_output(root: str | Path, *args: str, strip: bool = True) -> str | None:
+    """``git -C root ARGS``'s stdout (``strip``: without surrounding whitespace), or None when git is missing,
+    ``root`` is no repository or the command fails (non-zero exit)."""
+    try:
+        res = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if res.returncode != 0:
+        return None
+    return res.stdout.strip() if strip else res.stdout
+
+
+GIT_DIRTY_LISTED = 20
+"""How many uncommitted paths ``git_state`` lists."""
+
+
+def git_dirty_paths(root: str | Path, exclude: Sequence[str | Path] = ()) -> list[str] | None:
+    """Every path ``git status --porcelain`` reports under ``root``'s repository (modified, staged, deleted and
+    untracked files, relative to the repository's top), less those under a folder of ``exclude``; None without git
+    or a repository."""
+    top = git_output(root, "rev-parse", "--show-toplevel")
+    raw = None if top is None else git_output(root, "status", "--porcelain", "-z", "--untracked-files=all",
+                                          strip=False)
+    if top is None or raw is None:
+        return None
+    skip = [Path(e).resolve() for e in exclude]
+    top_path, out = Path(top).resolve(), []
+    entries = raw.split("\0")
+    i = 0
+    while i < len(entries):
+        entry = entries[i]
+        i += 1
+        if len(entry) < 4:
+            continue
+        if entry[0] in "RC":  # a rename or copy: the source path follows
+            i += 1
+        path = entry[3:]
+        full = top_path / path
+        if not any(full == s or full.is_relative_to(s) for s in skip):
+            out.append(path)
+    return out
+
+
+def git_state(root: str | Path, exclude: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """The code a run ran: ``{"commit": HEAD's 40-hex hash, "clean": no uncommitted change, "dirty": the first
+    GIT_DIRTY_LISTED uncommitted paths}`` of the git checkout at ``root`` (``source_root()`` for the project's code).
+    Untracked files count as dirty; paths under a folder of ``exclude`` (the run's own output) do not. Without git or
+    a repository: ``commit`` and ``clean`` None, never an exception."""
+    commit = git_output(root, "rev-parse", "--verify", "--quiet", "HEAD")
+    dirty = git_dirty_paths(root, exclude) if commit else None
+    if not commit or dirty is None:
+        return {"commit": None, "clean": None, "dirty": []}
+    return {"commit": commit, "clean": not dirty, "dirty": dirty[:GIT_DIRTY_LISTED]}
 
 
 def command_line(argv: Sequence[str] | None = None, prog: str = "uno-gym") -> str:

@@ -11,7 +11,9 @@ the reproduction check, each front-end's leaderboard row and its paired comparis
 (pooled OOD, each family, clean; seed sign-flip test, paired bootstrap), the merged results and the new episodes.
 
 ``--make-reference`` runs every front-end of the protocol into its reference directory instead (the protocol's one
-run; it records the protocol in its results).
+run): first it checks that the code is the protocol's frozen code (``check_frozen_code``), then it records the
+protocol (its file's sha256, its frozen commit, the commit that ran) in the results, and the evaluators refuse the
+run against any other protocol file or frozen commit.
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ import numpy as np
 
 from uno_gym import catalog
 from uno_gym.cli import comma_list
-from uno_gym.provenance import environment_differences, short_file_hash, write_json_atomic
+from uno_gym.provenance import (
+    environment_differences,
+    git_output,
+    git_state,
+    short_file_hash,
+    source_root,
+    write_json_atomic,
+)
 
 from . import stats
 from .endpoints import _clean, protocol_record
@@ -64,9 +73,11 @@ def policy_for(ref: dict, env_id: str) -> Path:
                      f"one is {policy_path(env_id)}): the reference episodes cannot be reproduced here")
 
 
-def load_reference(proto: Protocol, env_id: str, reference: str | Path | None = None) -> tuple[Path, dict]:
-    """The reference run's directory and results; ValueError unless it is a run of ``proto`` on ``env_id``."""
-    from .endpoints import check_results
+def load_reference(proto: Protocol, env_id: str, reference: str | Path | None = None,
+                   protocol_file: str | Path | None = None) -> tuple[Path, dict]:
+    """The reference run's directory and results; ValueError unless it is a run of ``proto`` on ``env_id`` (with
+    ``protocol_file``: a recorded run of that file, ``endpoints.check_protocol_record``)."""
+    from .endpoints import check_protocol_record, check_results
 
     ref_dir = Path(reference) if reference else proto.reference_run(env_id)
     path = ref_dir / "results.json"
@@ -80,6 +91,10 @@ def load_reference(proto: Protocol, env_id: str, reference: str | Path | None = 
     if missing:
         raise ValueError(f"the reference at {ref_dir} lacks the protocol's front-ends {missing}")
     check_results(ref, proto, proto.front_ends)
+    try:
+        check_protocol_record(ref, proto, protocol_file)
+    except ValueError as err:
+        raise ValueError(f"the reference at {ref_dir}: {err}") from None
     return ref_dir, ref
 
 
@@ -206,7 +221,7 @@ def benchmark(env_id: str, front_ends: tuple[str, ...], out: str | Path, protoco
     if unknown or not front_ends:
         raise ValueError(f"unknown front-ends {unknown or '(none given)'}; register them with --plugins; valid: "
                          f"{list(catalog.front_ends())}")
-    ref_dir, ref = load_reference(proto, env_id, reference)
+    ref_dir, ref = load_reference(proto, env_id, reference, protocol)
     taken = [f for f in front_ends if f in ref["config"]["front_ends"]]
     if taken:
         raise ValueError(f"{taken} are reference rows of protocol {proto.version} already")
@@ -223,7 +238,7 @@ def benchmark(env_id: str, front_ends: tuple[str, ...], out: str | Path, protoco
     cfg = _config(proto, env_id, ref, tuple(front_ends), workers)
     new = run_study(cfg, out / "run", policy_for(ref, env_id), progress=progress, resume=True)  # a rerun continues
     merged = merge_results(ref, new)
-    merged["protocol"] = protocol_record(protocol, proto)
+    merged["protocol"] = protocol_record(protocol, proto, new.get("git"))
     write_json_atomic(out / "merged_results.json", merged)
     perception = perception_figures(env_id, perception_root)
     rows = [leaderboard_row(merged, proto, fe, perception) for fe in
@@ -249,10 +264,60 @@ def benchmark(env_id: str, front_ends: tuple[str, ...], out: str | Path, protoco
     return report
 
 
+def check_frozen_code(proto: Protocol, protocol_file: str | Path, exclude: tuple[str | Path, ...] = (),
+                      root: str | Path | None = None) -> dict:
+    """ValueError unless the code at ``root`` (default ``provenance.source_root()``, the checkout the imported
+    ``uno_gym`` comes from, not the working directory) is the protocol's frozen code; returns its ``git_state``.
+
+    Same code means: HEAD is ``proto.frozen_commit``, or HEAD descends from it and ``git diff --name-only
+    <frozen> HEAD`` names only the protocol file itself (the freeze is commit X, the frozen code, then commit Y = X
+    plus the protocol file with ``frozen_commit: X``); and ``git status --porcelain`` lists nothing (untracked files
+    included) outside ``exclude`` (the run's own output folder). The error names the commits, the paths that differ
+    from the frozen commit and the uncommitted paths."""
+    root = source_root() if root is None else Path(root)
+    state = git_state(root, exclude)
+    head, frozen_name = state["commit"], proto.frozen_commit
+    where = f"{protocol_file} (protocol {proto.version}, frozen_commit {frozen_name})"
+    if head is None:
+        raise ValueError(f"{where}: the code at {root} is not a git checkout (or git is missing), so it cannot be "
+                         "checked against the frozen commit; run from a clone at that commit")
+    problems = []
+    frozen = git_output(root, "rev-parse", "--verify", "--quiet", f"{frozen_name}^{{commit}}")
+    if frozen is None:
+        problems.append(f"the frozen commit {frozen_name} is not a commit of the checkout at {root} (HEAD {head})")
+    elif frozen != head:
+        if git_output(root, "merge-base", "--is-ancestor", frozen, head) is None:
+            problems.append(f"HEAD {head} is neither the frozen commit {frozen} nor a descendant of it")
+        else:
+            top = Path(git_output(root, "rev-parse", "--show-toplevel") or root).resolve()
+            own = Path(protocol_file).resolve()
+            own_rel = own.relative_to(top).as_posix() if own.is_relative_to(top) else None
+            changed = (git_output(root, "diff", "--name-only", "--no-renames", frozen, head) or "").splitlines()
+            extra = [c for c in changed if c and c != own_rel]
+            if extra:
+                problems.append(f"HEAD {head} differs from the frozen commit {frozen} in {len(extra)} path(s) besides "
+                                f"the protocol file ({own_rel or 'not in the checkout'}): {extra[:20]}")
+    if not state["clean"]:
+        problems.append(f"the working tree at {root} has uncommitted changes (untracked files included; the output "
+                        f"folder aside): {state['dirty']}")
+    if problems:
+        raise ValueError(f"{where}: the code is not the frozen code: " + "; ".join(problems)
+                         + ". Run the protocol on a clean checkout of the frozen commit (or of the commit that adds "
+                         "only the protocol file to it)")
+    return state
+
+
 def make_reference(env_id: str, protocol: str | Path = CURRENT, workers: int = 0, progress: bool = True,
                    policy: str | Path | None = None) -> dict:
     """The protocol's one run on ``env_id``: every front-end, the grid and seeds, into its reference directory, with
-    the protocol recorded in the results (so ``uno-gym study report`` evaluates its endpoints)."""
+    the protocol recorded in the results (so ``uno-gym study report`` evaluates its endpoints).
+
+    Before any episode the code must be the frozen code (``check_frozen_code``, the reference folder aside); the one
+    exemption is a protocol of status ``test`` (tests and smoke runs: never a confirmatory run), whose run is not
+    checked but records its git state all the same. There is no argument that skips the check. The results'
+    ``protocol`` entry holds the protocol file, version, sha256 and frozen commit and the run's ``head_commit`` and
+    ``clean``; the file's sha256 and the frozen commit enter the resume config, so resuming the run under an edited
+    protocol file or another frozen commit is refused."""
     from .endpoints import write_endpoints
     from .leaderboard import write_leaderboard
     from .run import run_study
@@ -260,12 +325,16 @@ def make_reference(env_id: str, protocol: str | Path = CURRENT, workers: int = 0
     proto = load_protocol(protocol)
     check_runnable(proto, str(protocol))
     out = proto.reference_run(env_id)
+    if proto.status != "test":
+        check_frozen_code(proto, protocol, exclude=(out,))
     cfg = _config(proto, env_id, {}, proto.front_ends, workers)
-    results = run_study(cfg, out, policy, progress=progress, resume=True)
-    results["protocol"] = protocol_record(protocol, proto)
+    declared = protocol_record(protocol, proto)
+    results = run_study(cfg, out, policy, progress=progress, resume=True, protocol=declared)
+    code = results.get("git") or {}
+    results["protocol"] = {**declared, "head_commit": code.get("commit"), "clean": code.get("clean")}  # as declared
     write_json_atomic(out / "results.json", results)
     write_endpoints(results, out, protocol)
-    write_leaderboard(results, proto, out)
+    write_leaderboard(results, proto, out, protocol_file=protocol)
     return results
 
 

@@ -9,9 +9,11 @@ endpoint's conditions give sums ``A_s``, ``B_s`` over ``n_s`` cells. A reused, c
   their lattice when it is small, else ``n_perm`` seeded draws). For one condition it is the exact one-sided sign
   test on the discordant seeds (McNemar's). Interval: paired bootstrap over seeds of the pooled difference and
   ratio (the conditions are fixed by the protocol; only seeds are resampled).
-* **non-inferiority** (``success(a) >= margin * success(b)``): one-sided paired bootstrap over seeds of ``D =
-  sum A / N - margin * sum B / N``, ``p = (1 + #{D* <= 0}) / (1 + draws)``; reported with the ratio's one-sided
-  95 % lower bound (its 5th percentile).
+* **non-inferiority** (``success(a) >= margin * success(b)``, one condition, so one paired outcome per seed): the
+  exact unconditional paired score test of ``noninferiority`` (``H0: p_a <= margin p_b``; its p-value is the
+  supremum over the null boundary, so it stays valid at the ceiling, where both arms succeed on every seed and a
+  seed bootstrap has no spread); reported with the ratio's one-sided 95 % lower bound from inverting the same
+  test. The paired bootstrap interval is descriptive only.
 
 Holm's step-down over all declared endpoints gives each its adjusted p; an endpoint is met when that is at most the
 protocol's alpha. ``best_learned`` is resolved by the protocol's rule (higher pooled OOD success in this run, ties
@@ -28,11 +30,11 @@ import numpy as np
 
 from uno_gym.provenance import sha256_file, write_json_atomic
 
-from . import stats
+from . import noninferiority, stats
 from .protocol import BEST_LEARNED, Endpoint, Protocol, load_protocol
 
 TEST_SUPERIORITY = "one-sided seed sign-flip permutation"
-TEST_NON_INFERIORITY = "one-sided paired seed bootstrap"
+TEST_NON_INFERIORITY = noninferiority.TEST_NAME
 
 
 # ---------------------------------------------------------------------- tests
@@ -111,8 +113,10 @@ def seed_sums(results: dict, a: str, b: str, conds: tuple[str, ...]) -> dict[str
 
 
 def analyse(results: dict, e: Endpoint, b: str, conds: tuple[str, ...], n_boot: int, n_perm: int,
-            seed: int) -> dict[str, Any]:
-    """One endpoint's estimate, interval and one-sided p (before the multiplicity rule)."""
+            seed: int, lower_bound: bool = True) -> dict[str, Any]:
+    """One endpoint's estimate, interval and one-sided p (before the multiplicity rule); a non-inferiority
+    endpoint also gets the ratio's one-sided 95 % lower bound from the same exact test (``lower_bound``: False skips
+    that inversion, the slow part)."""
     d = seed_sums(results, e.a, b, conds)
     A, B, n = d["A"], d["B"], d["n"]
     if not len(n):
@@ -130,10 +134,14 @@ def analyse(results: dict, e: Endpoint, b: str, conds: tuple[str, ...], n_boot: 
         out["p"], out["test"] = sign_flip_greater(num, np.rint(n).astype(int).tolist(), n_perm=n_perm, seed=seed)
         out["seeds_better"] = [int((A / n > B / n).sum()), int((A / n < B / n).sum())]
     else:
-        gap = ba - e.margin * bb
-        out["p"] = float((1 + np.sum(gap <= 0)) / (1 + len(gap)))
-        out["test"] = f"{TEST_NON_INFERIORITY} ({n_boot} draws)"
-        out["ratio_lower95"] = float(np.quantile(ratios, 0.05, method="lower"))
+        if np.any(n != 1):
+            raise ValueError(f"endpoint {e.id}: a non-inferiority endpoint is tested on one condition (one paired "
+                             f"outcome per seed), got {int(n.max())} cells on some seed over {list(conds)}")
+        a_ok, b_ok = A > 0.5, B > 0.5
+        r = noninferiority.paired_ratio_test(a_ok, b_ok, e.margin)
+        out["p"], out["test"], out["table"] = r["p"], r["test"], r["table"]
+        out["statistic"] = r["statistic"]
+        out["ratio_lower95"] = noninferiority.ratio_lower_bound(a_ok, b_ok) if lower_bound else None
         out["margin"] = e.margin
     return out
 
@@ -181,8 +189,12 @@ def check_results(results: dict, proto: Protocol, front_ends: tuple[str, ...] | 
     return str(env)
 
 
-def evaluate_endpoints(results: dict, proto: Protocol) -> dict[str, Any]:
-    """Every declared endpoint of ``proto`` on ``results``: estimate, interval, one-sided p, Holm-adjusted p, met."""
+def evaluate_endpoints(results: dict, proto: Protocol, protocol_file: str | Path | None = None) -> dict[str, Any]:
+    """Every declared endpoint of ``proto`` on ``results``: estimate, interval, one-sided p, Holm-adjusted p, met.
+
+    With ``protocol_file`` (the file ``proto`` was read from) the results must be a recorded run of that very file
+    (``check_protocol_record``); without one, a protocol the results record must still agree with ``proto``."""
+    check_protocol_record(results, proto, protocol_file)
     env = check_results(results, proto)
     bl = best_learned(results, proto)
     rows = []
@@ -196,7 +208,8 @@ def evaluate_endpoints(results: dict, proto: Protocol) -> dict[str, Any]:
         r["p_holm"] = p
         r["met"] = bool(p <= proto.alpha)
     return {"protocol": proto.version, "status": proto.status, "frozen_commit": proto.frozen_commit, "env_id": env,
-            "alpha": proto.alpha, "multiplicity": f"{proto.multiplicity} over {len(rows)} declared endpoints",
+            "alpha": proto.alpha, "multiplicity": f"{proto.multiplicity} over the {len(rows)} declared endpoints of "
+                                                  f"{env} (scope {proto.multiplicity_scope})",
             "best_learned": bl, "best_learned_rule": proto.best_learned_rule, "unit": "seed",
             "n_boot": proto.n_boot, "bootstrap_seed": proto.bootstrap_seed, "endpoints": rows}
 
@@ -228,9 +241,10 @@ def render_markdown(ev: dict) -> str:
                      f"{_p(r['p_holm'])} | **{'met' if r['met'] else 'missed'}** |")
     met = [r["id"] for r in ev["endpoints"] if r["met"]]
     lines += ["", f"Met: {len(met)} of {len(ev['endpoints'])} ({', '.join(met) or 'none'}). Superiority: one-sided seed "
-              "sign-flip permutation test of the per-seed mean differences; non-inferiority: one-sided paired "
-              "bootstrap over seeds of success(a) - margin x success(b), lower bound = one-sided 95 % bound of the "
-              "ratio. Intervals: paired bootstrap over seeds.", ""]
+              "sign-flip permutation test of the per-seed mean differences; non-inferiority: one-sided exact "
+              "unconditional paired score test of success(a) <= margin x success(b) (the supremum over the null "
+              "boundary, valid at the ceiling), lower bound = the ratio's one-sided 95 % bound from the same test. "
+              "Intervals: paired bootstrap over seeds.", ""]
     return "\n".join(lines)
 
 
@@ -242,9 +256,41 @@ def protocol_path(results: dict, given: str | Path | None = None) -> Path | None
     return Path(rec["file"]) if isinstance(rec, dict) and rec.get("file") else None
 
 
-def protocol_record(path: str | Path, proto: Protocol) -> dict:
-    """What a run records of its protocol: the file, its version and the file's hash."""
-    return {"file": str(path), "version": proto.version, "sha256": sha256_file(path)}
+def protocol_record(path: str | Path, proto: Protocol, git: dict | None = None) -> dict:
+    """What a run records of its protocol: the file, its version, the file's hash and the protocol's frozen commit;
+    with ``git`` (the run's ``provenance.git_state``) the commit that ran (``head_commit``) and whether its tree was
+    ``clean``."""
+    rec = {"file": str(path), "version": proto.version, "sha256": sha256_file(path), "frozen_commit": proto.frozen_commit}
+    if git is not None:
+        rec["head_commit"], rec["clean"] = git.get("commit"), git.get("clean")
+    return rec
+
+
+RECORDED_PROTOCOL_FIELDS = ("sha256", "frozen_commit", "version")
+"""What a run's recorded protocol must share with the protocol it is evaluated against."""
+
+
+def check_protocol_record(results: dict, proto: Protocol, path: str | Path | None = None) -> None:
+    """ValueError unless ``results`` record a run of this protocol: the recorded ``sha256`` equals the hash of the
+    file at ``path`` and the recorded ``frozen_commit`` (and version) the protocol's, naming each field that differs
+    with both values. Results that record no protocol are refused against a file (they are no protocol's run);
+    without ``path`` they pass, and a recorded protocol is compared on its frozen commit and version only."""
+    rec = results.get("protocol")
+    where = f"protocol {proto.version}" + (f" ({path})" if path else "")
+    if not isinstance(rec, dict):
+        if path is None:
+            return
+        raise ValueError(f"the results record no protocol, so they are not a run of {where}: a protocol's run records "
+                         "its protocol file's sha256 and frozen commit (`uno-gym benchmark --make-reference`); "
+                         "evaluate an ordinary study without --protocol")
+    current = {"frozen_commit": proto.frozen_commit, "version": proto.version}
+    if path is not None:
+        current["sha256"] = sha256_file(path)
+    differs = [f"{k}: recorded {rec.get(k)!r}, {where} has {current[k]!r}" for k in RECORDED_PROTOCOL_FIELDS
+               if k in current and rec.get(k) != current[k]]
+    if differs:
+        raise ValueError(f"the results are not a run of {where}: " + "; ".join(differs)
+                         + " (evaluate a run against the protocol file it recorded)")
 
 
 def write_endpoints(results: dict, out_dir: str | Path, protocol: str | Path | None = None) -> dict | None:
@@ -253,7 +299,7 @@ def write_endpoints(results: dict, out_dir: str | Path, protocol: str | Path | N
     if path is None:
         return None
     proto = load_protocol(path)
-    ev = {**evaluate_endpoints(results, proto), "protocol_file": str(path), "protocol_sha256": sha256_file(path)}
+    ev = {**evaluate_endpoints(results, proto, path), "protocol_file": str(path), "protocol_sha256": sha256_file(path)}
     out = Path(out_dir)
     write_json_atomic(out / "endpoints.json", _clean(ev), newline=True, allow_nan=False)
     (out / "endpoints.md").write_text(render_markdown(ev))

@@ -3,11 +3,11 @@ with its interval, the privileged references marked and never ranked.
 
 Columns: clean success and pooled OOD success (each a seed-clustered Wilson interval, ``stats.pooled_success``),
 success per family (same), the worst single-sensor ratio to the healthy expert (over the protocol's
-non-inferiority conditions, the condition with the lowest ratio, with its one-sided 95 % lower bound from the paired
-seed bootstrap) and perception mIoU in distribution / OOD with ms per frame, read from
-``docs/results/perception/<env>/results.json`` when present (blank otherwise). Ranked rows are ordered by pooled OOD
-success. ``leaderboard_section`` is the README block (``uno_gym.readme.replace_block`` key ``leaderboard:<Env>``);
-``plot_leaderboard`` draws the front-ends x families heatmap.
+non-inferiority conditions, the condition with the lowest ratio, with its one-sided 95 % lower bound from the
+exact paired test of ``noninferiority``, the one the endpoints use) and perception mIoU in distribution / OOD with
+ms per frame, read from ``docs/results/perception/<env>/results.json`` when present (blank otherwise). Ranked rows
+are ordered by pooled OOD success. ``leaderboard_section`` is the README block (``uno_gym.readme.replace_block`` key
+``leaderboard:<Env>``); ``plot_leaderboard`` draws the front-ends x families heatmap.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from uno_gym import catalog
 from uno_gym.provenance import write_json_atomic
 
 from . import stats
-from .endpoints import Endpoint, analyse
+from .endpoints import Endpoint, analyse, check_protocol_record
 from .protocol import Protocol
 
 PERCEPTION_ROOT = Path("docs/results/perception")
@@ -80,13 +80,16 @@ def leaderboard_row(results: dict, proto: Protocol, fe: str, perception: dict | 
     for f in proto.families:
         s = stats.pooled_success(results, fe, f.conditions)
         row["families"][f.name] = None if s is None else {"rate": s["success_rate"], "ci95": s["success_ci95"]}
-    worst = None
+    worst, worst_e = None, None
     for cond, healthy in non_inferiority_conditions(proto).items():
         e = Endpoint(f"lb-{cond}", "non_inferiority", fe, healthy, f"condition:{cond}", False, 0.9)
-        r = analyse(results, e, healthy, (cond,), proto.n_boot, proto.n_perm, proto.bootstrap_seed)
+        r = analyse(results, e, healthy, (cond,), proto.n_boot, proto.n_perm, proto.bootstrap_seed, lower_bound=False)
         if worst is None or r["ratio"] < worst["ratio"]:
-            worst = {"condition": cond, "healthy": healthy, "ratio": r["ratio"], "lower95": r["ratio_lower95"],
-                     "ci95": r["ratio_ci95"]}
+            worst, worst_e = {"condition": cond, "healthy": healthy, "ratio": r["ratio"], "ci95": r["ratio_ci95"]}, e
+    if worst is not None:  # the bound (the slow inversion of the exact test) of the worst condition only
+        r = analyse(results, worst_e, worst["healthy"], (worst["condition"],), proto.n_boot, proto.n_perm,
+                    proto.bootstrap_seed)
+        worst["lower95"] = r["ratio_lower95"]
     row["worst_single_sensor"] = worst
     row["perception"] = (perception or {}).get(fe)
     return row
@@ -160,7 +163,7 @@ def leaderboard_section(board: dict, figure: str | None = None, command: str | N
              f"**{env}**, protocol {board['protocol']} (seeds {board['seeds'][0]}-{board['seeds'][1]}, "
              f"{board['episodes']} paired episodes per pair). Success rates with seed-clustered 95 % Wilson intervals; "
              "worst single-sensor ratio: the lowest success ratio to the healthy single expert over the one-sensor "
-             "conditions, with its one-sided 95 % paired-bootstrap lower bound; mIoU (95 % scene-bootstrap interval) "
+             "conditions, with its one-sided 95 % lower bound (exact paired test); mIoU (95 % scene-bootstrap interval) "
              "and ms per frame from the perception evaluation. Privileged references are shown, never ranked.", "",
              *render_table(board), ""]
     if figure:
@@ -187,10 +190,13 @@ def plot_leaderboard(board: dict, path: str | Path) -> None:
 
 
 def write_leaderboard(results: dict, proto: Protocol, out_dir: str | Path,
-                      perception_root: str | Path = PERCEPTION_ROOT) -> dict:
-    """leaderboard.json, leaderboard.md and leaderboard.png in ``out_dir``."""
+                      perception_root: str | Path = PERCEPTION_ROOT, protocol_file: str | Path | None = None) -> dict:
+    """leaderboard.json, leaderboard.md and leaderboard.png in ``out_dir``. With ``protocol_file`` (the file
+    ``proto`` was read from) the results must be its recorded run (``endpoints.check_protocol_record``: same sha256
+    and frozen commit), else a ValueError naming what differs."""
     from .endpoints import _clean
 
+    check_protocol_record(results, proto, protocol_file)
     board = build_leaderboard(results, proto, perception_root)
     out = Path(out_dir)
     write_json_atomic(out / "leaderboard.json", _clean(board), newline=True, allow_nan=False)
@@ -229,7 +235,7 @@ def _main(argv: list[str] | None = None) -> int:
         from .endpoints import check_results
 
         check_results(results, proto, proto.front_ends)
-        board = write_leaderboard(results, proto, args.results_dir)
+        board = write_leaderboard(results, proto, args.results_dir, protocol_file=path)
         if args.readme is not None:
             rel = os.path.relpath(args.results_dir.resolve(), args.readme.resolve().parent)
             rel = Path(rel).as_posix()

@@ -11,13 +11,14 @@ nothing is picked by hand:
 
 * ``superiority``: pooled success of ``a`` above ``b`` over a scope, one-sided paired seed sign-flip permutation test
   of the per-seed mean differences (for one condition this is the exact one-sided McNemar / sign test).
-* ``non_inferiority``: ``success(a) >= margin * success(b)`` over a scope, one-sided paired bootstrap over seeds of
-  ``success(a) - margin * success(b)`` (``p`` = share of draws at or below 0); its one-sided 95 % lower bound of
-  the ratio is reported beside it.
+* ``non_inferiority``: ``success(a) >= margin * success(b)`` under one condition (scope ``condition:NAME``), the
+  exact unconditional paired score test of ``noninferiority`` (valid at the ceiling); the ratio's one-sided 95 %
+  lower bound from inverting the same test is reported beside it.
 
 ``b = "best_learned"`` is resolved by the declared rule (``best_learned``: the candidate with the higher pooled OOD
 success in this run; a tie goes to the first listed). Scopes: ``"ood"`` (every condition of the OOD families),
-``"family:NAME"`` or ``"condition:NAME"``. The multiplicity rule is Holm over every declared endpoint.
+``"family:NAME"`` or ``"condition:NAME"``. The multiplicity rule is Holm at ``alpha`` over the endpoints of its
+``scope`` (``MULTIPLICITY_SCOPES``), decided in the data before the run.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ TBD = "TBD"
 BEST_LEARNED = "best_learned"
 ENDPOINT_TYPES = ("superiority", "non_inferiority")
 STATUSES = ("draft", "frozen", "test")
+MULTIPLICITY_SCOPES = {
+    "env": "each environment's declared endpoints are one family (the environments are separate studies)",
+}
+"""What one Holm family holds, by the name the protocol's ``multiplicity.scope`` gives it."""
 """``draft``: not run yet; ``frozen``: its code is frozen and it may run once; ``test``: a tiny protocol for tests and
 smoke runs, exempt from the confirmatory rules (seed block, episodes)."""
 MIN_EPISODES = 30
@@ -96,6 +101,7 @@ class Protocol:
     endpoints: tuple[Endpoint, ...]
     alpha: float
     multiplicity: str
+    multiplicity_scope: str
     n_boot: int
     n_perm: int
     bootstrap_seed: int
@@ -220,10 +226,14 @@ def parse_protocol(data: dict) -> Protocol:
     alpha = float(_need(mult, "alpha", (int, float), "multiplicity"))
     if not 0 < alpha < 1:
         raise ValueError(f"protocol: multiplicity.alpha must be in (0, 1), got {alpha}")
+    mult_scope = _need(mult, "scope", str, "multiplicity")
+    if mult_scope not in MULTIPLICITY_SCOPES:
+        raise ValueError(f"protocol: multiplicity.scope must be one of {list(MULTIPLICITY_SCOPES)}, got {mult_scope!r}")
     an = data.get("analysis", {})
     n_boot, n_perm, boot_seed = (int(an.get(k, d)) for k, d in (("n_boot", 10_000), ("n_perm", 100_000), ("seed", 0)))
     proto = Protocol(version, status, commit, envs, dict(refs), block.name, start, episodes, dict(env_kwargs), subject,
-                     listed, privileged, cands, rule, tuple(fams), (), alpha, method, n_boot, n_perm, boot_seed, data)
+                     listed, privileged, cands, rule, tuple(fams), (), alpha, method, mult_scope, n_boot, n_perm, boot_seed,
+                     data)
     eps = []
     ends = _need(data, "endpoints", dict, "the protocol")
     for group in ("primary", "secondary"):
@@ -247,6 +257,9 @@ def parse_protocol(data: dict) -> Protocol:
                     isinstance(margin, (int, float)) and 0 < margin <= 1):
                 raise ValueError(f"protocol: {where}: a non_inferiority endpoint has a margin in (0, 1], a "
                                  f"superiority one none; got {margin!r}")
+            if kind == "non_inferiority" and not scope.startswith("condition:"):
+                raise ValueError(f"protocol: {where}: a non_inferiority endpoint is tested under one condition "
+                                 f"(scope 'condition:NAME': one paired outcome per seed), got {scope!r}")
             eps.append(Endpoint(_need(e, "id", str, where), kind, a, b, scope, group == "primary",
                                 None if margin is None else float(margin), str(e.get("doc", ""))))
     if not any(e.primary for e in eps):
@@ -390,8 +403,9 @@ def endpoint_text(proto: Protocol, e: Endpoint) -> str:
     if e.type == "superiority":
         return (f"**{e.id}**: success of `{e.a}` > {b}, {_scope_text(proto, e.scope)}; one-sided paired seed "
                 "sign-flip permutation test, paired bootstrap interval over seeds")
-    return (f"**{e.id}**: success of `{e.a}` >= {e.margin:g} x {b}, {_scope_text(proto, e.scope)}; one-sided paired "
-            f"bootstrap over seeds of success(a) - {e.margin:g} x success(b), one-sided 95 % lower bound of the ratio")
+    return (f"**{e.id}**: success of `{e.a}` >= {e.margin:g} x {b}, {_scope_text(proto, e.scope)}; one-sided exact "
+            "unconditional paired score test of the success ratio, one-sided 95 % lower bound of the ratio from the "
+            "same test")
 
 
 def render_markdown(proto: Protocol) -> str:
@@ -412,7 +426,9 @@ def render_markdown(proto: Protocol) -> str:
              "- **Environment arguments**: " + (", ".join(f"`{k}={v!r}`" for k, v in proto.env_kwargs.items())
                                                  or "none (the shipped defaults)") + ".",
              f"- **Front-ends**: {', '.join(f'`{f}`' for f in proto.front_ends)}. Subject: `{proto.subject}`. "
-             f"Privileged references, never ranked: {', '.join(f'`{f}`' for f in proto.privileged) or 'none'}.",
+             f"Privileged references, never ranked: {', '.join(f'`{f}`' for f in proto.privileged) or 'none'}."
+             + (f" The subject's history: {proto.data['front_ends']['subject_history']}"
+                if proto.data.get("front_ends", {}).get("subject_history") else ""),
              f"- **Best learned fusion**: {', '.join(f'`{c}`' for c in proto.best_learned_candidates)}; rule: "
              f"{proto.best_learned_rule}.", "", "## Conditions by family", ""]
     for f in proto.families:
@@ -424,9 +440,12 @@ def render_markdown(proto: Protocol) -> str:
     lines += ["", "Secondary:", ""]
     lines += [f"- {endpoint_text(proto, e)}" for e in proto.endpoints if not e.primary]
     lines += ["", "## Analysis", "",
-              f"The unit is the seed (the scene). Multiplicity: {proto.multiplicity.capitalize()} over all "
-              f"{len(proto.endpoints)} declared endpoints at familywise alpha = {proto.alpha:g}; an endpoint is met "
-              "when its Holm-adjusted one-sided p is at most alpha. Bootstrap: "
+              f"The unit is the seed (the scene). Multiplicity: {proto.multiplicity.capitalize()} at familywise alpha "
+              f"= {proto.alpha:g} over the {len(proto.endpoints)} declared endpoints of each environment "
+              f"(scope `{proto.multiplicity_scope}`: {MULTIPLICITY_SCOPES[proto.multiplicity_scope]}); an endpoint "
+              "is met when its Holm-adjusted one-sided p is at most alpha. Non-inferiority: exact unconditional test "
+              "(the supremum of the tail probability over the null boundary), valid where both arms succeed on every "
+              "seed. Bootstrap (intervals): "
               f"{proto.n_boot} resamples of seeds (seed {proto.bootstrap_seed}); sign-flip test exact where the "
               f"distribution is small, else {proto.n_perm} seeded draws. One run per protocol version; a redesign "
               "after a look is a new version on a new seed block.", "", "## The protocol as data", "",
@@ -449,6 +468,15 @@ def write_protocol(data: dict, path: str | Path) -> Protocol:
 V1_FRONT_ENDS = ("oracle", "privileged-switch", "uno++-gdc", "uno++", "uno", "ssma", "fusenet", "softmult", "noisyor",
                  "delta-switch", "max-confidence", "rgb", "depth")
 V1_SEED = 500_000
+V1_SUBJECT_HISTORY = (
+    "`uno++-gdc` (UNO++ with in-loop statistics and a consistency-sharpened relative Noisy-Or link) was designed on "
+    "earlier looks at one-sensor grids: the second confirmatory run (seeds 300000-300029) and delta-profiles on "
+    "development seeds 1000-1002, with only its link power chosen by closed-loop validation episodes on validation "
+    "degradations; its own confirmatory runs (seeds 400000-400029) and the held-out check (2000-2029) came after. "
+    "Nothing of it was designed or chosen on the joint or complementary families, nor on a v1 seed; it runs here on "
+    "the shipped weights and policies as they stand, which predate the continuous pooling switches "
+    "(docs/history.md).")
+"""The subject's development history, declared in v1's data."""
 V1_PLACEHOLDER_FAMILIES = {
     "clean": (["fog_0"], False, "no degradation"),
     "in_distribution": (["fog_50"], False, "the training fog"),
@@ -528,20 +556,22 @@ def v1_data() -> dict:
         "envs": list(catalog.ENV_IDS),
         "reference_runs": {e: f"docs/results/protocol/v1/{e.split('/')[-1]}" for e in catalog.ENV_IDS},
         "seeds": {"block": "confirmatory_study", "start": V1_SEED}, "episodes_per_pair": 30, "env_kwargs": {},
-        "front_ends": {"subject": "uno++-gdc", "all": list(V1_FRONT_ENDS), "privileged": list(privileged)},
+        "front_ends": {"subject": "uno++-gdc", "all": list(V1_FRONT_ENDS), "privileged": list(privileged),
+                       "subject_history": V1_SUBJECT_HISTORY},
         "best_learned": {"candidates": ["ssma", "fusenet"],
                          "rule": "the candidate with the higher pooled OOD success in this run; a tie goes to the "
                                  "first listed"},
         "families": families,
         "endpoints": endpoints_for("uno++-gdc", families, privileged),
-        "multiplicity": {"method": "holm", "alpha": 0.05},
+        "multiplicity": {"method": "holm", "alpha": 0.05, "scope": "env"},
         "analysis": {"unit": "seed", "n_boot": 10_000, "n_perm": 100_000, "seed": 0},
     }
 
 
 def _main(argv: list[str] | None = None) -> int:
     """``python -m uno_gym.agents.study.protocol write-v1 [PATH]``: (re)write the v1 draft from the data;
-    ``check PATH``: load it and say whether it is runnable."""
+    ``check PATH``: load it and say whether it is runnable; ``freeze PATH COMMIT``: set its status to frozen at the
+    code commit ``COMMIT`` (the commit that only changes the protocol file comes after it) and check it is runnable."""
     import sys
 
     args = list(sys.argv[1:] if argv is None else argv)
@@ -550,6 +580,15 @@ def _main(argv: list[str] | None = None) -> int:
         proto = write_protocol(v1_data(), path)
         check_fresh_seeds(proto)
         print(f"wrote {path}")
+        return 0
+    if args[:1] == ["freeze"] and len(args) == 3:
+        data = read_block(Path(args[1]).read_text(), args[1])
+        if data.get("status") != "draft":
+            print(f"{args[1]}: only a draft can be frozen (status {data.get('status')!r})")
+            return 1
+        proto = write_protocol({**data, "status": "frozen", "frozen_commit": args[2]}, args[1])
+        check_runnable(proto, args[1])
+        print(f"froze {args[1]} at {args[2]}")
         return 0
     if args[:1] == ["check"] and len(args) == 2:
         proto = load_protocol(args[1])

@@ -31,8 +31,16 @@ from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
 from uno_gym.cli import comma_list, seed_range, seeds_text
 from uno_gym.intervals import wilson_interval
-from uno_gym.plugins import loaded_modules, recorded_refs
-from uno_gym.provenance import config_hash, environment, environment_differences, short_file_hash, write_json_atomic
+from uno_gym.plugins import loaded_modules, plugin_hashes, recorded_refs
+from uno_gym.provenance import (
+    config_hash,
+    environment,
+    environment_differences,
+    git_state,
+    short_file_hash,
+    source_root,
+    write_json_atomic,
+)
 
 from .backends import BACKENDS, default_workers, run_tasks
 from .plan import plan
@@ -110,11 +118,21 @@ RUN_ONLY_FIELDS = ("workers", "video", "video_steps")
 """Config fields that change how a run goes, not its results: left out of the config hash."""
 
 
-def study_config(cfg: EvalConfig, policy_file: Path) -> dict:
-    """What decides the results (hashed for ``--resume``): the config less run-only fields, plus the policy's hash."""
+def study_config(cfg: EvalConfig, policy_file: Path, plugins: tuple[str, ...] | None = None,
+                 protocol: dict | None = None) -> dict:
+    """What decides the results (hashed for ``--resume``): the config less run-only fields, plus the policy's hash;
+    with plugins loaded (``plugins``, default ``loaded_modules()``) the SHA-256 of each one's source file
+    (``plugins_sha256``, so an edited plugin never resumes into its old episodes); for a protocol's run the
+    ``protocol`` it runs (its file's ``sha256`` and ``frozen_commit``). The code's git state is recorded with the
+    results, not hashed: a plain study resumes across commits."""
     out = {k: v for k, v in asdict(cfg).items() if k not in RUN_ONLY_FIELDS}
     out["conditions"], out["front_ends"] = list(cfg.conditions), list(cfg.front_ends)
     out["policy_sha256"] = short_file_hash(policy_file)
+    plugins = loaded_modules() if plugins is None else tuple(plugins)
+    if plugins:  # absent without plugins: the hashes of plugin-free runs are unchanged
+        out["plugins_sha256"] = plugin_hashes(plugins)
+    if protocol is not None:
+        out["protocol"] = {"sha256": protocol["sha256"], "frozen_commit": protocol["frozen_commit"]}
     return out
 
 
@@ -156,7 +174,9 @@ def _open_log(out: Path, study: dict, digest: str, resume: bool, env: dict) -> t
         if meta.get("config_hash") != digest:
             old = meta.get("config", {})
             diff = sorted(k for k in set(old) | set(study) if old.get(k) != study.get(k))
-            raise ValueError(f"--resume: {out} holds a run with a different config (differs in {diff}); "
+            shown = "".join(f"; {k}: recorded {old.get(k)!r}, now {study.get(k)!r}" for k in diff
+                            if k in ("protocol", "plugins_sha256"))
+            raise ValueError(f"--resume: {out} holds a run with a different config (differs in {diff}){shown}; "
                              "use another --out, or rerun with --no-resume to start over")
         differs = environment_differences(meta.get("environment"), env)
         if differs:
@@ -177,8 +197,14 @@ def _results(cfg: EvalConfig, study: dict, digest: str, policy_file: Path, recor
 
 
 def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | None = None, progress: bool = True,
-              resume: bool = False, backend: str = "local", ray_address: str | None = None) -> dict:
-    """The whole study: every episode (resumable), then tables, plot and video in ``out_dir``; returns the results."""
+              resume: bool = False, backend: str = "local", ray_address: str | None = None,
+              protocol: dict | None = None) -> dict:
+    """The whole study: every episode (resumable), then tables, plot and video in ``out_dir``; returns the results.
+
+    The results record the code's git state (``"git"``: ``provenance.git_state`` of the source root, the run's own
+    ``out_dir`` left out), taken before any episode. ``protocol`` (``endpoints.protocol_record``'s ``sha256`` and
+    ``frozen_commit``), given by a protocol's run, enters the resume config: a resumed run of another protocol file
+    or frozen commit is refused."""
     validate(cfg)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid: {list(BACKENDS)}")
@@ -188,13 +214,14 @@ def run_study(cfg: EvalConfig, out_dir: str | Path, policy_file: str | Path | No
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
-        return _run_study_locked(cfg, out, policy_file, progress, resume, backend, ray_address)
+        return _run_study_locked(cfg, out, policy_file, progress, resume, backend, ray_address, protocol)
 
 
 def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: bool, resume: bool, backend: str,
-                      ray_address: str | None) -> dict:
+                      ray_address: str | None, protocol: dict | None = None) -> dict:
     """``run_study`` once it holds ``out``'s lock."""
-    study = study_config(cfg, policy_file)
+    code = git_state(source_root(), exclude=(out,))
+    study = study_config(cfg, policy_file, protocol=protocol)
     digest = config_hash(study)
     env = study_environment(cfg)
     log, done = _open_log(out, study, digest, resume, env)
@@ -235,6 +262,7 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
                       "episodes_reused": sum(p["n_episodes"] for p in results["pairs"].values() if p["reused_from"])}
     results["seconds"] = results["run"]["seconds"]
     results["environment"] = env
+    results["git"] = code
     if spec.plugins:  # so `uno-gym study report` imports them again (paths under the working directory kept relative)
         results["plugins"] = recorded_refs(spec.plugins)
     write_json_atomic(out / "results.json", results)
