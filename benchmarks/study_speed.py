@@ -69,8 +69,8 @@ def main() -> None:
     from uno_gym import catalog
     from uno_gym.agents.study.backends import default_workers
     from uno_gym.agents.study.run import DEFAULT_CONDITIONS, STUDY_SCHEDULES
-    from uno_gym.cli import comma_list
     from uno_gym.conditions import names
+    from uno_gym.options import comma_list
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="uno_gym/Drive-v0")

@@ -14,7 +14,7 @@ import uno_gym
 from uno_gym.perception import load_front_end
 
 
-class MaxConfidenceFusion:
+class MaxConfidenceFusion(uno_gym.FrontEnd):
     """Both shipped experts; each pixel takes the distribution of the expert whose top class is more probable."""
 
     def __init__(self, env_family: str) -> None:
@@ -22,6 +22,7 @@ class MaxConfidenceFusion:
         self.depth = load_front_end("depth", env=env_family)
         # the wrapper checks these against the environment, as for the built-in front-ends
         self.num_classes, self.max_depth, self.frame_size = self.rgb.num_classes, self.rgb.max_depth, self.rgb.frame_size
+        self.class_names = self.rgb.class_names
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         p_rgb, _ = self.rgb.predict(rgb, depth)

@@ -42,7 +42,7 @@ class ConfidenceWeightedProduct(torch.nn.Module):
         return fused, confidence.mean(dim=(2, 3, 4))
 
 
-class TorchFusion:
+class TorchFusion(uno_gym.FrontEnd):
     """The ``FrontEnd`` of the plugin: ``factory(env_family, device=...)``."""
 
     def __init__(self, env_family: str, device: str = "cpu", floor: float = 0.05) -> None:
@@ -50,7 +50,7 @@ class TorchFusion:
         first = self.experts["rgb"]
         # the wrapper checks these against the environment, as for the built-in front-ends
         self.num_classes, self.max_depth, self.frame_size = first.num_classes, first.max_depth, first.frame_size
-        self.device = first.device
+        self.class_names, self.device = first.class_names, first.device
         self.fusion = ConfidenceWeightedProduct(floor).to(self.device).eval()
 
     @torch.no_grad()

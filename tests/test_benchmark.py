@@ -21,18 +21,15 @@ ENV = "uno_gym/Drive-v0"
 
 @pytest.fixture(autouse=True)
 def _forget_plugins(monkeypatch):
-    """Plugins a test loads (``--plugins`` or ``load_plugins``) are unregistered and forgotten afterwards, so later
-    tests' studies neither list them nor import them in their workers."""
-    from uno_gym import catalog, plugins
+    """Plugins a test loads (``--plugins`` or ``load_plugins``) are undone and their modules forgotten afterwards
+    (``uno_gym.registry_scope``: the next test that loads them imports them anew), so later tests' studies neither
+    list them nor import them in their workers."""
+    import uno_gym
+    from uno_gym import plugins
 
     monkeypatch.setattr(plugins, "_LOADED", [])
-    before, modules = set(catalog.front_ends()), set(sys.modules)
-    yield
-    for name in set(catalog.front_ends()) - before:
-        plugins.unregister(name)
-    for name in set(sys.modules) - modules:  # imported again (registering anew) by the next test that loads them
-        if str(getattr(sys.modules[name], "__file__", "") or "").startswith(str(ROOT / "examples")):
-            del sys.modules[name]
+    with uno_gym.registry_scope():
+        yield
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +84,9 @@ def test_benchmark_a_plugin_front_end_end_to_end(reference, tmp_path, capsys):
     assert set(merged["config"]["front_ends"]) == {"rgb", "depth", "ssma", "maxconf"}
     assert {int(e["seed"]) for e in merged["pairs"]["blackout|maxconf"]["episodes"]} == {1000, 1001, 1002, 1003}
     assert "Reproduction check: reproduced exactly" in printed and "maxconf" in printed
+    entry = json.loads((tmp_path / "out" / "rows" / "maxconf.json").read_text())
+    assert entry["format"] == "uno-gym leaderboard entry" and entry["row"] == report["rows"][0]
+    assert entry["reproduction"]["reproduced"] and entry["reproduction"]["episodes"] >= 10
     print(f"\nbenchmark wall time {wall:.1f} s (reference run {reference[2]:.1f} s)")
 
 

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import uno_gym  # noqa: F401  (registers the environments)
+import uno_gym  # registers the environments
 from agents.study.plan import input_signature, reuse_map
 from uno_gym import catalog, parts
 from uno_gym import conditions as cond_lib
@@ -139,10 +139,8 @@ def test_single_part_conditions_keep_their_masks_and_pixels():
 
 
 def test_a_plugin_degradation_can_be_a_part():
-    from uno_gym.plugins import unregister
-
-    uno_gym.register_degradation("ctest_invert", lambda image, severity, rng: 255 - image, modality="rgb")
-    try:
+    with uno_gym.registry_scope():
+        uno_gym.register_degradation("ctest_invert", lambda image, severity, rng: 255 - image, modality="rgb")
         c = cond_lib.resolve("ctest_invert@left+depth_shot_noise")
         assert c.parts[0] == Part("rgb", "ctest_invert", 3, parts.REGIONS["left"])
         assert "ctest_invert" in parts.valid_parts()
@@ -152,8 +150,6 @@ def test_a_plugin_degradation_can_be_a_part():
             obs, _ = env.reset(seed=2)
         w = obs["rgb"].shape[1]
         np.testing.assert_array_equal(obs["rgb"][:, : w // 2], 255 - clean["rgb"][:, : w // 2])
-    finally:
-        unregister("ctest_invert")
 
 
 def test_a_mask_generator_region_is_seeded_per_episode():

@@ -122,3 +122,27 @@ def test_schedules_accept_numpy_steps_and_mappings():
 def test_bad_schedules(schedule, match):
     with pytest.raises(ValueError, match=match):
         conditions.resolve_schedule(schedule)
+
+
+def test_condition_kinds_and_degraded_sensors_are_one_implementation():
+    from uno_gym.agents.study import protocol, report, stats
+    from uno_gym.degrade import checks
+
+    assert stats.condition_kind is conditions.condition_kind and conditions.check_severity is checks.check_severity
+    assert not hasattr(protocol, "degraded_sensor") and not hasattr(report, "degraded_sensor")
+    kinds = {"fog_0": "clean", "clean": "clean", "fog_50": "in_distribution", "fog_100": "ood", "snow": "ood",
+             "fog_25": "ood", "fog_rolling_in": "ood", "joint_snow_shot": "ood", "no_such_condition": "unknown"}
+    for name, kind in kinds.items():
+        assert conditions.condition_kind(name) == kind, name
+        if kind != "unknown":
+            assert conditions.is_out_of_distribution(name) == (kind == "ood")
+    sensors = {"fog_0": (), "fog_50": (), "fog_25": ("rgb",), "fog_100": ("rgb",), "blackout": ("rgb",),
+               "depth_shot_noise": ("depth",), "fog_rolling_in": ("rgb",), "rgb_camera_failing": ("rgb",),
+               "depth_sensor_failing": ("depth",), "joint_snow_shot": ("rgb", "depth"),
+               "comp_blackout_lr": ("rgb", "depth"), "snow:2+frost@patch50": ("rgb",)}
+    for name, want in sensors.items():
+        assert conditions.degraded_sensors(name) == want, name
+    with pytest.raises(ValueError, match="unknown condition"):
+        conditions.degraded_sensors("no_such_condition")
+    assert protocol.single_sensor_conditions(("fog_0", "blackout", "depth_sensor_failing", "joint_snow_shot")) == {
+        "blackout": "depth", "depth_sensor_failing": "rgb"}

@@ -58,8 +58,8 @@ def test_conflict_sharpens_the_choice_of_the_more_trusted_expert(fixed_delta):
     z = torch.stack([_onehot_logits(wrong), _onehot_logits(truth)])
     leak = _onehot_logits(wrong)  # the leak, fed the failing camera, sides with it
     delta = fixed_delta([[0.8], [1.0]])  # fog-like: the camera expert's own uncertainty hardly rises
-    plain, _ = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True)
-    checked, d = uno_fuse(z, {}, delta, leak, link_power=2.0, link_relative=True, consistency=_consistency())
+    plain, _ = uno_fuse(z, {}, delta, leak, link_power=2.0, link="relative")
+    checked, d = uno_fuse(z, {}, delta, leak, link_power=2.0, link="consistency", link_calibrator=_consistency())
     torch.testing.assert_close(d, torch.tensor([[0.8], [1.0], [0.8]]))  # δ itself stays the paper's
     # disagreement 0.5 against a clean 0.1 ± 0.05: c = 0.1 / 0.45, power 2 / c = 9, link 0.8^9 = 0.13 (not 0.64)
     assert float((checked.argmax(1) == truth).float().mean()) == 1.0
@@ -67,7 +67,7 @@ def test_conflict_sharpens_the_choice_of_the_more_trusted_expert(fixed_delta):
     assert wrong_mass(checked) < 0.5 * wrong_mass(plain)
     # equal δ: nothing tells which sensor fails, so nothing is chosen whatever the conflict
     same = fixed_delta([[0.9], [0.9]])
-    sharp, _ = uno_fuse(z, {}, same, leak, link_power=2.0, link_relative=True, consistency=_consistency())
+    sharp, _ = uno_fuse(z, {}, same, leak, link_power=2.0, link="consistency", link_calibrator=_consistency())
     torch.testing.assert_close(sharp, uno_fuse(z, {}, same, leak)[0])
 
 
@@ -75,26 +75,32 @@ def test_consistency_within_the_clean_band_changes_nothing(fixed_delta):
     g = torch.Generator().manual_seed(1)
     z, leak = torch.randn(2, 3, 4, 5, 5, generator=g), torch.randn(3, 4, 5, 5, generator=g)
     delta = fixed_delta([[0.6, 1.0, 0.9], [1.0, 0.7, 0.9]])
-    plain, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True)
+    plain, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link="relative")
     wide = _consistency(mean=0.5, std=1.0)  # every disagreement lies inside mean + std: c = 1
-    same, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link_relative=True, consistency=wide)
+    same, _ = uno_fuse(z, {}, delta, leak, link_power=6.0, link="consistency", link_calibrator=wide)
     torch.testing.assert_close(same, plain)
     # and without a link (k = 0: the paper's rule) consistency is never read
     paper, _ = uno_fuse(z, {}, delta, leak)
-    torch.testing.assert_close(uno_fuse(z, {}, delta, leak, consistency=_consistency())[0], paper)
+    torch.testing.assert_close(uno_fuse(z, {}, delta, leak, link="consistency", link_calibrator=_consistency())[0], paper)
 
 
 def test_unofusion_checks_what_consistency_needs():
     experts = {"rgb": torch.nn.Conv2d(3, 4, 1), "depth": torch.nn.Conv2d(1, 4, 1)}
     inputs = {"rgb": "rgb", "depth": "depth"}
-    with pytest.raises(ValueError, match="relative link"):
-        UNOFusion(experts, inputs, metrics=(), consistency=_stats(), link_power=2.0)
+    with pytest.raises(ValueError, match="'absolute' reads no statistics"):
+        UNOFusion(experts, inputs, metrics=(), link_statistics=_stats(), link_power=2.0)
+    with pytest.raises(ValueError, match="only by a link"):
+        UNOFusion(experts, inputs, metrics=(), link_statistics=_stats(), link="consistency")
     with pytest.raises(ValueError, match="two experts"):
-        UNOFusion({"rgb": experts["rgb"]}, inputs, metrics=(), consistency=_stats(), link_power=2.0,
-                  link_relative=True)
+        UNOFusion({"rgb": experts["rgb"]}, inputs, metrics=(), link_statistics=_stats(), link_power=2.0,
+                  link="consistency")
+    with pytest.raises(ValueError, match="reads consistency in calibration_loop.json .*calibrate consistency"):
+        UNOFusion(experts, inputs, metrics=(), link_power=2.0, link="consistency")
     empty = CalibrationStats(num_classes=4, mean={"rgb": {"entropy": 0.1}}, std={"rgb": {"entropy": 0.1}})
     with pytest.raises(ValueError, match="no expert 'experts'"):
-        UNOFusion(experts, inputs, metrics=(), consistency=empty, link_power=2.0, link_relative=True)
+        UNOFusion(experts, inputs, metrics=(), link_statistics=empty, link_power=2.0, link="consistency")
+    with pytest.raises(ValueError, match="unknown link type 'sideways'"):
+        UNOFusion(experts, inputs, metrics=(), link_power=2.0, link="sideways")
     with pytest.raises(ValueError, match="unknown uncertainty metric"):  # not an expert's own uncertainty
         UNOFusion(experts, inputs, metrics=(CONSISTENCY_METRIC,))
 
@@ -111,9 +117,9 @@ def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     weights = tmp_path / "w"
     shutil.copytree(root / "weights", weights)
     fe = load_front_end("uno++-gdc", env="Navigate", weights=weights)
-    assert fe.module.link_power == 2.0 and fe.module.consistency is not None and fe.module.link_relative
-    assert load_front_end("uno++-gd", env="Navigate", weights=weights).module.consistency is None
-    assert load_front_end("uno++-gdc", env="Navigate", weights=weights, link_power=0.0).module.consistency is None
+    assert fe.module.link_power == 2.0 and fe.module.link_statistics is not None and fe.module.link == "consistency"
+    assert load_front_end("uno++-gd", env="Navigate", weights=weights).module.link_statistics is None
+    assert load_front_end("uno++-gdc", env="Navigate", weights=weights, link_power=0.0).module.link_statistics is None
     rgb = np.zeros((1, 32, 32, 3), np.uint8)
     probs, deltas = fe.predict(rgb, np.ones((1, 32, 32, 1), np.float32))
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+import uno_gym
 from uno_gym import catalog
 from uno_gym.catalog import FrontEndEntry, Link
 from uno_gym.fusion import FUSION_RULES, FusionRule
@@ -20,17 +21,14 @@ FRAMES = (np.random.default_rng(0).integers(0, 255, (2, 64, 64, 3), dtype=np.uin
 
 @pytest.fixture
 def variant():
-    """Adds one catalogue entry (the whole of a new variant) and removes it afterwards."""
-    added = []
+    """Adds one catalogue entry (the whole of a new variant); undone afterwards (``uno_gym.registry_scope``)."""
 
     def add(entry: FrontEndEntry) -> FrontEndEntry:
         catalog.add_front_end(entry)
-        added.append(entry.name)
         return entry
 
-    yield add
-    for name in added:
-        catalog._FRONT_ENDS.pop(name, None)
+    with uno_gym.registry_scope():
+        yield add
 
 
 def _shipped_loop(env: str = "Navigate"):
@@ -43,7 +41,7 @@ def test_a_new_variant_is_one_entry_that_loads_and_is_available(variant):
     variant(FrontEndEntry("uno-gd4", "uno", calibration="loop", link=Link("relative", power=4.0)))
     assert "uno-gd4" in catalog.composed_front_ends() and catalog.loop_calibrated("uno-gd4")
     fe = load_front_end("uno-gd4", env="Navigate", backend="eager")
-    assert fe.module.link_power == 4.0 and fe.module.link_relative and fe.module.leak is None
+    assert fe.module.link_power == 4.0 and fe.module.link == "relative" and fe.module.leak is None
     probs, deltas = fe.predict(*FRAMES)
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)
     assert set(deltas) == {"rgb", "depth"}
@@ -77,7 +75,8 @@ def test_a_variant_without_its_artefact_names_it_and_its_writer(variant):
     models, manifest = loader.load_models(shipped_dir("Navigate"))
     with pytest.raises(ValueError, match=r"needs consistency_link_power in calibration_loop.json .*calibrate link"):
         loader.compose("uno-gdc", models, None, manifest["temperatures"], loop=thin)
-    assert loader.compose("uno-gdc", models, None, manifest["temperatures"], loop=thin, link_power=0.0).consistency is None
+    no_link = loader.compose("uno-gdc", models, None, manifest["temperatures"], loop=thin, link_power=0.0)
+    assert no_link.link_statistics is None
 
 
 @pytest.mark.parametrize("kwargs, match", [

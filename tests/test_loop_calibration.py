@@ -58,7 +58,7 @@ def test_relative_link_leaves_agreeing_experts_as_the_paper_fuses_them(fixed_del
     z = _logits()
     for d in (1.0, 0.5, 0.2):  # equal δ: every relative link is 1, whatever k
         paper, _ = uno_fuse(z, {}, fixed_delta([[d], [d]]))
-        rel, _ = uno_fuse(z, {}, fixed_delta([[d], [d]]), link_power=20.0, link_relative=True)
+        rel, _ = uno_fuse(z, {}, fixed_delta([[d], [d]]), link_power=20.0, link="relative")
         torch.testing.assert_close(rel, paper)
     # the absolute link δ^k would fade both experts alike and move the result away from the paper's
     absolute, _ = uno_fuse(z, {}, fixed_delta([[0.5], [0.5]]), link_power=4.0)
@@ -68,10 +68,10 @@ def test_relative_link_leaves_agreeing_experts_as_the_paper_fuses_them(fixed_del
 def test_relative_link_hands_the_map_to_the_trusted_expert(fixed_delta):
     z = _logits()
     depth = torch.softmax(z[1] * 0.9, dim=1)  # the trusted expert, calibrated by its own δ
-    rel, delta = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), link_power=20.0, link_relative=True)
+    rel, delta = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), link_power=20.0, link="relative")
     torch.testing.assert_close(rel, depth, atol=1e-6, rtol=0)
     torch.testing.assert_close(delta, torch.tensor([[0.3], [0.9]]))  # δ itself is reported unchanged
-    mild, _ = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), link_power=2.0, link_relative=True)
+    mild, _ = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), link_power=2.0, link="relative")
     paper, _ = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]))
     assert float((mild - depth).abs().max()) < float((paper - depth).abs().max())  # k moves it monotonically
 
@@ -79,7 +79,7 @@ def test_relative_link_hands_the_map_to_the_trusted_expert(fixed_delta):
 def test_relative_link_mutes_the_leak_with_the_failing_expert(fixed_delta):
     z = _logits()
     leak = torch.randn(1, 4, 3, 3, generator=torch.Generator().manual_seed(3)) * 3
-    rel, delta = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), leak_logits=leak, link_power=20.0, link_relative=True)
+    rel, delta = uno_fuse(z, {}, fixed_delta([[0.3], [0.9]]), leak_logits=leak, link_power=20.0, link="relative")
     assert torch.allclose(delta[2], torch.tensor([0.3]))  # the leak's δ is the experts' min
     torch.testing.assert_close(rel, torch.softmax(z[1] * 0.9, dim=1), atol=1e-6, rtol=0)
 
@@ -95,7 +95,7 @@ def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
     weights = tmp_path / "w"
     shutil.copytree(root / "weights", weights)
     fe = load_front_end("uno++-gd", env="Navigate", weights=weights)
-    assert fe.module.link_power == 6.0 and fe.module.link_relative and fe.module.leak is not None
+    assert fe.module.link_power == 6.0 and fe.module.link == "relative" and fe.module.leak is not None
     assert load_front_end("uno-gd", env="Navigate", weights=weights, link_power=2.0).module.link_power == 2.0
     path = weights / "calibration_loop.json"
     data = json.loads(path.read_text())
@@ -170,10 +170,12 @@ def test_link_choice_runs_on_validation_conditions_only():
 
 
 def test_link_candidates_plugin_registers_every_candidate():
-    import uno_gym.agents.study.link_candidates as cand  # registers on import
+    import uno_gym
     from uno_gym.agents.study import choose_link
 
-    try:
+    with uno_gym.registry_scope():  # the candidates are gone afterwards
+        import uno_gym.agents.study.link_candidates as cand  # registers on import
+
         for k in choose_link.CANDIDATES:
             entry = catalog.front_end(choose_link.candidate_name(k))
             assert entry.kind == "plugin" and entry.factory == f"{cand.__name__}:candidate_{k:g}"
@@ -185,7 +187,3 @@ def test_link_candidates_plugin_registers_every_candidate():
             assert entry.factory == f"{cand.__name__}:consistency_candidate_{k:g}"
             built = getattr(cand, f"consistency_candidate_{k:g}")
             assert (built.front_end, built.k) == ("uno++-gdc", k)
-    finally:
-        for fe in choose_link.LINK_KEYS:
-            for k in choose_link.CANDIDATES:
-                catalog.remove_front_end(choose_link.candidate_name(k, fe))

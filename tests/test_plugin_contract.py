@@ -14,7 +14,7 @@ from conftest import ENV
 
 import uno_gym
 from uno_gym import catalog, plugins
-from uno_gym.plugins import load_plugins, unregister
+from uno_gym.plugins import load_plugins
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -47,6 +47,13 @@ class Broken:
         return probs, {"rgb": np.array([1.7, np.inf]), 3: 0.5}
 
 
+@pytest.fixture(autouse=True)
+def scope():
+    """Every registration a test makes is undone afterwards."""
+    with uno_gym.registry_scope():
+        yield
+
+
 @pytest.fixture
 def env():
     e = gym.make(ENV, width=32, height=32)
@@ -60,8 +67,8 @@ def test_check_front_end_lists_every_violation(env):
     msg = str(err.value)
     print(msg)
     for part in ("front-end 'Broken' breaks the uno_gym.FrontEnd contract", "missing attribute name",
-                 "max_depth must be None or a positive number", "num_classes is 5, the environment has 6 classes",
-                 "frame_size is (10, 10), the environment renders (32, 32)",
+                 "max_depth must be None or a positive number", "its num_classes is 5 but the environment has 6 classes",
+                 "it was trained on 10x10 frames but the environment renders 32x32",
                  "probs must be a float32 NumPy array (B,C,H,W), got ndarray float64 (1, 5, 8, 8)",
                  "probs have shape (1, 5, 8, 8), expected (1, C, 32, 32)", "probs contain NaN or inf (1 values)",
                  "deltas key 3 is not a str", "deltas['rgb'] has shape (2,), expected (1,)",
@@ -84,7 +91,7 @@ class OneFrameOnly(Uniform):
 
 
 def test_check_front_end_calls_predict_on_a_batch_too(env):
-    with pytest.raises(ValueError, match=r"expected \(2, C, 32, 32\) for 2 frame\(s\) \(batch of two\)"):
+    with pytest.raises(ValueError, match=r"expected \(3, C, 32, 32\) for 3 frame\(s\) \(batch of three\)"):
         uno_gym.check_front_end(OneFrameOnly("Navigate"), env)
 
 
@@ -95,7 +102,7 @@ def test_check_front_end_accepts_a_good_plugin_and_the_shipped_front_ends(env):
         from uno_gym.perception import load_front_end
 
         uno_gym.check_front_end(load_front_end("uno++", env=ENV), wide)
-        with pytest.raises(ValueError, match=r"frame_size is \(64, 64\), the environment renders \(32, 32\)"):
+        with pytest.raises(ValueError, match=r"trained on 64x64 frames but the environment renders 32x32"):
             uno_gym.check_front_end(load_front_end("rgb", env=ENV), env)
     finally:
         wide.close()
@@ -105,8 +112,8 @@ def test_check_front_end_accepts_a_good_plugin_and_the_shipped_front_ends(env):
 
 
 def test_kwargs_reach_the_factory():
-    uno_gym.register_front_end("uniform_kw", Uniform, inputs=("rgb",), kwargs={"num_classes": 6, "scale": 3.0})
-    try:
+    with uno_gym.registry_scope():
+        uno_gym.register_front_end("uniform_kw", Uniform, inputs=("rgb",), kwargs={"num_classes": 6, "scale": 3.0})
         from uno_gym.perception import load_front_end
 
         fe = load_front_end("uniform_kw", env="Navigate")
@@ -114,8 +121,6 @@ def test_kwargs_reach_the_factory():
         assert dict(catalog.front_end("uniform_kw").factory_kwargs) == {"num_classes": 6, "scale": 3.0}
         with pytest.raises(ValueError, match=r"deltas\['trust'\] must lie in \[0, 1\], got 1.5..1.5"):
             fe.predict(np.zeros((8, 8, 3), np.uint8), np.ones((8, 8, 1), np.float32))  # 0.5 * scale 3: checked
-    finally:
-        unregister("uniform_kw")
     with pytest.raises(ValueError, match="kwargs must be a mapping with str keys"):
         uno_gym.register_front_end("uniform_kw", Uniform, kwargs=[("scale", 2.0)])
     assert "uniform_kw" not in catalog.front_ends()
@@ -125,13 +130,10 @@ def test_a_registered_front_end_is_checked_on_first_use_once_per_process(env):
     from uno_gym.wrappers import PerceptionObservation
 
     uno_gym.register_front_end("broken_plugin", NaNOutputs)
-    try:
-        wrapped = PerceptionObservation(gym.make(ENV, width=32, height=32), "broken_plugin", (16, 16))
-        with pytest.raises(ValueError, match=r"(?s)'broken_plugin' breaks the uno_gym.FrontEnd contract \(2 problems\)"
-                                             r".*float32.*NaN"):
-            wrapped.reset(seed=0)
-    finally:
-        unregister("broken_plugin")
+    wrapped = PerceptionObservation(gym.make(ENV, width=32, height=32), "broken_plugin", (16, 16))
+    with pytest.raises(ValueError, match=r"(?s)'broken_plugin' breaks the uno_gym.FrontEnd contract \(2 problems\)"
+                                         r".*float32.*NaN"):
+        wrapped.reset(seed=0)
     made = []
 
     def factory(family):
@@ -139,46 +141,40 @@ def test_a_registered_front_end_is_checked_on_first_use_once_per_process(env):
         return made[-1]
 
     uno_gym.register_front_end("uniform_once", factory)
-    try:
-        first = PerceptionObservation(env, "uniform_once", (16, 16))
-        first.reset(seed=0)
-        assert "uniform_once" in plugins._CHECKED
-        second = PerceptionObservation(gym.make(ENV, width=32, height=32), "uniform_once", (16, 16))
-        made[-1].scale = 4.0  # out of [0, 1] now: not checked again in this process
-        _, info = second.reset(seed=0)
-        assert info["deviation"] == {"trust": 2.0}
-        uno_gym.register_front_end("uniform_once", factory)  # re-registered: checked again on first use
-        assert "uniform_once" not in plugins._CHECKED
-    finally:
-        unregister("uniform_once")
+    first = PerceptionObservation(env, "uniform_once", (16, 16))
+    first.reset(seed=0)
+    assert "uniform_once" in plugins._CHECKED
+    second = PerceptionObservation(gym.make(ENV, width=32, height=32), "uniform_once", (16, 16))
+    made[-1].scale = 4.0  # out of [0, 1] now: not checked again in this process
+    _, info = second.reset(seed=0)
+    assert info["deviation"] == {"trust": 2.0}
+    uno_gym.register_front_end("uniform_once", factory)  # re-registered: checked again on first use
+    assert "uniform_once" not in plugins._CHECKED
 
 
 def test_torch_fusion_example_preprocesses_each_frame_once(monkeypatch, env):
     monkeypatch.setattr(plugins, "_LOADED", [])
     load_plugins(str(ROOT / "examples" / "torch_fusion.py"))
-    try:
-        import torch
+    import torch
 
-        from uno_gym.perception import load_front_end
+    from uno_gym.perception import load_front_end
 
-        example = sys.modules["uno_gym_plugin_torch_fusion"]
-        fe = load_front_end("torch_fusion", env=ENV)
-        wide = gym.make(ENV)
-        uno_gym.check_front_end(fe, wide)
-        obs, _ = wide.reset(seed=4, options={"condition": "blackout"})
-        wide.close()
-        calls = []
-        real = example.to_tensors
-        monkeypatch.setattr(example, "to_tensors", lambda *a: calls.append(1) or real(*a))
-        probs, deltas = fe.predict(obs["rgb"], obs["depth"])
-        assert len(calls) == 1 and probs.shape == (1, 6, 64, 64)
-        assert set(deltas) == {"rgb_confidence", "depth_confidence"}
-        experts = [torch.from_numpy(load_front_end(m, env=ENV).predict(obs["rgb"], obs["depth"])[0])
-                   for m in ("rgb", "depth")]  # the NumPy path: each expert preprocesses the frame itself
-        ref, _ = example.ConfidenceWeightedProduct()(experts)
-        np.testing.assert_allclose(probs, ref.numpy(), atol=1e-5)
-    finally:
-        unregister("torch_fusion")
+    example = sys.modules["uno_gym_plugin_torch_fusion"]
+    fe = load_front_end("torch_fusion", env=ENV)
+    wide = gym.make(ENV)
+    uno_gym.check_front_end(fe, wide)
+    obs, _ = wide.reset(seed=4, options={"condition": "blackout"})
+    wide.close()
+    calls = []
+    real = example.to_tensors
+    monkeypatch.setattr(example, "to_tensors", lambda *a: calls.append(1) or real(*a))
+    probs, deltas = fe.predict(obs["rgb"], obs["depth"])
+    assert len(calls) == 1 and probs.shape == (1, 6, 64, 64)
+    assert set(deltas) == {"rgb_confidence", "depth_confidence"}
+    experts = [torch.from_numpy(load_front_end(m, env=ENV).predict(obs["rgb"], obs["depth"])[0])
+               for m in ("rgb", "depth")]  # the NumPy path: each expert preprocesses the frame itself
+    ref, _ = example.ConfidenceWeightedProduct()(experts)
+    np.testing.assert_allclose(probs, ref.numpy(), atol=1e-5)
 
 
 ENTRY_POINT_PLUGIN = '''

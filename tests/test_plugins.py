@@ -15,7 +15,7 @@ from conftest import ENV
 import uno_gym
 from uno_gym import catalog, conditions, degrade
 from uno_gym.agents.study.plan import reuse_map
-from uno_gym.plugins import CheckedFrontEnd, load_plugins, unregister
+from uno_gym.plugins import CheckedFrontEnd, load_plugins
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -56,18 +56,23 @@ uno_gym.register_degradation("smear", smear, modality="rgb")
 '''
 
 
+@pytest.fixture(autouse=True)
+def scope():
+    """Every registration a test makes is undone afterwards (and the plugin record forgotten)."""
+    with uno_gym.registry_scope():
+        yield
+
+
 @pytest.fixture
 def plugin_file(tmp_path, monkeypatch):
-    """The test plugin as a file, loaded like ``--plugins PATH``; unregistered (and forgotten) afterwards."""
+    """The test plugin as a file, loaded like ``--plugins PATH``, the only plugin of the record (undone by ``scope``)."""
     from uno_gym import plugins
 
     monkeypatch.setattr(plugins, "_LOADED", [])
     path = tmp_path / "my_plugin.py"
     path.write_text(PLUGIN_SOURCE)
     load_plugins(str(path))
-    yield path
-    unregister("near_obstacle")
-    unregister("smear")
+    return path
 
 
 # ---------------------------------------------------------------------- registration and the catalogue
@@ -144,11 +149,8 @@ def test_degradation_with_a_bad_modality_is_refused():
 ])
 def test_degradation_changing_dtype_or_shape_fails_clearly(bad, match):
     uno_gym.register_degradation("broken_deg", bad, modality="rgb")
-    try:
-        with pytest.raises(ValueError, match=match):
-            degrade.apply("broken_deg", np.zeros((8, 8, 3), np.uint8), 3, np.random.default_rng(0))
-    finally:
-        unregister("broken_deg")
+    with pytest.raises(ValueError, match=match):
+        degrade.apply("broken_deg", np.zeros((8, 8, 3), np.uint8), 3, np.random.default_rng(0))
 
 
 class _Bad:
@@ -176,14 +178,11 @@ def test_front_end_outputs_are_checked_on_first_use(probs, match):
 
 def test_factory_by_module_path_string(plugin_file):
     uno_gym.register_front_end("by_string", "uno_gym_plugin_my_plugin:NearIsObstacle", inputs=("depth",))
-    try:
-        from uno_gym.perception import load_front_end
+    from uno_gym.perception import load_front_end
 
-        probs, _ = load_front_end("by_string", env="Navigate").predict(np.zeros((8, 8, 3), np.uint8),
-                                                                      np.ones((8, 8, 1), np.float32))
-        assert probs.shape == (1, 6, 8, 8)
-    finally:
-        unregister("by_string")
+    probs, _ = load_front_end("by_string", env="Navigate").predict(np.zeros((8, 8, 3), np.uint8),
+                                                                  np.ones((8, 8, 1), np.float32))
+    assert probs.shape == (1, 6, 8, 8)
 
 
 def test_a_missing_plugin_module_is_a_clear_cli_error():
@@ -244,19 +243,13 @@ def test_shipped_examples_run_end_to_end_through_the_cli(tmp_path):
     assert res.returncode == 0 and shown.stat().st_size > 1000, res.stderr[-2000:]
 
 
-def test_example_degradation_changes_the_image_and_keeps_its_type(monkeypatch):
-    from uno_gym import plugins
-
-    monkeypatch.setattr(plugins, "_LOADED", [])
+def test_example_degradation_changes_the_image_and_keeps_its_type():
     load_plugins(str(ROOT / "examples" / "rain_streaks.py"))
-    try:
-        img = np.full((64, 64, 3), 90, np.uint8)
-        out = degrade.apply("rain", img, 3, np.random.default_rng(0))
-        assert out.dtype == np.uint8 and out.shape == img.shape and (out != img).mean() > 0.05
-        stronger = degrade.apply("rain", img, 5, np.random.default_rng(0))
-        assert np.abs(stronger.astype(int) - img).mean() > np.abs(out.astype(int) - img).mean()
-    finally:
-        unregister("rain")
+    img = np.full((64, 64, 3), 90, np.uint8)
+    out = degrade.apply("rain", img, 3, np.random.default_rng(0))
+    assert out.dtype == np.uint8 and out.shape == img.shape and (out != img).mean() > 0.05
+    stronger = degrade.apply("rain", img, 5, np.random.default_rng(0))
+    assert np.abs(stronger.astype(int) - img).mean() > np.abs(out.astype(int) - img).mean()
 
 
 def test_recorded_plugin_paths_are_relative_to_the_working_directory(tmp_path):
@@ -268,20 +261,16 @@ def test_recorded_plugin_paths_are_relative_to_the_working_directory(tmp_path):
 
 
 def test_report_reloads_the_plugins_a_study_recorded(tmp_path, monkeypatch):
-    from uno_gym import plugins
     from uno_gym.agents.study.report import _load_study_plugins
 
-    monkeypatch.setattr(plugins, "_LOADED", [])
     (tmp_path / "examples").mkdir()
     (tmp_path / "examples" / "wet.py").write_text(
         "import uno_gym\nuno_gym.register_degradation('wet_lens', lambda img, severity, rng, **kw: img, modality='rgb')\n")
     monkeypatch.chdir(tmp_path)
     results = {"config": {"conditions": ["fog_0", "wet_lens"]}, "plugins": ["examples/wet.py"]}
-    try:
+    with uno_gym.registry_scope():
         _load_study_plugins(results)
         assert conditions.resolve("wet_lens").corruption == "wet_lens"
-    finally:
-        unregister("wet_lens")
     with pytest.raises(ValueError, match=r"\['wet_lens'\].*--plugins"):  # the file is gone: say what is missing
         _load_study_plugins({**results, "plugins": ["gone/wet.py"]})
     _load_study_plugins({"config": {"conditions": ["fog_0"]}, "plugins": ["gone/wet.py"]})  # not needed: no error

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from uno_gym import catalog
-from uno_gym.agents.study import endpoints, leaderboard, protocol
+from uno_gym.agents.study import endpoints, leaderboard, noninferiority, protocol, stats
 from uno_gym.agents.study.protocol import check_runnable, load_protocol, parse_protocol, read_block, render_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,7 +132,7 @@ def test_one_sided_sign_flip_is_exact():
         d = [n / k for n, k in zip(num, den)]
         t = sum(d)
         hits = sum(sum(s * x for s, x in zip(signs, d)) >= t - 1e-12 for signs in itertools.product((-1, 1), repeat=7))
-        p, test = endpoints.sign_flip_greater(num, den)
+        p, test = stats.sign_flip_test(num, den, alternative="greater")
         assert p == pytest.approx(hits / 2**7) and test.startswith("exact")
 
 
@@ -180,6 +180,49 @@ def test_endpoints_are_evaluated_as_declared():
     assert all(r["met"] == (r["p_holm"] <= 0.05) for r in ev["endpoints"])
     md = endpoints.render_markdown(ev)
     assert "| P1 | primary | ssma > rgb |" in md and "**met**" in md
+
+
+def test_tiny_protocol_endpoints_are_pinned():
+    """The tiny protocol with a two-condition OOD family, on seeded synthetic outcomes: estimates, bootstrap intervals
+    and p-values equal (to the bit) what the endpoints gave before the one statistics core (issue 32) - the
+    one-sided sign-flip test and the seed resampling now shared with the study report."""
+    data = _tiny()
+    data["episodes_per_pair"] = 30
+    data["families"]["rgb"]["conditions"] = ["blackout", "snow"]
+    data["endpoints"]["secondary"].append({"id": "F-rgb-depth", "type": "superiority", "a": "ssma", "b": "depth",
+                                           "scope": "family:rgb"})
+    proto = parse_protocol(data)
+    g = np.random.default_rng(3)
+    rates = {"ssma": 0.8, "rgb": 0.5, "depth": 0.7}
+    out = {(c, fe): (g.random(30) < rates[fe] + (0.15 if c == "fog_0" else 0)).astype(int).tolist()
+           for c in proto.conditions for fe in ("ssma", "rgb", "depth")}
+    by = {r["id"]: r for r in endpoints.evaluate_endpoints(_results(out, proto), proto)["endpoints"]}
+    sign_flip = "exact one-sided seed sign-flip permutation"
+    want = {  # computed with the code before issue 32
+        "P1": (0.35, [0.20000000000000007, 0.49999999999999994], [1.3076923076923077, 2.1538461538461537],
+               0.0001201629638671875, sign_flip),
+        "F-rgb-depth": (0.20000000000000007, [0.09999999999999998, 0.31666666666666665], [1.1224489795918366, 1.5],
+                        0.0015869140625, sign_flip),
+        "NI-blackout": (0.2666666666666667, [0.06666666666666676, 0.4666666666666667],
+                        [1.090909090909091, 1.9333333333333333], 0.001191504815261195, noninferiority.TEST_NAME),
+        "CLEAN-rgb": (0.3666666666666667, [0.16666666666666674, 0.5666666666666667],
+                      [1.2380952380952381, 2.4166666666666665], 0.0005233563479082523, noninferiority.TEST_NAME),
+    }
+    for id_, (diff, diff_ci, ratio_ci, p, test) in want.items():
+        r = by[id_]
+        assert (r["diff"], r["diff_ci95"], r["ratio_ci95"], r["p"], r["test"]) == (diff, diff_ci, ratio_ci, p, test), id_
+    assert by["P1"]["n_seeds"] == 30 and by["P1"]["cells"] == 60
+    assert [by[i]["p_holm"] for i in ("P1", "NI-blackout", "CLEAN-rgb", "F-rgb-depth")] == [
+        0.00048065185546875, 0.00238300963052239, 0.001570069043724757, 0.00238300963052239]
+
+
+def test_one_sided_monte_carlo_sign_flip_is_pinned(monkeypatch):
+    """Past the exact limits the one-sided test draws seeded signs, as the endpoints did before issue 32."""
+    monkeypatch.setattr(stats, "EXACT_MAX_WORK", 0)
+    num = np.random.default_rng(9).integers(-3, 4, size=25).tolist()  # 23 nonzero seeds > EXACT_MAX_SEEDS
+    assert stats.sign_flip_test(num, [3] * 25, n_perm=5000, seed=4, alternative="greater") == (
+        0.02439512097580484, "Monte-Carlo one-sided seed sign-flip permutation (5000 draws)")
+    assert stats.sign_flip_test([1] * 30, [1] * 30, n_perm=999, alternative="greater")[0] == 0.001
 
 
 def test_a_worse_subject_misses_and_non_inferiority_is_one_sided():
@@ -250,6 +293,8 @@ def test_leaderboard_rows_intervals_privileged_and_perception(tmp_path):
     md = (tmp_path / "leaderboard.md").read_text()
     assert "oracle (privileged, not ranked)" in md and "worst single-sensor" in md
     assert (tmp_path / "leaderboard.png").stat().st_size > 1000
+    assert rows["ssma"]["resistance"] == {"rgb": pytest.approx(0.5)} and rows["depth"]["resistance"] == {"rgb": 1.0}
+    assert "| ssma | 0.50 |" in md and "| oracle (privileged) | 1.00 |" in md
     head = next(line for line in md.splitlines() if line.startswith("| rank"))
     assert head.startswith("| rank | front-end | clean (fog 0) | pooled OOD | clean | rgb | worst single-sensor")
 

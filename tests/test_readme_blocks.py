@@ -11,8 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from uno_gym.degrade import registry as degrade_registry
-
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 PAGES = (README, *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "docs" / "results").glob("**/README.md")))
@@ -45,23 +43,19 @@ def test_block_keys_are_unique_per_page():
 
 @contextlib.contextmanager
 def _study_plugins(results: dict):
-    """The plugins the study recorded, imported as `uno-gym study report` does, and unregistered afterwards."""
-    from uno_gym import catalog
-    from uno_gym.plugins import load_recorded_plugins, unregister
+    """The plugins the study recorded, imported as `uno-gym study report` does, and undone afterwards
+    (``uno_gym.registry_scope``)."""
+    import uno_gym
+    from uno_gym.plugins import load_recorded_plugins
 
-    before = set(catalog.front_ends()) | {n for m in catalog.MODALITIES for n in degrade_registry.names(m)}
     files = {str((ROOT / ref).resolve()) for ref in results.get("plugins") or () if ref.endswith(".py")}
-    for name, module in list(sys.modules.items()):  # another test imported and unregistered it: import it anew
+    for name, module in list(sys.modules.items()):  # another test imported it outside a scope: import it anew
         if getattr(module, "__file__", None) in files:
             del sys.modules[name]
-    missing = load_recorded_plugins(results.get("plugins"), root=ROOT)
-    assert not missing, f"the study's recorded plugins {missing} are not in the repository"
-    try:
+    with uno_gym.registry_scope():
+        missing = load_recorded_plugins(results.get("plugins"), root=ROOT)
+        assert not missing, f"the study's recorded plugins {missing} are not in the repository"
         yield
-    finally:
-        after = set(catalog.front_ends()) | {n for m in catalog.MODALITIES for n in degrade_registry.names(m)}
-        for name in after - before:
-            unregister(name)
 
 
 @pytest.mark.slow

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.agents.study import stats
 
@@ -109,6 +110,24 @@ def test_sign_flip_monte_carlo_seeded_and_close(monkeypatch):
     assert abs(p - exact) < 0.01 and p >= 1 / 20_001
     assert stats.sign_flip_test(num, [3] * len(num), n_perm=20_000, seed=5)[0] == p  # seeded: deterministic
     assert stats.sign_flip_test([1] * 30, n_perm=999)[0] == pytest.approx(1 / 1000)  # no draw reaches |T| = 30
+
+
+def test_one_sided_sign_flip_exact_paths_agree_with_brute_force(monkeypatch):
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        m = int(rng.integers(1, 10))
+        den = rng.integers(1, 5, m)
+        num = np.array([rng.integers(-d, d + 1) for d in den])
+        d = num / den
+        signs = np.array(list(itertools.product([-1, 1], repeat=m)))
+        want = float(np.mean(signs @ d >= d.sum() - 1e-9))
+        assert stats.sign_flip_test(num, den, alternative="greater") == (pytest.approx(want, abs=1e-12),
+                                                                          stats.TEST_SIGN_FLIP_GREATER)
+        monkeypatch.setattr(stats, "EXACT_MAX_WORK", 0)  # the enumeration of all 2^m patterns
+        assert stats.sign_flip_test(num, den, alternative="greater")[0] == pytest.approx(want, abs=1e-12)
+        monkeypatch.undo()
+    with pytest.raises(ValueError, match="alternative"):
+        stats.sign_flip_test([1], alternative="less")
 
 
 def test_sign_flip_of_one_condition_is_mcnemar():
@@ -276,6 +295,26 @@ def test_comparisons_scopes_keys_and_best_learned():
     assert by[("fusenet", "ood")]["p"] == pytest.approx(0.25)
     with pytest.raises(ValueError, match="valid"):
         stats.comparisons(make_results(out), a="nope")
+
+
+def test_best_learned_tie_goes_to_the_first_listed_candidate():
+    """One rule for the study report and the protocols: highest pooled OOD success, a tie to the first listed; the
+    report and protocol v1 list them in ``catalog.best_learned_candidates()`` order (ssma, then fusenet)."""
+    out = {("fog_0", "uno++"): [1, 1, 1, 1], ("fog_0", "ssma"): [1, 1, 1, 1], ("fog_0", "fusenet"): [0, 0, 0, 0],
+           ("snow", "uno++"): [1, 1, 0, 0], ("snow", "ssma"): [1, 0, 0, 0], ("snow", "fusenet"): [0, 1, 0, 0],
+           ("fog_100", "uno++"): [1, 0, 1, 0], ("fog_100", "ssma"): [1, 1, 0, 0], ("fog_100", "fusenet"): [0, 1, 1, 0]}
+    res = make_results(out)  # OOD: ssma 3/8 = fusenet 3/8 (fog_0, not OOD, would favour ssma)
+    assert catalog.best_learned_candidates()[:2] == ("ssma", "fusenet")
+    assert stats.best_learned(res) == stats.best_learned(res, ["ssma", "fusenet"]) == "ssma"  # protocol v1's order
+    assert stats.best_learned(res, ["fusenet", "ssma"]) == "fusenet"  # the order decides a tie, nothing else
+    assert stats.best_learned(res, ["ssma", "fusenet"], ["fog_0"]) == "ssma"  # another scope: no tie
+    assert stats.best_learned(res, ["rgb-only-fusion"]) is None
+    out[("snow", "ssma")] = [1, 1, 0, 0]  # no tie: the higher rate wins whatever the order
+    assert stats.best_learned(make_results(out)) == stats.best_learned(make_results(out), ["fusenet", "ssma"]) == "ssma"
+    comps = stats.comparisons(res, n_boot=50)
+    assert {c["b"] for c in comps} >= {"best_learned"}
+    by = {(c["b"], c["scope"]): c for c in comps}
+    assert by[("best_learned", "ood")]["diff"] == by[("ssma", "ood")]["diff"]
 
 
 def test_reused_pairs_count_once():

@@ -23,9 +23,21 @@ from uno_gym.plugins import (  # noqa: E402
     load_plugins,
     register_degradation,
     register_front_end,
+    register_variant,
+    registry_scope,
 )
 
 register_envs()  # installed plugins' entry points load on the catalogue's first query, not here
 
-__all__ = ["FrontEnd", "__version__", "check_front_end", "load_plugins", "register_degradation", "register_envs",
-           "register_front_end"]
+
+def load_policy(env: str, device: str = "cpu"):
+    """The shipped policy of ``env`` (a Gymnasium id such as ``"uno_gym/Drive-v0"``, or its family ``"Drive"``),
+    checked against its manifest's sha256 record, as a Stable-Baselines3 PPO (``.predict(obs, deterministic=True)``);
+    a path to a policy zip or run directory loads that instead (``uno_gym.agents.policy.load.load_policy``)."""
+    from uno_gym.agents.policy.load import load_policy as _load  # lazy: Stable-Baselines3 is heavy
+
+    return _load(env, device=device)
+
+
+__all__ = ["FrontEnd", "__version__", "check_front_end", "load_plugins", "load_policy", "register_degradation",
+           "register_envs", "register_front_end", "register_variant", "registry_scope"]

@@ -4,8 +4,9 @@ Environments (id, family, entry point, step limit, shipped weights and policy), 
 (name, the sensor streams each reads, its kind, where it appears by default, and for the built-ins how they are
 composed: network, calibration, fusion rule, leak, link), the calibrations and link types with the weights'
 artefacts each reads, the oracle, the training conditions and the seed blocks. Plugins
-(``uno_gym.register_front_end``, entry points loaded on the first query) add rows to the front-end table at run
-time; the queries below see them like the built-ins.
+(``uno_gym.register_front_end``, entry points loaded on the first query) and variants of the composed front-ends
+(``uno_gym.register_variant``: ``derive_front_end``) add rows to the front-end table at run time; the queries below
+see them like the built-ins.
 """
 
 from __future__ import annotations
@@ -142,13 +143,15 @@ CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
 
 @dataclass(frozen=True)
 class LinkType:
-    """A Noisy-Or link (not in the paper): each expert's probabilities weighted by a link probability from its δ."""
+    """A Noisy-Or link (not in the paper): each expert's probabilities weighted by a link probability from its δ.
+
+    The row says what the type reads and needs; its maths (the link probabilities from δ, k and the ratio of its
+    statistic) is ``uno_gym.links.LINK_MATHS[name]``. A new link type is this row and that entry (two files), or
+    ``uno_gym.links.register_link_type`` at run time."""
 
     name: str
     stem: str
     """Key stem in ``calibration_loop.json``: ``<stem>_power`` holds the chosen k, ``<stem>_selection`` its table."""
-    relative: bool
-    """The link is ``(δ_i / max_j δ_j)^k`` (the most trusted expert keeps 1) instead of ``δ_i^k``."""
     chooser: str
     """The job that chooses k: ``"loop"`` (``uno-gym calibrate loop``: mIoU under the validation degradations, over
     every front-end of this type) or ``"link"`` (``uno-gym calibrate link``: closed-loop validation episodes of the
@@ -156,9 +159,11 @@ class LinkType:
     calibrations: tuple[str, ...] = ("loop",)
     """The calibrations it requires (k is chosen on, and stored beside, the in-loop statistics)."""
     statistics: Artefact | None = None
-    """Further statistics it reads (UNOFusion's ``consistency``); None: none."""
+    """Further statistics it reads (``UNOFusion``'s ``link_statistics``: the in-distribution statistics of the
+    per-frame value its maths names); None: none."""
     two_experts: bool = False
-    """Whether it needs both modality experts (inputs rgb and depth)."""
+    """Whether it needs both modality experts (inputs rgb and depth); with one of them dropped at run time its
+    statistic is not read."""
     candidates: str = ""
     """``"link"``-chosen types: the factory attribute prefix of their candidates (``agents/study/link_candidates``)."""
     doc: str = ""
@@ -184,18 +189,21 @@ class LinkType:
         return Artefact(LOOP_FILE, f"{self.stem}_power", "power", writer)
 
 
-LINK_TYPES: Mapping[str, LinkType] = MappingProxyType({t.name: t for t in (
-    LinkType("absolute", "link", relative=False, chooser="loop",
+_LINK_TYPES: dict[str, LinkType] = {t.name: t for t in (
+    LinkType("absolute", "link", chooser="loop",
              doc="δ^k as each expert's link probability (the -cl front-ends)"),
-    LinkType("relative", "relative_link", relative=True, chooser="link", candidates="candidate_",
+    LinkType("relative", "relative_link", chooser="link", candidates="candidate_",
              doc="(δ_i / max_j δ_j)^k: the most trusted expert keeps link 1 (the -gd front-ends)"),
-    LinkType("consistency", "consistency_link", relative=True, chooser="link", two_experts=True,
+    LinkType("consistency", "consistency_link", chooser="link", two_experts=True,
              candidates="consistency_candidate_",
              statistics=Artefact(LOOP_FILE, "consistency", "statistics", "uno-gym calibrate consistency ENV"),
              doc="the relative link with power k / c, c the deviation ratio of the experts' disagreement (the -gdc "
                  "front-end): where the experts contradict each other far beyond the clean range, the choice sharpens"),
-)})
-"""The Noisy-Or link types, each with the artefacts it reads and what it requires."""
+)}
+_BUILTIN_LINK_TYPES: tuple[str, ...] = tuple(_LINK_TYPES)
+LINK_TYPES: Mapping[str, LinkType] = MappingProxyType(_LINK_TYPES)
+"""The Noisy-Or link types, each with the artefacts it reads and what it requires (their maths:
+``uno_gym.links``); a read-only view that sees the types ``uno_gym.links.register_link_type`` adds."""
 
 
 def link_type(name: str) -> LinkType:
@@ -203,6 +211,25 @@ def link_type(name: str) -> LinkType:
     if name not in LINK_TYPES:
         raise ValueError(f"unknown link type {name!r}; valid: {', '.join(LINK_TYPES)}")
     return LINK_TYPES[name]
+
+
+def add_link_type(kind: LinkType) -> None:
+    """Add a row to the link types (``uno_gym.links.register_link_type`` adds its maths too); a built-in name or a
+    stem another type uses is refused (ValueError)."""
+    if not isinstance(kind, LinkType):
+        raise ValueError(f"add_link_type takes a LinkType, got {type(kind).__name__}")
+    if kind.name in _BUILTIN_LINK_TYPES:
+        raise ValueError(f"link type {kind.name!r} is a built-in; choose another name")
+    taken = [t.name for t in _LINK_TYPES.values() if t.name != kind.name and t.stem == kind.stem]
+    if taken:
+        raise ValueError(f"link type {kind.name!r}: stem {kind.stem!r} is {taken[0]!r}'s; choose another")
+    _LINK_TYPES[kind.name] = kind
+
+
+def remove_link_type(name: str) -> None:
+    """Drop an added link type (tests); built-ins cannot be removed."""
+    if name not in _BUILTIN_LINK_TYPES:
+        _LINK_TYPES.pop(name, None)
 
 
 @dataclass(frozen=True)
@@ -375,7 +402,8 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
     FrontEndEntry("uno++-gd", "uno", calibration="loop", leak=True, link=Link("relative", choose=True)),
     FrontEndEntry("uno++-gdc", "uno", calibration="loop", leak=True, link=Link("consistency", choose=True)),
 )
-"""The built-in front-ends in the perception tables' order (Table II). A new variant is one entry here."""
+"""The built-in front-ends in the perception tables' order (Table II). A variant of them needs no edit here:
+``uno_gym.register_variant(name, base=..., **spec)`` (``derive_front_end``) adds one at run time."""
 
 _FRONT_ENDS: dict[str, FrontEndEntry] = {e.name: e for e in _BUILTIN_FRONT_ENDS}
 _ENTRY_POINTS = {"loaded": False}
@@ -399,9 +427,9 @@ def load_entry_points() -> None:
 
 
 def add_front_end(entry: FrontEndEntry) -> None:
-    """Add a row to the front-end table: a plugin (``uno_gym.register_front_end``) or a new variant composed from the
-    weights (one ``FrontEndEntry``; its rules are checked when it is built). ValueError if it claims to be the
-    front-end ``uno-gym calibrate link`` chooses its link type's k on while another one is."""
+    """Add a row to the front-end table (the low-level form of ``uno_gym.register_front_end`` and
+    ``uno_gym.register_variant``, which check names and record the row for study workers; use those). ValueError if
+    it claims to be the front-end ``uno-gym calibrate link`` chooses its link type's k on while another one is."""
     if not isinstance(entry, FrontEndEntry):
         raise ValueError(f"add_front_end takes a FrontEndEntry, got {type(entry).__name__}")
     if entry.link is not None and entry.link.choose:
@@ -415,9 +443,95 @@ def add_front_end(entry: FrontEndEntry) -> None:
 
 
 def remove_front_end(name: str) -> None:
-    """Drop a plugin row (tests); built-ins cannot be removed."""
-    if name in _FRONT_ENDS and not _FRONT_ENDS[name].builtin:
+    """Drop a plugin or variant row; built-ins cannot be removed (tests: ``uno_gym.registry_scope``)."""
+    if name in _FRONT_ENDS and (not _FRONT_ENDS[name].builtin or name in _VARIANTS):
         del _FRONT_ENDS[name]
+        _VARIANTS.pop(name, None)
+
+
+# ---------------------------------------------------------------------- variants
+VARIANT_FIELDS: tuple[str, ...] = ("fusion", "calibration", "leak", "link", "link_power")
+"""The spec fields a variant of a composed front-end may change (``uno_gym.register_variant``, ``load_front_end``'s
+overrides): its fusion rule, calibration, leak expert, link type (``None``: no link) and link power (``None``: the
+stored k)."""
+_VARIANTS: dict[str, Mapping[str, Any]] = {}
+"""Variants registered at run time: name -> ``{"base": ..., field: value}`` (``uno_gym.register_variant``)."""
+
+
+def derive_front_end(base: str | FrontEndEntry, name: str | None = None, **spec: Any) -> FrontEndEntry:
+    """The entry of composed front-end ``base`` with the fields of ``spec`` (``VARIANT_FIELDS``) changed, named
+    ``name`` (default: ``base``'s, a one-off load). ``link``: a link type name (``LINK_TYPES``) or None;
+    ``link_power``: k of the link (None: the stored one). A new name is a variant: out of the default study and the
+    short tables, and never the one ``uno-gym calibrate link`` chooses k on (it reads its base's). ValueError naming
+    what is wrong and the valid choices; the entry's own rules are checked as for a built-in."""
+    from dataclasses import replace
+
+    entry = base if isinstance(base, FrontEndEntry) else front_end(base)
+    if not entry.builtin or entry.kind == "oracle":
+        raise ValueError(f"front-end {entry.name!r} is not composed from weights: it has no spec fields to change; "
+                         f"composed ones: {', '.join(composed_front_ends())}"
+                         + (" (a plugin: register another with other kwargs instead)" if not entry.builtin else ""))
+    unknown = sorted(set(spec) - set(VARIANT_FIELDS))
+    if unknown:
+        raise ValueError(f"front-end {entry.name!r}: unknown spec fields {unknown}; valid: {', '.join(VARIANT_FIELDS)}")
+    if entry.network is not None and spec:
+        raise ValueError(f"front-end {entry.name!r} is the single network {entry.network!r} (its softmax is its "
+                         f"output): {', '.join(sorted(spec))} do not apply; vary a fusion instead")
+    if "leak" in spec and not isinstance(spec["leak"], bool):
+        raise ValueError(f"front-end {entry.name!r}: leak must be True or False (SSMA as the leak expert), "
+                         f"got {spec['leak']!r}")
+    for key, table in (("fusion", None), ("calibration", CALIBRATIONS)):
+        if key in spec and not isinstance(spec[key], str):
+            raise ValueError(f"front-end {entry.name!r}: {key} must be a name"
+                             + (f" ({', '.join(table)})" if table else "") + f", got {spec[key]!r}")
+    link = entry.link
+    if "link" in spec:
+        given = spec["link"]
+        if given is not None and not isinstance(given, (str, Link)):
+            raise ValueError(f"front-end {entry.name!r}: link must be a link type ({', '.join(LINK_TYPES)}) or None, "
+                             f"got {given!r}")
+        link = given if given is None or isinstance(given, Link) else Link(given)
+    if "link_power" in spec:
+        if link is None:
+            raise ValueError(f"front-end {entry.name!r} has no link: a link_power needs link=TYPE "
+                             f"({', '.join(LINK_TYPES)})")
+        link = Link(link.type, spec["link_power"])  # ValueError for a power out of range
+    renamed = name is not None and name != entry.name
+    if link is not None and link.choose and (renamed or "link_power" in spec):
+        link = Link(link.type, link.power)  # reads the k chosen on its base
+    changes = {k: spec[k] for k in ("fusion", "calibration", "leak") if k in spec}
+    if renamed:
+        changes.update(name=name, study_rank=None, summary=False)
+    out = replace(entry, link=link, **changes)  # the entry's rules run again
+    if "fusion" in spec:
+        from uno_gym.fusion import get_fusion_rule
+
+        get_fusion_rule(out.fusion)  # ValueError naming the known rules
+    return out
+
+
+def add_variant(name: str, base: str, **spec: Any) -> FrontEndEntry:
+    """Add the variant ``name`` of composed front-end ``base`` (``derive_front_end``) to the table and return its
+    entry; re-adding a variant replaces it. ``uno_gym.register_variant`` is the public form (it also records it
+    for study workers)."""
+    if name in _FRONT_ENDS and name not in _VARIANTS:
+        kind = "a plugin" if not _FRONT_ENDS[name].builtin else "a built-in front-end"
+        raise ValueError(f"variant {name!r} clashes with {kind}; choose another name")
+    entry = derive_front_end(base, name, **spec)
+    add_front_end(entry)
+    _VARIANTS[name] = MappingProxyType({"base": front_end(base).name, **spec})
+    return entry
+
+
+def is_variant(name: str) -> bool:
+    """Whether ``name`` is a variant registered at run time (``uno_gym.register_variant``)."""
+    return name in _VARIANTS
+
+
+def variants() -> dict[str, Mapping[str, Any]]:
+    """The variants registered in this process: name -> ``{"base": ..., field: value}``."""
+    _table()
+    return dict(_VARIANTS)
 
 
 def front_end(name: str) -> FrontEndEntry:
@@ -469,6 +583,16 @@ def summary_front_ends() -> tuple[str, ...]:
 def learned_fusions() -> tuple[str, ...]:
     """The learned RGB-D fusions: UNO++ is reported against the best of them, never a chosen one."""
     return front_ends("learned_fusion")
+
+
+def best_learned_candidates() -> tuple[str, ...]:
+    """The learned fusions in the order that breaks a tie for "best learned fusion" (ties go to the first): study
+    order, so SSMA (the paper's strongest model in distribution) before FuseNet, then plugins. The study report and
+    the protocols both use it."""
+    builtin = sorted((e.study_rank, n) for n, e in _table().items()
+                     if e.kind == "learned_fusion" and e.study_rank is not None)
+    first = tuple(n for _, n in builtin)
+    return (*first, *(n for n in learned_fusions() if n not in first))
 
 
 def study_front_ends() -> tuple[str, ...]:
@@ -528,15 +652,20 @@ class SeedBlock:
     def range(self) -> range:
         return range(self.start, self.stop)
 
-    def parse(self, text: str) -> list[int]:
-        """Seeds ``"A-B"`` (inclusive) or ``"A"`` from a command line, all inside this block (ValueError if not)."""
-        lo, _, hi = str(text).partition("-")
+    def parse(self, text: str | range) -> list[int]:
+        """Seeds ``"A-B"`` (inclusive) or ``"A"`` from a command line (parsed by ``uno_gym.options.seed_range``), or
+        a range of them, all inside this block (ValueError if not)."""
+        import argparse
+
+        from uno_gym.options import seed_range, seeds_text
+
         try:
-            seeds = list(range(int(lo), int(hi or lo) + 1))
-        except ValueError:
-            raise ValueError(f"seeds must be 'A-B' or 'A' (integers), got {text!r}") from None
+            seeds = list(text if isinstance(text, range) else seed_range(text))
+        except argparse.ArgumentTypeError as err:
+            raise ValueError(str(err)) from None
         if not seeds or any(s not in self for s in seeds):
-            raise ValueError(f"seeds {text!r} must lie in the {self.name} block {self.start}..{self.stop - 1}")
+            shown = seeds_text(text) if isinstance(text, range) else text
+            raise ValueError(f"seeds {shown!r} must lie in the {self.name} block {self.start}..{self.stop - 1}")
         return seeds
 
 

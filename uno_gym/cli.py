@@ -1,48 +1,65 @@
-"""The ``uno-gym`` command line: ``evaluate`` (the main job) and groups of commands, each defined next to the
-code it runs."""
+"""The uno-gym command line: evaluate (the main job), benchmark, and groups of commands, each defined next to the
+code it runs. Only the command you run is imported."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import shutil
 import sys
-from pathlib import Path
 from typing import NamedTuple
+
+from uno_gym.options import PLUGIN_HELP, HelpFormatter, plain
 
 
 class Command(NamedTuple):
-    """One leaf command: ``uno-gym [GROUP] NAME``, run by ``module`` (``add_arguments(parser)``, ``run(args)``)."""
+    """One leaf command: ``uno-gym [GROUP] NAME``, run by ``module`` (``add_arguments(parser)``, ``run(args)``),
+    imported only when the command is chosen."""
 
     group: str | None
     """The group (``None``: a top-level command)."""
     name: str
     module: str
+    summary: str
+    """Its line in ``uno-gym [GROUP] --help`` (plain text, no import needed)."""
     formerly: str | None = None
     """Its flat name before the groups; typing it exits 2 naming the new command."""
 
 
 # The one statement of the command tree. A new command is one more row.
 COMMANDS: tuple[Command, ...] = (
-    Command(None, "evaluate", "uno_gym.agents.study.run"),
-    Command(None, "benchmark", "uno_gym.agents.study.benchmark"),
-    Command("perception", "collect", "uno_gym.perception.collect", "collect"),
-    Command("perception", "train", "uno_gym.perception.train", "train-perception"),
-    Command("perception", "eval", "uno_gym.perception.evaluate", "perception-eval"),
-    Command("perception", "report", "uno_gym.perception.report", "perception-report"),
-    Command("policy", "train", "uno_gym.agents.policy.ppo", "train-policy"),
-    Command("policy", "dagger", "uno_gym.agents.policy.dagger", "train-policy-dagger"),
-    Command("study", "report", "uno_gym.agents.study.report", "report"),
-    Command("study", "merge", "uno_gym.agents.study.merge", "merge-studies"),
-    Command("calibrate", "loop", "uno_gym.agents.study.calibrate_loop", "calibrate-loop"),
-    Command("calibrate", "consistency", "uno_gym.agents.study.calibrate_consistency", "calibrate-consistency"),
-    Command("calibrate", "link", "uno_gym.agents.study.choose_link", "choose-link"),
-    Command("inspect", "show", "uno_gym.show", "show"),
-    Command("inspect", "diagnose", "uno_gym.agents.study.diagnose", "diagnose"),
-    Command("inspect", "delta-profile", "uno_gym.agents.study.delta_profile", "delta-profile"),
+    Command(None, "evaluate", "uno_gym.agents.study.run",
+            "the robustness study: the shipped policy driven by each front-end under each condition"),
+    Command(None, "benchmark", "uno_gym.agents.study.benchmark",
+            "your front-end on the current protocol, paired with its reference episodes"),
+    Command("perception", "collect", "uno_gym.perception.collect",
+            "resumable HDF5 dataset of many short scenes", "collect"),
+    Command("perception", "train", "uno_gym.perception.train",
+            "experts, TempNets, FuseNet, SSMA and their calibration", "train-perception"),
+    Command("perception", "eval", "uno_gym.perception.evaluate",
+            "the paper's tables on the test split, figures, cost", "perception-eval"),
+    Command("perception", "report", "uno_gym.perception.report",
+            "perception tables and README block from results.json", "perception-report"),
+    Command("policy", "train", "uno_gym.agents.policy.ppo",
+            "behaviour-cloning warm start + PPO on semantic maps", "train-policy"),
+    Command("policy", "dagger", "uno_gym.agents.policy.dagger",
+            "the shared policy, by DAgger on perceived maps", "train-policy-dagger"),
+    Command("study", "report", "uno_gym.agents.study.report",
+            "tables, paired statistics, plots and README block from results.json", "report"),
+    Command("study", "merge", "uno_gym.agents.study.merge",
+            "join a study of new front-ends to one on the same grid and seeds", "merge-studies"),
+    Command("calibrate", "loop", "uno_gym.agents.study.calibrate_loop",
+            "in-loop statistics and link power of the -cl front-ends", "calibrate-loop"),
+    Command("calibrate", "consistency", "uno_gym.agents.study.calibrate_consistency",
+            "in-loop statistics of the experts' disagreement (uno++-gdc)", "calibrate-consistency"),
+    Command("calibrate", "link", "uno_gym.agents.study.choose_link",
+            "the -gd / -gdc link power, by closed-loop validation episodes", "choose-link"),
+    Command("inspect", "show", "uno_gym.show",
+            "clean vs degraded RGB, depth and segmentation (a PNG)", "show"),
+    Command("inspect", "diagnose", "uno_gym.agents.study.diagnose",
+            "per-step fused maps, deviation ratios and misread classes along failing episodes", "diagnose"),
+    Command("inspect", "delta-profile", "uno_gym.agents.study.delta_profile",
+            "deviation ratios, links and consistency of each expert per condition", "delta-profile"),
 )
-RESERVED: tuple[str, ...] = ("benchmark",)
-"""Top-level names kept free for commands still to come (no group may take them)."""
 GROUPS: dict[str, str] = {
     "perception": "perception datasets, models and their test-split study",
     "policy": "driving policies (PPO with a behaviour-cloning warm start; DAgger)",
@@ -50,8 +67,8 @@ GROUPS: dict[str, str] = {
     "calibrate": "fit the in-loop statistics and link powers of the -cl / -gd / -gdc front-ends",
     "inspect": "look at frames, fusion maps and uncertainty profiles",
 }
-PLUGIN_HELP = ("comma-separated modules to import first, in this process and every worker; they register front-ends "
-               "and degradations (uno_gym.register_front_end / register_degradation)")
+__all__ = ["COMMANDS", "FORMER_NAMES", "GROUPS", "PLUGIN_HELP", "Command", "build_parser", "full_name", "load_command",
+           "main"]
 
 
 def full_name(cmd: Command) -> str:
@@ -61,50 +78,6 @@ def full_name(cmd: Command) -> str:
 
 FORMER_NAMES: dict[str, str] = {c.formerly: full_name(c) for c in COMMANDS if c.formerly and c.formerly != full_name(c)}
 """Old flat name -> the command that replaced it."""
-
-
-def comma_list(value: str | None, all_values: tuple[str, ...]) -> tuple[str, ...]:
-    """A CLI list: ``"all"`` is ``all_values``, else the comma-separated names (blanks dropped, order kept)."""
-    if value is None or value.strip() == "all":
-        return tuple(all_values)
-    return tuple(v.strip() for v in value.split(",") if v.strip())
-
-
-def seed_range(text: str) -> range:
-    """``--seeds A-B`` (inclusive) or ``A``: the episode seeds A..B as a range (ArgumentTypeError if malformed)."""
-    lo, _, hi = str(text).strip().partition("-")
-    try:
-        seeds = range(int(lo), int(hi or lo) + 1)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seeds must be 'A-B' or 'A' (integers), got {text!r}") from None
-    if not seeds or seeds.start < 0:
-        raise argparse.ArgumentTypeError(f"seeds {text!r} must be A-B with 0 <= A <= B")
-    return seeds
-
-
-def seed_range_or_none(text: str) -> range:
-    """``seed_range``, or the empty range for ``none``."""
-    return range(0) if str(text).strip().lower() == "none" else seed_range(text)
-
-
-def seeds_text(seeds: range) -> str:
-    """``range`` -> ``"A-B"`` (the inverse of ``seed_range``), for defaults and help."""
-    return f"{seeds.start}-{seeds.stop - 1}" if len(seeds) else "none"
-
-
-def new_weights_folder(weights: str | Path | None, out: str | Path, env_id: str) -> Path:
-    """``--weights DIR --out DIR`` of the commands that update weights: copy the input weights (default: the
-    shipped ones of ``env_id``) into the new folder ``out`` and return it; the update is then written there.
-    ``out`` equal to the input updates it in place (only when the user names that folder)."""
-    from uno_gym.perception.weights import shipped_dir
-
-    src = Path(weights) if weights else shipped_dir(env_id)
-    out = Path(out)
-    if not src.is_dir():
-        raise ValueError(f"--weights {src}: no such weights directory")
-    if out.resolve() != src.resolve():
-        shutil.copytree(src, out, dirs_exist_ok=True)
-    return out
 
 
 def _plugins_in(argv: list[str]) -> str | None:
@@ -118,15 +91,40 @@ def _plugins_in(argv: list[str]) -> str | None:
     return None
 
 
-def _summary(module) -> str:
-    return (module.__doc__ or "").strip().splitlines()[0] if module.__doc__ else ""
+def load_command(cmd: Command, p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Import ``cmd``'s module and give its (so far empty) parser ``p`` the arguments, description and runner."""
+    if getattr(p, "_uno_loaded", False):
+        return p
+    module = importlib.import_module(cmd.module)
+    p.description = plain(module.__doc__)
+    module.add_arguments(p)
+    p.add_argument("--plugins", default=None, metavar="MODULE[,MODULE]", help=PLUGIN_HELP)
+    p.set_defaults(_run=module.run, _name=full_name(cmd))
+    p._uno_loaded = True
+    return p
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every group and leaf command of ``COMMANDS``."""
-    parser = argparse.ArgumentParser(prog="uno-gym", description=__doc__)
-    top = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    groups: dict[str, argparse._SubParsersAction] = {}
+class _LazyCommands(argparse._SubParsersAction):
+    """Subcommands whose parsers get their arguments only when chosen (``load_command``), so that ``--help`` of the
+    tree and of a group imports no command module."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.commands: dict[str, Command] = {}
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        name = values[0]
+        if name in self.commands:
+            load_command(self.commands[name], self._name_parser_map[name])
+        super().__call__(parser, namespace, values, option_string)
+
+
+def build_parser(load: bool = False) -> argparse.ArgumentParser:
+    """The top-level parser with every group and leaf command of ``COMMANDS``; a leaf's module is imported when it
+    is chosen while parsing, or now for every leaf with ``load=True`` (to inspect all parsers)."""
+    parser = argparse.ArgumentParser(prog="uno-gym", description=plain(__doc__))
+    top = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", action=_LazyCommands)
+    groups: dict[str, _LazyCommands] = {}
     for cmd in COMMANDS:
         if cmd.group is None:
             sub = top
@@ -134,13 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
             sub = groups[cmd.group]
         else:
             gp = top.add_parser(cmd.group, help=GROUPS[cmd.group], description=GROUPS[cmd.group])
-            sub = groups[cmd.group] = gp.add_subparsers(dest="subcommand", required=True, metavar="COMMAND")
-        module = importlib.import_module(cmd.module)
-        p = sub.add_parser(cmd.name, help=_summary(module), description=module.__doc__,
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-        module.add_arguments(p)
-        p.add_argument("--plugins", default=None, metavar="MODULE[,MODULE]", help=PLUGIN_HELP)
-        p.set_defaults(_run=module.run, _name=full_name(cmd))
+            sub = groups[cmd.group] = gp.add_subparsers(dest="subcommand", required=True, metavar="COMMAND",
+                                                        action=_LazyCommands)
+        p = sub.add_parser(cmd.name, help=cmd.summary, description=cmd.summary, formatter_class=HelpFormatter)
+        sub.commands[cmd.name] = cmd
+        if load:
+            load_command(cmd, p)
     return parser
 
 
@@ -148,16 +145,18 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``uno-gym`` console script."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in FORMER_NAMES:
-        print(f"uno-gym: error: `uno-gym {argv[0]}` is now `uno-gym {FORMER_NAMES[argv[0]]}` "
-              f"(see `uno-gym --help`)", file=sys.stderr)
+        print(f"uno-gym: error: 'uno-gym {argv[0]}' is now 'uno-gym {FORMER_NAMES[argv[0]]}' "
+              f"(see 'uno-gym --help')", file=sys.stderr)
         return 2
-    from uno_gym.plugins import load_plugins
+    plugins = _plugins_in(argv)
+    if plugins:
+        from uno_gym.plugins import load_plugins
 
-    try:
-        load_plugins(_plugins_in(argv))
-    except ValueError as err:
-        print(f"uno-gym: error: {err}", file=sys.stderr)
-        return 2
+        try:
+            load_plugins(plugins)
+        except ValueError as err:
+            print(f"uno-gym: error: {err}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     try:
         rc = args._run(args)

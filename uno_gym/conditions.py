@@ -16,18 +16,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from uno_gym.catalog import COMPOSITE_CONDITIONS, MODALITIES, TRAIN_FOGS
+from uno_gym.degrade.checks import check_severity
 from uno_gym.parts import Part, parse_part, part_only_names, valid_parts
 
 DEFAULT_SEVERITY = 3
 FOG_RANGE = (0.0, 100.0)
 """Valid in-simulation fog levels, inclusive."""
-
-
-def check_severity(severity: object) -> int:
-    """Return ``severity`` as an int; ValueError unless it is an integer (Python or NumPy) from 1 to 5."""
-    if isinstance(severity, (bool, np.bool_)) or not isinstance(severity, (int, np.integer)) or not 1 <= severity <= 5:
-        raise ValueError(f"severity must be an integer from 1 to 5 (1, 2, 3, 4 or 5), got {severity!r}")
-    return int(severity)
 
 
 def check_fog(fog: object) -> float:
@@ -335,9 +329,47 @@ def stream_view(cond: Condition, modality: str, base_fog: float = 0.0) -> tuple:
     return (corrupted,)
 
 
-def is_out_of_distribution(name: str) -> bool:
-    """A condition or schedule is OOD when any of its stages is not a training condition."""
-    return any(not c.in_distribution for _, c in stages(name))
+CONDITION_KINDS = ("clean", "in_distribution", "ood", "unknown")
+"""What ``condition_kind`` tells a condition or schedule to be."""
+
+
+def _kind(conds: Sequence[Condition]) -> str:
+    if any(not c.in_distribution for c in conds):
+        return "ood"
+    if all(c.fog == 0 and c.corruption is None for c in conds):
+        return "clean"
+    return "in_distribution"
+
+
+def condition_kind(name: str | Condition) -> str:
+    """``"ood"`` when any stage of a condition or schedule is not a training condition, ``"clean"`` when every stage
+    is fog 0 without corruption (it is also in distribution), ``"in_distribution"`` otherwise (fog 50), and
+    ``"unknown"`` for a name that is neither a condition nor a schedule."""
+    try:
+        conds = [c for _, c in stages(name)]
+    except ValueError:
+        return "unknown"
+    return _kind(conds)
+
+
+def is_out_of_distribution(name: str | Condition) -> bool:
+    """A condition or schedule is OOD when any of its stages is not a training condition (ValueError for an unknown
+    name)."""
+    return _kind([c for _, c in stages(name)]) == "ood"
+
+
+def degraded_sensors(name: str | Condition) -> tuple[str, ...]:
+    """The sensors a condition or schedule degrades, in ``MODALITIES`` order (``()``: none).
+
+    Over all stages: in-simulation fog at any level other than the training levels degrades RGB (depth is the
+    geometric z-buffer, fog-free), a corruption or a composite's part degrades its modality, a training stage
+    (fog 0 / 50) nothing. ValueError for an unknown name. A one-sensor condition is one with a single entry."""
+    hit: set[str] = set()
+    for _, c in stages(name):
+        if c.fog not in TRAIN_FOGS:
+            hit.add("rgb")
+        hit.update(c.modalities)
+    return tuple(m for m in MODALITIES if m in hit)
 
 
 def corrupt(

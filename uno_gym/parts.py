@@ -256,7 +256,7 @@ class Part:
 
     def __post_init__(self) -> None:
         from uno_gym import degrade
-        from uno_gym.conditions import check_severity
+        from uno_gym.degrade.checks import check_severity
 
         if self.modality not in MODALITIES:
             raise ValueError(f"part modality must be one of {list(MODALITIES)}, got {self.modality!r}; "

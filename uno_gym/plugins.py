@@ -10,28 +10,53 @@ entry point in the group ``uno_gym.plugins`` (``"module"`` or ``"module:function
 catalogue's first query in each process (not at ``import uno_gym``) and is recorded in results like a
 ``--plugins`` module.
 
-The contract of a front-end is ``FrontEnd``; ``check_front_end(front_end, env)`` checks one on a real observation
-and lists every violation, and a registered one gets the same checks on its first use in each process.
+The contract of a front-end is ``FrontEnd`` (``uno_gym.contract``, stated once there); ``check_front_end(front_end,
+env)`` checks one on a real observation and lists every violation, and a registered one gets the same checks on its
+first use in each process. ``register_variant`` adds a variant of a composed front-end (other calibration, fusion,
+leak or link) that study workers re-create; ``registry_scope`` undoes every registration made inside it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
+import json
 import sys
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.contract import (  # noqa: F401  (the contract, re-exported)
+    BATCH_TOLERANCE,
+    PROB_TOLERANCE,
+    SAME_TOLERANCE,
+    FrontEnd,
+    attribute_violations,
+    behaviour_violations,
+    check_fit,
+    check_front_end,
+    declared_inputs,
+    fit_violations,
+    output_violations,
+    raise_violations,
+)
 
 ENTRY_POINT_GROUP = "uno_gym.plugins"
 _LOADED: list[str] = []
-"""Modules imported by ``load_plugins`` in this process, in order (handed to study workers)."""
+"""The plugin record of this process, in order (handed to study workers, recorded in results): modules imported by
+``load_plugins``, and variants registered outside them (``register_variant``, as ``variant:`` references)."""
+_IMPORTING = {"depth": 0}
+"""How many plugin modules are being imported now: a variant they register is re-created by importing them again."""
+_CHECKED: set[str] = set()
+"""Plugin front-ends whose first use in this process passed the contract's checks."""
+VARIANT_PREFIX = "variant:"
+"""How the plugin record names a variant: ``variant:NAME|base="BASE"|field=value...`` (values in JSON)."""
 
 
 def _check_name(name: object, what: str) -> str:
@@ -55,183 +80,26 @@ def resolve_factory(factory: Callable[..., Any] | str) -> Callable[..., Any]:
     raise ValueError(f"factory must be a callable or a 'module:attr' string naming one, got {factory!r}")
 
 
-# ---------------------------------------------------------------------- the front-end contract
-@runtime_checkable
-class FrontEnd(Protocol):
-    """What uno-gym reads on a perception front-end: the wrappers (``PerceptionObservation``,
-    ``VectorPerceptionObservation``), the study workers and the perception evaluation read these and nothing else.
-
-    A plugin's factory returns one (any object with these attributes: subclassing is not needed);
-    ``check_front_end(front_end, env)`` checks one against an environment. ``max_depth`` and ``frame_size`` may be
-    absent (read as None). The oracle is the one front-end that reads ground truth instead: it has
-    ``uses_segmentation = True`` and ``predict_segmentation(seg)``.
-
-    The shipped front-ends (``load_front_end``) also have ``predict_tensors(rgb, depth)`` on model-space tensors
-    (``uno_gym.preprocess.to_tensors``, on their ``device``): a fusion plugin over several of them preprocesses each
-    frame once and fuses in torch (``examples/torch_fusion.py``).
-    """
-
-    name: str
-    """Its name in tables and error messages (a registered plugin is given its registered name)."""
-    num_classes: int
-    """C, the classes of its probability maps: must equal the environment's ``len(class_names)``."""
-    max_depth: float | None
-    """The metres its depth input maps to 1 (what it was trained with): must equal the environment's ``max_depth``;
-    None: any."""
-    frame_size: tuple[int, int] | None
-    """(h, w) of the frames it was trained on: must equal the environment's frame; None: any size."""
-
-    def predict(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """``rgb`` uint8 (B,H,W,3) or (H,W,3), ``depth`` float32 metres (B,H,W,1) or (H,W,1) -> ``probs`` float32
-        NumPy (B,C,H,W), finite, >= 0, summing to one over C; ``deltas``: a dict (possibly empty) name -> (B,) finite
-        values in [0, 1] (the wrappers put them in ``info["deviation"]``)."""
-        ...
-
-
-PROB_TOLERANCE = 1e-3
-"""How far a front-end's class probabilities may sum away from one."""
-_CHECKED: set[str] = set()
-"""Plugin front-ends whose first use in this process passed ``check_front_end``'s checks."""
-
-
-def _attribute_violations(front_end: Any) -> list[str]:
-    out = []
-    if not callable(getattr(front_end, "predict", None)):
-        out.append("missing method predict(rgb, depth)")
-    name = getattr(front_end, "name", None)
-    if not isinstance(name, str) or not name:
-        out.append(f"missing attribute name (a non-empty str), got {name!r}")
-    n = getattr(front_end, "num_classes", None)
-    if n is None:
-        out.append("missing attribute num_classes (a positive int)")
-    elif isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        out.append(f"num_classes must be a positive int, got {n!r}")
-    depth = getattr(front_end, "max_depth", None)
-    if depth is not None and (isinstance(depth, bool) or not isinstance(depth, (int, float, np.number))
-                              or not np.isfinite(depth) or depth <= 0):
-        out.append(f"max_depth must be None or a positive number of metres, got {depth!r}")
-    frame = getattr(front_end, "frame_size", None)
-    if frame is not None and not (isinstance(frame, (tuple, list)) and len(frame) == 2
-                                  and all(isinstance(v, (int, np.integer)) and v > 0 for v in frame)):
-        out.append(f"frame_size must be None or (h, w) positive ints, got {frame!r}")
-    return out
-
-
-def _output_violations(out: Any, batch: int, frame: tuple[int, int], num_classes: Any) -> list[str]:
-    """What is wrong with ``predict``'s output for ``batch`` frames of size ``frame`` (h, w)."""
-    if not (isinstance(out, tuple) and len(out) == 2):
-        return [f"predict must return a tuple (probs, deltas), got {type(out).__name__}"]
-    probs, deltas = out
-    problems = []
-    h, w = frame
-    if not isinstance(probs, np.ndarray) or probs.dtype != np.float32 or probs.ndim != 4:
-        problems.append(f"probs must be a float32 NumPy array (B,C,H,W), got {type(probs).__name__} "
-                        f"{getattr(probs, 'dtype', '')} {getattr(probs, 'shape', '')}".rstrip())
-    probs = probs if isinstance(probs, np.ndarray) and probs.ndim == 4 else None
-    if probs is not None:
-        if probs.shape[0] != batch or probs.shape[2:] != (h, w):
-            problems.append(f"probs have shape {probs.shape}, expected ({batch}, C, {h}, {w}) for {batch} frame(s)")
-        if isinstance(num_classes, (int, np.integer)) and probs.shape[1] != int(num_classes):
-            problems.append(f"probs have {probs.shape[1]} classes, its num_classes is {num_classes}")
-        p = probs.astype(np.float64, copy=False)
-        if not np.isfinite(p).all():
-            problems.append(f"probs contain NaN or inf ({int((~np.isfinite(p)).sum())} values)")
-        elif p.size:
-            sums = p.sum(axis=1)
-            if p.min() < -1e-6 or np.abs(sums - 1.0).max() > PROB_TOLERANCE:
-                problems.append(f"probs are not a distribution over classes (each pixel must be >= 0 and sum to 1; "
-                                f"min {p.min():.4g}, sums span {sums.min():.4g}..{sums.max():.4g})")
-    if not isinstance(deltas, dict):
-        problems.append(f"deltas must be a dict (possibly empty), got {type(deltas).__name__}")
-        return problems
-    for key, value in deltas.items():
-        if not isinstance(key, str):
-            problems.append(f"deltas key {key!r} is not a str")
-        try:
-            v = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            problems.append(f"deltas[{key!r}] is not numeric, got {type(value).__name__}")
-            continue
-        if v.reshape(-1).shape != (batch,):
-            problems.append(f"deltas[{key!r}] has shape {v.shape}, expected ({batch},): one value per frame")
-        if not np.isfinite(v).all():
-            problems.append(f"deltas[{key!r}] contains NaN or inf")
-        elif v.size and (v.min() < 0.0 or v.max() > 1.0):
-            problems.append(f"deltas[{key!r}] must lie in [0, 1], got {v.min():.4g}..{v.max():.4g}")
-    return problems
-
-
-def _predict_violations(front_end: Any, rgb: np.ndarray, depth: np.ndarray) -> list[str]:
-    batch, frame = (1 if rgb.ndim == 3 else rgb.shape[0]), tuple(rgb.shape[-3:-1])
-    try:
-        out = front_end.predict(rgb, depth)
-    except Exception as err:  # noqa: BLE001 - reported with the other violations
-        return [f"predict({'one frame' if rgb.ndim == 3 else f'a batch of {batch}'}) raised {err!r}"]
-    return _output_violations(out, batch, frame, getattr(front_end, "num_classes", None))
-
-
-def _raise(front_end: Any, problems: list[str]) -> None:
-    if problems:
-        name = getattr(front_end, "name", None) or type(front_end).__name__
-        raise ValueError(f"front-end {name!r} breaks the uno_gym.FrontEnd contract ({len(problems)} problem"
-                         f"{'s' if len(problems) > 1 else ''}):\n  - " + "\n  - ".join(problems))
-
-
-def check_front_end(front_end: Any, env: Any, *, seed: int = 0) -> None:
-    """Check ``front_end`` against ``env``, in the spirit of ``gymnasium.utils.env_checker.check_env``: ValueError
-    listing every violation of the ``FrontEnd`` contract, else None.
-
-    Builds nothing: ``env`` is reset once (``seed``) and ``predict`` runs on that real observation, as one frame and
-    as a batch of two. Checked: the attributes (``predict``, ``name``, ``num_classes``, and ``max_depth`` /
-    ``frame_size`` where present), that they fit ``env`` (class count, max_depth, frame size), and the outputs
-    (a ``(probs, deltas)`` tuple; probs float32 (B,C,H,W) with the frame's size and ``num_classes`` classes, finite,
-    summing to one over C; deltas a dict of (B,) finite values in [0, 1]). A registered front-end gets the same
-    checks on its first use in a process (its first ``predict``, on whatever frame that is).
-    """
-    problems = _attribute_violations(front_end)
-    base = getattr(env, "unwrapped", env)
-    obs, _ = env.reset(seed=seed)
-    if not isinstance(obs, dict) or "rgb" not in obs or "depth" not in obs:
-        raise ValueError(f"check_front_end needs an environment whose observations hold 'rgb' and 'depth', got "
-                         f"{sorted(obs) if isinstance(obs, dict) else type(obs).__name__} (pass the env before "
-                         "PerceptionObservation)")
-    rgb, depth = np.asarray(obs["rgb"]), np.asarray(obs["depth"])
-    classes = getattr(base, "class_names", None)
-    n = getattr(front_end, "num_classes", None)
-    if classes is not None and isinstance(n, (int, np.integer)) and int(n) != len(classes):
-        problems.append(f"num_classes is {n}, the environment has {len(classes)} classes {list(classes)}")
-    env_depth = getattr(base, "max_depth", None)
-    fe_depth = getattr(front_end, "max_depth", None)
-    if (env_depth is not None and isinstance(fe_depth, (int, float, np.number)) and fe_depth > 0
-            and not np.isclose(float(fe_depth), float(env_depth), rtol=1e-6)):
-        problems.append(f"max_depth is {float(fe_depth):g} m, the environment's is {float(env_depth):g} m")
-    fe_frame = getattr(front_end, "frame_size", None)
-    if isinstance(fe_frame, (tuple, list)) and len(fe_frame) == 2 and tuple(fe_frame) != tuple(rgb.shape[:2]):
-        problems.append(f"frame_size is {tuple(fe_frame)}, the environment renders {tuple(rgb.shape[:2])}")
-    if callable(getattr(front_end, "predict", None)):
-        single = _predict_violations(front_end, rgb, depth)
-        problems += single
-        if not single:  # then as the vector wrapper calls it
-            problems += [f"{p} (batch of two)" for p in _predict_violations(front_end, np.stack([rgb, rgb]),
-                                                                            np.stack([depth, depth]))]
-    _raise(front_end, problems)
-
-
 # ---------------------------------------------------------------------- front-ends
 def register_front_end(name: str, factory: Callable[..., Any] | str, *,
                        inputs: Sequence[str] = ("rgb", "depth"), kwargs: Mapping[str, Any] | None = None) -> None:
-    """Register a perception front-end: ``factory(env_family, **kwargs)`` returns a ``FrontEnd`` (an object with
-    ``num_classes`` and ``predict(rgb, depth) -> (probs, deltas)``, and where it has them ``max_depth`` and
-    ``frame_size``), checked by ``check_front_end``'s rules on its first use in each process.
+    """Register a perception front-end: ``factory(env_family, **kwargs)`` returns a ``uno_gym.FrontEnd`` (subclass
+    it, or give any object its attributes): ``name`` (set to the registered name here), ``num_classes``,
+    ``predict(rgb, depth) -> (probs, deltas)``, and where it has them ``max_depth``, ``frame_size`` and
+    ``class_names`` (default None). The whole contract is ``FrontEnd``'s docstring; ``check_front_end``'s checks run
+    on its first use in each process.
 
     ``factory``: a callable or a ``"module:attr"`` string naming one (any process rebuilds it by name).
-    ``inputs``: the sensor streams it reads, a non-empty subset of ("rgb", "depth"). ``kwargs``: keyword arguments
-    of the factory (str keys). Re-registering a plugin name replaces it; a built-in name is refused (ValueError).
+    ``inputs``: the sensor streams it reads, a non-empty subset of ("rgb", "depth"): the study reuses its episodes
+    across conditions that degrade only other streams, and the first-use check refuses a front-end whose output
+    changes with a stream it does not declare. ``kwargs``: keyword arguments of the factory (str keys).
+    Re-registering a plugin name replaces it; a built-in or variant name is refused (ValueError).
     """
     _check_name(name, "front-end")
     existing = catalog._FRONT_ENDS.get(name)
     if existing is not None and existing.builtin:
-        raise ValueError(f"front-end {name!r} clashes with a built-in front-end; built-ins: "
+        what = "a variant (uno_gym.register_variant)" if catalog.is_variant(name) else "a built-in front-end"
+        raise ValueError(f"front-end {name!r} clashes with {what}; built-ins: "
                          f"{', '.join(n for n in catalog.front_ends() if catalog.front_end(n).builtin)}")
     if isinstance(inputs, str) or not isinstance(inputs, Sequence):
         raise ValueError(f"inputs must be a sequence of modalities from {list(catalog.MODALITIES)}, got {inputs!r}")
@@ -248,9 +116,9 @@ def register_front_end(name: str, factory: Callable[..., Any] | str, *,
     _CHECKED.discard(name)
 
 
-class CheckedFrontEnd:
-    """A plugin front-end, checked on its first use in this process (``check_front_end``'s attribute and output
-    rules, on its first real frame); every attribute of the plugin reads through."""
+class CheckedFrontEnd(FrontEnd):
+    """A plugin front-end, checked on its first use in this process (``check_front_end``'s checks but the fit, on its
+    first real frame); every attribute of the plugin reads through."""
 
     def __init__(self, name: str, inner: Any) -> None:
         if not callable(getattr(inner, "predict", None)):
@@ -258,7 +126,7 @@ class CheckedFrontEnd:
                              "which has no predict(rgb, depth) method")
         self.name, self._inner = name, inner
 
-    def __getattr__(self, attr: str) -> Any:  # num_classes, class_names, ... of the plugin
+    def __getattr__(self, attr: str) -> Any:  # num_classes, device, ... of the plugin
         if attr.startswith("_"):
             raise AttributeError(attr)
         return getattr(self._inner, attr)
@@ -271,33 +139,94 @@ class CheckedFrontEnd:
     def frame_size(self) -> tuple[int, int] | None:
         return getattr(self._inner, "frame_size", None)
 
+    @property
+    def class_names(self) -> tuple[str, ...] | None:
+        return getattr(self._inner, "class_names", None)
+
     def predict(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The plugin's ``predict``; on the first call in this process its attributes and output are checked
+        """The plugin's ``predict``; on the first call in this process the contract is checked on that frame
         (ValueError listing every violation)."""
+        if self.name in _CHECKED:
+            return self._inner.predict(rgb, depth)
+        r, d = np.array(rgb), np.array(depth)  # copies: the first call is checked for writing into its inputs too
         out = self._inner.predict(rgb, depth)
-        if self.name not in _CHECKED:
-            r = np.asarray(rgb)
-            problems = _attribute_violations(self)
-            problems += _output_violations(out, 1 if r.ndim == 3 else r.shape[0], tuple(r.shape[-3:-1]),
-                                           getattr(self._inner, "num_classes", None))
-            _raise(self, problems)
-            _CHECKED.add(self.name)
+        problems = attribute_violations(self)
+        problems += output_violations(out, 1 if r.ndim == 3 else r.shape[0], tuple(r.shape[-3:-1]),
+                                      getattr(self._inner, "num_classes", None))
+        changed = [m for m, given, kept in (("rgb", rgb, r), ("depth", depth, d))
+                   if not np.array_equal(np.asarray(given), kept)]
+        problems += [f"predict modified its {m} input in place; leave the arrays it is given unchanged (work on a "
+                     f"copy: np.array({m}))" for m in changed]
+        if not problems:
+            problems = behaviour_violations(self._inner, r if r.ndim == 3 else r[0], d if d.ndim == 3 else d[0],
+                                            catalog.front_end(self.name).inputs if self.name in catalog.front_ends()
+                                            else catalog.MODALITIES, name=self.name)
+        raise_violations(self, problems)
+        _CHECKED.add(self.name)
         return out
-
-
-def check_prediction(name: str, out: Any, rgb: np.ndarray, num_classes: int | None = None) -> None:
-    """ValueError listing what is wrong with one ``predict`` output on the frames ``rgb`` (``check_front_end``'s
-    output rules)."""
-    rgb = np.asarray(rgb)
-    problems = _output_violations(out, 1 if rgb.ndim == 3 else rgb.shape[0], tuple(rgb.shape[-3:-1]), num_classes)
-    if problems:
-        raise ValueError(f"front-end {name!r}: " + "; ".join(problems))
 
 
 def build_plugin_front_end(name: str, family: str) -> CheckedFrontEnd:
     """Instantiate plugin front-end ``name`` for an environment family: ``factory(family, **kwargs)``."""
     entry = catalog.front_end(name)
     return CheckedFrontEnd(name, resolve_factory(entry.factory)(family, **entry.factory_kwargs))
+
+
+# ---------------------------------------------------------------------- variants
+def register_variant(name: str, *, base: str, **spec: Any) -> None:
+    """Register ``name``, a variant of the composed front-end ``base`` with the spec fields of ``spec`` changed
+    (``catalog.VARIANT_FIELDS``: ``fusion``, ``calibration``, ``leak``, ``link`` a link type or None, ``link_power``
+    k or None for the stored one), e.g. ``register_variant("uno++-k4", base="uno++-gd", link_power=4)``.
+
+    It then works wherever a built-in name does (``load_front_end``, the wrappers, ``--front-ends``, the perception
+    tables), outside the default study and the short tables. The study's workers (forkserver or Ray) re-create it:
+    registered in a ``--plugins`` module or entry point, by importing that again; anywhere else, from its entry in the
+    plugin record (``loaded_modules()``, a ``variant:`` reference that results record too, so ``uno-gym study
+    report`` finds it). Values must be JSON (str, bool, numbers, None). Re-registering a variant replaces it; a
+    built-in or plugin name is refused (ValueError, as is a spec breaking the catalogue's rules).
+    """
+    _check_name(name, "front-end")
+    if "|" in str(base) or not isinstance(base, str):
+        raise ValueError(f"base must be the name of a composed front-end, got {base!r}")
+    try:
+        json.dumps(spec, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"variant {name!r}: spec values must be JSON (str, bool, numbers, None), got {spec!r}") from err
+    canonical = {k: float(v) if k == "link_power" and isinstance(v, int) and not isinstance(v, bool) else v
+                 for k, v in spec.items()}
+    catalog.add_variant(name, base, **canonical)
+    ref = variant_ref(name, base, canonical)
+    _LOADED[:] = [r for r in _LOADED if not (r.startswith(VARIANT_PREFIX) and _variant_name(r) == name)]
+    if not _IMPORTING["depth"]:  # a module's variant comes back when the module is imported again
+        _LOADED.append(ref)
+
+
+def variant_ref(name: str, base: str, spec: Mapping[str, Any]) -> str:
+    """The plugin-record reference of a variant: ``variant:NAME|base="BASE"|field=value...`` (JSON values, sorted
+    fields; no commas, so a comma list of references stays one)."""
+    fields = [f"base={json.dumps(base)}", *(f"{k}={json.dumps(spec[k])}" for k in sorted(spec))]
+    return VARIANT_PREFIX + "|".join([name, *fields])
+
+
+def _variant_name(ref: str) -> str:
+    return ref[len(VARIANT_PREFIX):].split("|", 1)[0]
+
+
+def _register_variant_ref(ref: str) -> None:
+    """Re-create the variant of a ``variant:`` reference (``variant_ref``)."""
+    name, *fields = ref[len(VARIANT_PREFIX):].split("|")
+    spec: dict[str, Any] = {}
+    for field in fields:
+        key, sep, value = field.partition("=")
+        try:
+            spec[key] = json.loads(value)
+        except json.JSONDecodeError:
+            sep = ""
+        if not sep:
+            raise ValueError(f"malformed variant reference {ref!r}: expected variant:NAME|base=\"BASE\"|field=JSON...")
+    if "base" not in spec:
+        raise ValueError(f"malformed variant reference {ref!r}: it names no base")
+    register_variant(name, **spec)
 
 
 # ---------------------------------------------------------------------- degradations
@@ -344,22 +273,67 @@ def _checked_degradation(name: str, fn: Callable[..., np.ndarray], modality: str
 
 
 def unregister(name: str) -> None:
-    """Remove a plugin front-end or degradation (tests); built-ins stay."""
+    """Remove a plugin front-end, variant or degradation; built-ins stay. Tests: ``registry_scope``."""
     from uno_gym import degrade
 
     catalog.remove_front_end(name)
     degrade.registry.remove_plugin(name)
+    _LOADED[:] = [r for r in _LOADED if not (r.startswith(VARIANT_PREFIX) and _variant_name(r) == name)]
+
+
+@contextlib.contextmanager
+def registry_scope() -> Iterator[None]:
+    """Undo, on exit, every registration made inside: the front-end table (plugins, variants), the degradations, the
+    fusion rules, the regions, the link types, the plugin record (``loaded_modules``) and the first-use checks; the
+    plugin modules ``load_plugins`` imported inside are forgotten (``sys.modules``), so loading one again registers
+    it again.
+
+    ``with uno_gym.registry_scope(): uno_gym.register_front_end(...)``: what tests use instead of unregistering."""
+    from uno_gym import degrade, fusion, parts
+
+    tables: list[dict] = [catalog._FRONT_ENDS, catalog._VARIANTS, catalog._ENTRY_POINTS, fusion.FUSION_RULES,
+                          fusion.SELECTION_RULES, parts.REGIONS, *degrade.registry._PLUGINS.values()]
+    links = sys.modules.get("uno_gym.links")  # the link types (their rows and maths), where loaded
+    for module, attr in ((catalog, "_LINK_TYPES"), (links, "LINK_MATHS"), (links, "METRIC_DIRECTION")):
+        if isinstance(getattr(module, attr, None), dict):
+            tables.append(getattr(module, attr))
+    saved = [dict(t) for t in tables]
+    loaded, checked, modules = list(_LOADED), set(_CHECKED), set(sys.modules)
+    try:
+        yield
+    finally:
+        for table, before in zip(tables, saved):
+            table.clear()
+            table.update(before)
+        for ref in _LOADED:
+            if ref not in loaded and not ref.startswith(VARIANT_PREFIX):
+                for mod in (_module_name(ref), ref.partition(":")[0]):
+                    if mod not in modules:
+                        sys.modules.pop(mod, None)
+        _LOADED[:] = loaded
+        _CHECKED.clear()
+        _CHECKED.update(checked)
 
 
 # ---------------------------------------------------------------------- loading
+def _module_name(ref: str) -> str:
+    """The ``sys.modules`` name of a plugin reference (a ``.py`` file's is derived from its stem)."""
+    if ref.endswith(".py"):
+        return "uno_gym_plugin_" + "".join(ch if ch.isalnum() else "_" for ch in Path(ref).stem)
+    return ref.partition(":")[0]
+
+
 def _import_plugin(ref: str) -> str:
-    """Import one plugin: a module name (``mypkg.fusion``) or a ``.py`` file path; returns how to find it again
-    (the module name, or the file's absolute path)."""
+    """Import one plugin: a module name (``mypkg.fusion``), a ``.py`` file path or a variant (``variant_ref``);
+    returns how to find it again (the module name, the file's absolute path, the reference)."""
+    if ref.startswith(VARIANT_PREFIX):
+        _register_variant_ref(ref)
+        return ref
     if ref.endswith(".py"):
         path = Path(ref).resolve()
         if not path.is_file():
             raise ValueError(f"plugin file {ref!r} does not exist")
-        name = "uno_gym_plugin_" + "".join(ch if ch.isalnum() else "_" for ch in path.stem)
+        name = _module_name(ref)
         if name not in sys.modules or getattr(sys.modules[name], "__file__", None) != str(path):
             spec = importlib.util.spec_from_file_location(name, path)
             module = importlib.util.module_from_spec(spec)
@@ -387,8 +361,9 @@ def _import_plugin(ref: str) -> str:
 
 def load_plugins(modules: str | Sequence[str] | None) -> tuple[str, ...]:
     """Import plugins: module names, ``"module:function"`` references (the function is called once: the form of an
-    entry point) or ``.py`` paths, as a comma list or a sequence. Each is remembered (paths made absolute) so study
-    workers, local or Ray, import the same ones and results record them; returns what was loaded."""
+    entry point) or ``.py`` paths, as a comma list or a sequence, and re-create variants from their ``variant:``
+    references (``register_variant``; pass those as a sequence). Each is remembered (paths made absolute) so study
+    workers, local or Ray, load the same ones and results record them; returns what was loaded."""
     if not modules:
         return ()
     refs = [m.strip() for m in modules.split(",")] if isinstance(modules, str) else [str(m).strip() for m in modules]
@@ -399,7 +374,12 @@ def load_plugins(modules: str | Sequence[str] | None) -> tuple[str, ...]:
         if ":" in ref and not ref.endswith(".py") and ref in _LOADED:  # a registering function runs once
             loaded.append(ref)
             continue
-        key = _import_plugin(ref)
+        module = not ref.startswith(VARIANT_PREFIX)
+        _IMPORTING["depth"] += module
+        try:
+            key = _import_plugin(ref)
+        finally:
+            _IMPORTING["depth"] -= module
         loaded.append(key)
         if key not in _LOADED:
             _LOADED.append(key)
@@ -407,13 +387,16 @@ def load_plugins(modules: str | Sequence[str] | None) -> tuple[str, ...]:
 
 
 def loaded_modules() -> tuple[str, ...]:
-    """The plugin modules imported through ``load_plugins`` in this process."""
+    """The plugin record of this process, in order: the plugin modules imported through ``load_plugins`` and the
+    variants registered outside them (``variant:`` references). Study workers load it; results record it."""
     return tuple(_LOADED)
 
 
 def plugin_file(ref: str) -> Path | None:
     """The source file of a loaded plugin: a ``.py`` reference's path, else its module's ``__file__`` (the module of
-    a ``"module:function"`` reference); None if it has none (a namespace package)."""
+    a ``"module:function"`` reference); None if it has none (a namespace package, a variant)."""
+    if ref.startswith(VARIANT_PREFIX):
+        return None
     if ref.endswith(".py"):
         return Path(ref).resolve()
     module = sys.modules.get(ref.partition(":")[0]) or importlib.import_module(ref.partition(":")[0])

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uno_gym.options import add_env, add_frames, add_out
+
 
 def colorize(seg: np.ndarray, colors: np.ndarray) -> np.ndarray:
     """Class-id map (H, W) -> RGB image using the environment's class colour table."""
@@ -17,7 +19,7 @@ def colorize(seg: np.ndarray, colors: np.ndarray) -> np.ndarray:
 
 
 def render_grid(env_id: str, condition: str, severity: int, seed: int = 0, steps: int = 20,
-                size: int = 128) -> tuple[list[np.ndarray], list[np.ndarray], object]:
+                width: int = 128, height: int = 128) -> tuple[list[np.ndarray], list[np.ndarray], object]:
     """Run the autopilot ``steps`` steps in a clean and a degraded copy of the same scene and return
     the rows [rgb, depth, segmentation] for each, plus the unwrapped env (for class names)."""
     import gymnasium as gym
@@ -27,7 +29,7 @@ def render_grid(env_id: str, condition: str, severity: int, seed: int = 0, steps
     rows = []
     env = None
     for cond in ("fog_0", condition):
-        env = gym.make(env_id, condition=cond, severity=severity, width=size, height=size)
+        env = gym.make(env_id, condition=cond, severity=severity, width=width, height=height)
         obs, info = env.reset(seed=seed)
         for _ in range(steps):
             obs, _, term, trunc, info = env.step(env.unwrapped.autopilot())
@@ -39,12 +41,12 @@ def render_grid(env_id: str, condition: str, severity: int, seed: int = 0, steps
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
+    add_env(p)
     p.add_argument("--condition", default="fog_100", help="condition name (paper grid or any corruption)")
     p.add_argument("--severity", type=int, default=3, help="corruption severity 1..5")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
-    p.add_argument("--frame-size", dest="size", type=int, default=128, help="frame width and height in pixels")
-    p.add_argument("--out", default="results/show", help="output folder for ENV_CONDITION_sSEVERITY.png")
+    add_frames(p, 128)
+    add_out(p, "output folder for ENV_CONDITION_sSEVERITY.png", default="results/show")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
-    clean, degraded, env = render_grid(args.env_id, args.condition, args.severity, args.seed, size=args.size)
+    clean, degraded, env = render_grid(args.env_id, args.condition, args.severity, args.seed, width=args.width,
+                                         height=args.height)
     fig, axes = plt.subplots(2, 3, figsize=(9, 6.4))
     for r, (label, row) in enumerate((("clean (fog_0)", clean), (args.condition, degraded))):
         for c, (title, img) in enumerate(zip(("RGB", "depth (m)", "segmentation"), row)):

@@ -6,7 +6,9 @@ expert is scaled by the minimum of the modality experts' ``δ_min``; then Noisy-
 
 The same module composes the non-learned baselines: without statistics (or with no metrics) δ = 1,
 giving plain NoisyOr / SoftMult; fixed per-expert ``temperatures`` give NoisyOr(T) / SoftMult(T) with
-classic scaling ``softmax(logits / T)``. Call ``.eval()`` first: experts should run deterministically.
+classic scaling ``softmax(logits / T)``. A Noisy-Or link (not in the paper) weights each expert by a link
+probability from δ; its maths is ``uno_gym.links``', by link type, never this module's. Call ``.eval()`` first:
+experts should run deterministically.
 """
 
 from __future__ import annotations
@@ -17,17 +19,15 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from . import links
 from .fusion import get_fusion_rule
 from .models.inference import FusionGraph, inference_copy
 from .models.segnet import mc_dropout_samples
 from .uncertainty import (
-    CONSISTENCY_KEY,
-    CONSISTENCY_METRIC,
     MC_METRICS,
     METRIC_DIRECTION,
     CalibrationStats,
     DeltaCalibrator,
-    expert_disagreement,
     image_mean,
     mean_entropy,
     mean_entropy_with_probs,
@@ -41,7 +41,7 @@ LEAK = "leak"
 
 
 def _check_metrics(metrics: Sequence[str]) -> tuple[str, ...]:
-    known = sorted(m for m in METRIC_DIRECTION if m != CONSISTENCY_METRIC)
+    known = sorted(set(METRIC_DIRECTION) - links.statistic_metrics())  # a link's statistic is no expert's uncertainty
     unknown = [m for m in metrics if m not in known]
     if unknown:
         raise ValueError(f"unknown uncertainty metric(s) {unknown}; known: {known}")
@@ -93,8 +93,8 @@ def uno_fuse(
     inv_temperature: torch.Tensor | None = None,
     rule: str = "noisy_or",
     link_power: float = 0.0,
-    link_relative: bool = False,
-    consistency: DeltaCalibrator | None = None,
+    link: str = "absolute",
+    link_calibrator: DeltaCalibrator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """UNO's own work in one branch-free pass: entropy, δ_min, ``softmax(logits · δ / T)`` and the fusion.
 
@@ -102,16 +102,11 @@ def uno_fuse(
     ``(E, B)`` for the calibrator's metrics (entropy is computed here, from one log-softmax, unless given);
     ``calibrator``: δ from cached float32 statistics (None: δ = 1); ``leak_logits`` ``(B, C, H, W)``: the
     leak expert, scaled by the min of the experts' δ; ``inv_temperature``: ``(E[+1],)`` classic 1/T per
-    expert (leak last); ``link_power`` k > 0 (Noisy-Or only; not in the paper, the ``-cl`` front-ends): each
-    expert's probabilities are also weighted by δ^k, its link probability in the Noisy-Or, so an expert whose
-    δ falls towards 0 drops out of the product instead of adding uniform evidence to every class (k = 0: the
-    paper's rule). ``link_relative`` (the ``-gd`` front-ends): the link is ``(δ_i / max_j δ_j)^k`` instead, so the
-    most trusted expert keeps link 1 and the others fade relative to it: a soft choice of the healthy sensor
-    that leaves frames where all experts agree on δ as the paper fuses them. ``consistency`` (the ``-gdc``
-    front-end; needs a relative link and two experts): the power becomes ``k / c``, c the deviation ratio of the
-    experts' disagreement with each other (``expert_disagreement``, in-loop statistics), so where the experts
-    contradict each other far beyond the clean range the choice of the more trusted one sharpens, even when its
-    δ lead is small (c = 1 in distribution: ``-gd``'s link).
+    expert (leak last); ``link_power`` k > 0 (Noisy-Or only; not in the paper, the ``-cl``, ``-gd`` and ``-gdc``
+    front-ends): each expert's probabilities are also weighted by its link probability in the Noisy-Or, computed
+    by link type ``link`` (``uno_gym.links``: ``"absolute"`` δ^k, ``"relative"``, ``"consistency"``, or a
+    registered one) from δ, k and, for a type that reads statistics, the deviation ratio of its statistic on these
+    logits (``link_calibrator``, from ``links.check_link``; None: not read); k = 0: the paper's rule.
     Returns fused probabilities ``(B, C, H, W)`` and δ ``(E[+1], B)``. No
     data-dependent Python branches and no host syncs: every frame takes the same path. ``rule`` is looked up in
     ``uno_gym.fusion.FUSION_RULES``, the table ``noisy_or`` / ``soft_mult`` / ``soft_average`` come from: its
@@ -147,15 +142,9 @@ def uno_fuse(
         inputs = [lp for z, s in groups for lp in torch.log_softmax(z * s[..., None, None, None], dim=-3).unbind(0)]
     else:
         inputs = [p for z, s in groups for p in _scaled_softmax(z, s).unbind(0)]
-        if link_power and fusion.links:  # δ^k as each expert's link probability
-            links = (delta if leak_delta is None else torch.cat([delta, leak_delta[None]])).clamp(0.0, 1.0)
-            if link_relative:  # relative to the most trusted modality expert (the leak's δ is their min)
-                top = (delta.amax(dim=0) if e else leak_delta).clamp_min(torch.finfo(delta.dtype).tiny)
-                links = (links / top).clamp(0.0, 1.0)
-            power = logits.new_full((b,), float(link_power), dtype=links.dtype)
-            if consistency is not None and link_relative and e >= 2:  # the -gdc front-end: conflict sharpens
-                power = power / consistency(expert_disagreement(logits)[None, None].to(delta.dtype))[0]
-            inputs = [p * w[:, None, None, None] for p, w in zip(inputs, links.pow(power[None]).unbind(0))]
+        if link_power and fusion.links:  # each expert's link probability, the link type's maths
+            w = links.link_weights(link, delta, leak_delta, link_power, logits, link_calibrator)
+            inputs = [p * w_i[:, None, None, None] for p, w_i in zip(inputs, w.unbind(0))]
     fused = fusion.combine(inputs)
     return fused, delta if leak_delta is None else torch.cat([delta, leak_delta[None]])
 
@@ -183,8 +172,9 @@ class UNOFusion(nn.Module):
     ``metrics``: those whose ratios are min-combined; ``fusion``: ``"noisy_or"``, ``"soft_mult"`` or
     ``"soft_average"``; ``temperatures``: fixed classic temperatures (divide logits), name or ``"leak"``.
     TempNets always run on the expert's full-resolution input (paper §III-B), in calibration as in fusion.
-    ``link_power`` / ``link_relative``: the Noisy-Or link of each expert (``uno_fuse``; 0: the paper's rule).
-    ``consistency``: in-loop statistics of the experts' ``expert_disagreement`` (the ``-gdc`` link, ``uno_fuse``).
+    ``link_power`` / ``link``: the Noisy-Or link of each expert, its k and its type (``uno_gym.links``; k = 0: the
+    paper's rule); ``link_statistics``: the in-distribution statistics the link type reads (the ``-gdc`` link's:
+    the experts' ``expert_disagreement``), checked by ``links.check_link``.
 
     The networks run in one place, ``run_networks`` (used by ``forward``, ``collect`` and
     ``fit_calibration``); δ is ``DeltaCalibrator``'s and the math is ``uno_fuse``'s.
@@ -202,8 +192,8 @@ class UNOFusion(nn.Module):
         mc_samples: int = 8,
         temperatures: Mapping[str, float] | None = None,
         link_power: float = 0.0,
-        link_relative: bool = False,
-        consistency: CalibrationStats | None = None,
+        link: str = "absolute",
+        link_statistics: CalibrationStats | None = None,
     ) -> None:
         super().__init__()
         if not experts and leak is None:
@@ -226,14 +216,9 @@ class UNOFusion(nn.Module):
         if not (isinstance(link_power, (int, float)) and 0.0 <= float(link_power) < 100.0):
             raise ValueError(f"link_power must be a number in [0, 100), got {link_power!r}")
         self.link_power = float(link_power)
-        self.link_relative = bool(link_relative)
-        if consistency is not None:
-            if not (self.link_power and self.link_relative and len(experts) >= 2):
-                raise ValueError("consistency (the -gdc link) needs a relative link (link_power > 0) and two experts")
-            consistency.get(CONSISTENCY_KEY, CONSISTENCY_METRIC)  # ValueError naming what is missing
-        self.consistency = consistency
-        self._consistency_cal = (None if consistency is None else
-                                 DeltaCalibrator(consistency, (CONSISTENCY_KEY,), (CONSISTENCY_METRIC,)))
+        self.link = link
+        self.link_statistics = link_statistics
+        self._link_cal = links.check_link(link, self.link_power, link_statistics, len(experts))
         self.mc_samples = int(mc_samples)
         self.stats = stats
         self.temperatures = {k: float(v) for k, v in (temperatures or {}).items()}
@@ -295,10 +280,6 @@ class UNOFusion(nn.Module):
         if key not in self._calibrators:
             self._calibrators[key] = DeltaCalibrator(self.stats, key, self.metrics)
         return self._calibrators[key]
-
-    def _consistency_calibrator(self, names: Sequence[str]) -> DeltaCalibrator | None:
-        """The ratio of the experts' disagreement (None without ``consistency`` or with fewer than two present)."""
-        return self._consistency_cal if len(names) >= 2 else None
 
     def _inv_temperature(self, names: Sequence[str], leak: bool) -> torch.Tensor | None:
         """Cached 1/T per expert (leak last); None without fixed temperatures."""
@@ -394,7 +375,7 @@ class UNOFusion(nn.Module):
         names = list(names)
         fused, delta = uno_fuse(stacked, stacked_values, self._calibrator(names), leak_logits,
                                 self._inv_temperature(names, leak_logits is not None), self.fusion, self.link_power,
-                                self.link_relative, self._consistency_calibrator(names))
+                                self.link, self._link_cal)
         keys = [*names, *((LEAK,) if leak_logits is not None else ())]
         return fused, dict(zip(keys, delta.unbind(0)))
 
@@ -468,7 +449,7 @@ class UNOFusion(nn.Module):
             stacked = leak.new_zeros((0, *leak.shape))
         return uno_fuse(stacked, values, self._calibrator(names), leak,
                         self._inv_temperature(names, leak is not None), self.fusion, self.link_power,
-                        self.link_relative, self._consistency_calibrator(names))
+                        self.link, self._link_cal)
 
     def forward(
         self, rgb: torch.Tensor | None, depth: torch.Tensor | None, drop: Iterable[str] = ()

@@ -8,14 +8,14 @@ truth (``info["segmentation"]``); with it RGB-D is not needed, so an environment
 ``render_rgbd=False`` can skip rendering it.
 
 A learned front-end only fits frames like those it was trained on: its class count, ``max_depth`` (the
-metres it maps to 1) and frame size must equal the environment's, or the wrapper raises ``ValueError``
-(no silent renormalisation or resizing: either would feed the networks inputs they never saw).
+metres it maps to 1) and frame size must equal the environment's, or the wrapper raises ``ValueError`` with the
+messages of ``uno_gym.check_front_end`` (no silent renormalisation or resizing: either would feed the networks
+inputs they never saw).
 ``device`` picks the torch device a named front-end runs on (default ``"cpu"``).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -26,6 +26,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
 from uno_gym import catalog
+from uno_gym.contract import check_fit
 from uno_gym.perception.frontend import ORACLE, FrontEnd, OracleFrontEnd, check_device
 
 __all__ = [
@@ -63,21 +64,9 @@ def env_family(env: gym.Env) -> str:
 
 
 def check_front_end_fits(front_end: Any, max_depth: float | None, frame: tuple[int, int] | None) -> None:
-    """ValueError unless ``front_end``'s training ``max_depth`` and ``frame_size`` (where it has them) equal the env's."""
-    name = getattr(front_end, "name", type(front_end).__name__)
-    trained_depth = getattr(front_end, "max_depth", None)
-    if trained_depth is not None and max_depth is not None and not math.isclose(
-            float(trained_depth), float(max_depth), rel_tol=1e-6):
-        raise ValueError(
-            f"front-end {name!r} was trained with max_depth {float(trained_depth):g} m (its depth input is metres / "
-            f"max_depth) but the environment has max_depth {float(max_depth):g} m; make the environment with "
-            f"max_depth={float(trained_depth):g} or train perception for it")
-    trained_frame = getattr(front_end, "frame_size", None)
-    if trained_frame is not None and frame is not None and tuple(int(v) for v in trained_frame) != tuple(frame):
-        (th, tw), (h, w) = trained_frame, frame
-        raise ValueError(
-            f"front-end {name!r} was trained on {tw}x{th} frames but the environment renders {w}x{h}; make the "
-            f"environment with width={tw}, height={th} or train perception at {w}x{h}")
+    """ValueError unless ``front_end``'s training ``max_depth`` and ``frame_size`` (where it has them) equal the env's
+    (``uno_gym.contract.check_fit``: the messages of ``check_front_end``)."""
+    check_fit(front_end, max_depth=max_depth, frame=frame)
 
 
 def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Callable[[], str],
@@ -98,11 +87,8 @@ def resolve_front_end(front_end: str | FrontEnd, num_classes: int, family: Calla
         raise ValueError(f"front_end must be one of {', '.join(catalog.front_ends())} or an object with "
                          "predict(rgb, depth), "
                          f"got {type(front_end).__name__}")
-    n = getattr(front_end, "num_classes", num_classes)
-    if int(n) != num_classes:
-        raise ValueError(f"front-end predicts {n} classes but the environment has {num_classes}")
-    if not _uses_segmentation(front_end):
-        check_front_end_fits(front_end, max_depth, frame)
+    seg = _uses_segmentation(front_end)  # the ground truth has no depth input and no trained frame size
+    check_fit(front_end, num_classes=num_classes, max_depth=None if seg else max_depth, frame=None if seg else frame)
     return front_end
 
 

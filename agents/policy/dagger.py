@@ -35,8 +35,8 @@ from tqdm import tqdm
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
-from uno_gym.cli import seed_range_or_none, seeds_text
 from uno_gym.intervals import wilson_interval
+from uno_gym.options import add_env, add_frames, add_out, add_resume, add_seeds, add_weights
 from uno_gym.provenance import command_line, sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
 
@@ -432,8 +432,8 @@ def _names(value: str, valid: tuple[str, ...]) -> tuple[str, ...]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym policy dagger``."""
     d = DaggerConfig()
-    p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
-    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/dagger/ENV/seedS)")
+    add_env(p)
+    add_out(p, "run directory (default runs/dagger/ENV/seedS)", type=Path, default=None)
     p.add_argument("--seed", type=int, default=d.seed, help="random seed")
     p.add_argument("--iterations", type=int, default=d.iterations, help="DAgger iterations")
     p.add_argument("--steps-per-iteration", type=int, default=d.steps_per_iteration, help="labelled steps per iteration")
@@ -446,19 +446,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="regression minibatch size")
     p.add_argument("--learning-rate", type=float, default=d.learning_rate, help="regression learning rate")
     p.add_argument("--semantic-size", type=int, default=d.semantic_size, help="side of the semantic map")
-    p.add_argument("--weights", default=None, help="perception weights directory (default: the shipped ones)")
+    add_weights(p)
     p.add_argument("--init-policy", default=None, help="start from this policy zip (trusted files only: SB3 unpickles)")
-    p.add_argument("--val-seeds", type=seed_range_or_none,
-                   default=seeds_text(range(d.val_seed, d.val_seed + d.val_episodes)),
-                   help="validation episode seeds A-B per front-end (never the study's), or none")
+    add_seeds(p, range(d.val_seed, d.val_seed + d.val_episodes),
+              "validation episode seeds A-B per front-end (never the study's), or none", flag="--val-seeds", none=True)
     p.add_argument("--val-front-ends", default=None, help="comma-separated front-ends to validate (default: the mix)")
     p.add_argument("--device", default="cpu", help="torch device of the learned front-ends (cpu, cuda, auto)")
-    p.add_argument("--frame-width", dest="width", metavar="PIXELS", type=int, default=None,
-                   help="camera frame width in pixels (environment default if unset)")
-    p.add_argument("--frame-height", dest="height", metavar="PIXELS", type=int, default=None,
-                   help="camera frame height in pixels (environment default if unset)")
-    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
-                   help="continue from the last finished iteration in OUT/checkpoints")
+    add_frames(p)
+    add_resume(p, "continue from the last finished iteration in OUT/checkpoints")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show progress bars")
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from stable_baselines3 import PPO
 
+from uno_gym import catalog
 from uno_gym.catalog import shipped_policies_root
 from uno_gym.perception.weights import verify_sha256
 
@@ -62,11 +63,14 @@ def verify_policy_file(path: str | Path) -> None:
 def load_policy(path: str | Path, device: str = "cpu") -> PPO:
     """Load a PPO zip (``policy.zip`` or a checkpoint) without an environment; use ``.predict(obs, deterministic=True)``.
 
-    ``path`` may also be a run directory holding ``policy.zip``. The zip is verified against the sha256
-    record of the ``manifest.json`` beside it (mandatory for the shipped policies) before it is opened;
-    SB3 zips unpickle code on load, so only load files you trust. Missing, damaged or mismatching files
-    raise ``ValueError``.
+    ``path`` may also be a run directory holding ``policy.zip``, or an environment of the suite: its Gymnasium id
+    (``"uno_gym/Drive-v0"``) or family (``"Drive"``), exactly as the catalogue spells it, for its shipped policy
+    (``uno_gym.load_policy``). The zip is verified against the sha256 record of the ``manifest.json`` beside it
+    (mandatory for the shipped policies) before it is opened; SB3 zips unpickle code on load, so only load files
+    you trust. Missing, damaged or mismatching files raise ``ValueError``.
     """
+    if isinstance(path, str) and (path in catalog.ENV_IDS or path in catalog.FAMILIES):
+        path = catalog.env_entry(path).policy_file
     path = Path(path)
     if path.is_dir():
         path = path / "policy.zip"

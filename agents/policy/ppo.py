@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 from uno_gym.catalog import ORACLE, TRAIN_FOGS
+from uno_gym.options import add_env, add_frames, add_out, add_resume
 from uno_gym.perception.frontend import check_device
 from uno_gym.provenance import command_line, replace_atomic, sha256_file, versions, write_json_atomic
 from uno_gym.wrappers import PerceptionObservation, check_front_end_name
@@ -207,8 +208,6 @@ def validate_config(cfg: PolicyConfig) -> None:
     check_device(cfg.device)
 
 
-_validate = validate_config
-
 
 def _stats(model) -> dict[str, Any]:
     eps = list(model.ep_info_buffer or [])
@@ -337,11 +336,11 @@ def train_policy(cfg: PolicyConfig, out_dir: str | Path, front_end: str = ORACLE
 # ---------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym policy train``; unset options take the per-environment config defaults."""
-    parser.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
+    add_env(parser)
     parser.add_argument("--front-end", default=ORACLE, help="perception front-end (oracle trains with perception noise)")
     parser.add_argument("--timesteps", type=int, default=None, help="total environment steps (config default if unset)")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
-    parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/policy/ENV/FRONT_END/seedS)")
+    add_out(parser, "run directory (default runs/policy/ENV/FRONT_END/seedS)", type=Path, default=None)
     parser.add_argument("--n-envs", type=int, default=None, help="parallel environments")
     parser.add_argument("--vec-env", choices=VEC_ENV_KINDS, default=None, help="vector env kind")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per environment")
@@ -353,12 +352,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--semantic-size", type=int, default=None, help="side of the semantic map")
     parser.add_argument("--bc-steps", type=int, default=None, help="autopilot demonstration steps for the warm start")
     parser.add_argument("--bc-epochs", type=int, default=None, help="behaviour-cloning epochs")
-    parser.add_argument("--frame-width", dest="width", metavar="PIXELS", type=int, default=None,
-                        help="camera frame width in pixels (environment default if unset)")
-    parser.add_argument("--frame-height", dest="height", metavar="PIXELS", type=int, default=None,
-                        help="camera frame height in pixels (environment default if unset)")
-    parser.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
-                        help="continue from the latest checkpoint in OUT/checkpoints")
+    add_frames(parser)
+    add_resume(parser, "continue from the latest checkpoint in OUT/checkpoints")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
 
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from uno_gym import catalog
-from uno_gym.cli import comma_list
+from uno_gym.options import add_env, add_out, comma_list
 from uno_gym.provenance import (
     environment_differences,
     git_output,
@@ -258,10 +258,25 @@ def benchmark(env_id: str, front_ends: tuple[str, ...], out: str | Path, protoco
               "seeds": [proto.seeds.start, proto.seeds.stop - 1], "reproduction": rep, "leaderboard": board,
               "rows": [r for r in rows if r["front_end"] in front_ends], "comparisons": comps,
               "episodes_run": int(run.get("episodes_run", 0)), "run_seconds": float(run.get("seconds", 0.0)),
-              "workers": int(run.get("workers", workers)), "seconds": round(time.time() - t0, 1)}
+              "workers": int(run.get("workers", workers)), "seconds": round(time.time() - t0, 1),
+              "plugins": new.get("plugins"), "code": new.get("git")}
     write_json_atomic(out / "benchmark.json", _clean(report))
     (out / "benchmark.md").write_text(render(report))
+    (out / "rows").mkdir(parents=True, exist_ok=True)
+    for r in report["rows"]:  # one leaderboard entry per benchmarked front-end, to submit beside the reference rows
+        write_json_atomic(out / "rows" / f"{r['front_end']}.json", _clean(entry_file(report, r)), newline=True)
     return report
+
+
+def entry_file(report: dict, row: dict) -> dict:
+    """A leaderboard entry: the front-end's row, the protocol it ran, the reproduction check it passed and the
+    plugins and code that produced it (``rows/<front-end>.json`` in the benchmark's output)."""
+    return {"format": "uno-gym leaderboard entry", "protocol": report["protocol"], "env_id": report["env_id"],
+            "front_end": row["front_end"], "row": row, "seeds": report["seeds"],
+            "reproduction": {"reproduced": report["reproduction"]["reproduced"],
+                             "episodes": len(report["reproduction"]["episodes"]),
+                             "front_ends": report["reproduction"]["front_ends"]},
+            "plugins": report.get("plugins"), "code": report.get("code"), "seconds": report["seconds"]}
 
 
 def check_frozen_code(proto: Protocol, protocol_file: str | Path, exclude: tuple[str | Path, ...] = (),
@@ -325,8 +340,8 @@ def make_reference(env_id: str, protocol: str | Path = CURRENT, workers: int = 0
     proto = load_protocol(protocol)
     check_runnable(proto, str(protocol))
     out = proto.reference_run(env_id)
-    if proto.status != "test":
-        check_frozen_code(proto, protocol, exclude=(out,))
+    if proto.status != "test":  # every environment's run folder aside: the first run's output is in the tree
+        check_frozen_code(proto, protocol, exclude=tuple(proto.reference_run(e) for e in proto.envs))
     cfg = _config(proto, env_id, {}, proto.front_ends, workers)
     declared = protocol_record(protocol, proto)
     results = run_study(cfg, out, policy, progress=progress, resume=True, protocol=declared)
@@ -340,12 +355,12 @@ def make_reference(env_id: str, protocol: str | Path = CURRENT, workers: int = 0
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym benchmark``."""
-    p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
+    add_env(p)
     p.add_argument("--front-ends", default=None, help="comma-separated front-ends to benchmark (plugins: --plugins)")
     p.add_argument("--protocol", type=Path, default=CURRENT, help="the protocol file")
     p.add_argument("--reference", type=Path, default=None,
                    help="the protocol's run on this environment (default: the directory the protocol names)")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default results/benchmark/<env>)")
+    add_out(p, "output directory (default results/benchmark/<env>)", type=Path, default=None)
     p.add_argument("--workers", type=int, default=0, help="worker processes (0: all cores)")
     p.add_argument("--make-reference", action="store_true",
                    help="run every front-end of the protocol into its reference directory (the protocol's one run)")

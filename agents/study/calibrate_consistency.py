@@ -19,17 +19,24 @@ from pathlib import Path
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.options import add_env, add_out, add_weights
 from uno_gym.provenance import command_line, write_json_atomic
+
+LINK = "consistency"
+"""The link type whose statistic this job fits (``catalog.LINK_TYPES``; the statistic itself: ``uno_gym.links``)."""
 
 
 def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> np.ndarray:
-    """Per frame, the share of pixels where the RGB and depth experts' top classes differ (``expert_disagreement``)."""
+    """Per frame, the link's statistic: the share of pixels where the RGB and depth experts' top classes differ
+    (``expert_disagreement``)."""
     import torch
 
+    from uno_gym.links import link_maths
     from uno_gym.perception.loader import EXPERT_INPUTS
     from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
-    from uno_gym.uncertainty import expert_disagreement
+
+    statistic = link_maths(LINK).statistic
 
     models, manifest = load_models(weights)
     out: list[np.ndarray] = []
@@ -38,17 +45,20 @@ def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch:
             r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
             inputs = {"rgb": r, "depth": d}
             logits = torch.stack([models[n](inputs[m]) for n, m in EXPERT_INPUTS.items()])
-            out.append(expert_disagreement(logits).numpy())
+            out.append(statistic(logits).numpy())
     return np.concatenate(out)
 
 
 def fit_consistency(values: np.ndarray, num_classes: int):
-    """``CalibrationStats`` of ``expert_disagreement`` (stored under ``CONSISTENCY_KEY``) from per-frame values."""
+    """``CalibrationStats`` of the link's statistic (``expert_disagreement``, stored under the key and metric its maths
+    names: ``CONSISTENCY_KEY``, ``CONSISTENCY_METRIC``) from per-frame values."""
     import torch
 
-    from uno_gym.uncertainty import CONSISTENCY_KEY, CONSISTENCY_METRIC, CalibrationStats
+    from uno_gym.links import link_maths
+    from uno_gym.uncertainty import CalibrationStats
 
-    return CalibrationStats.fit([{CONSISTENCY_KEY: {CONSISTENCY_METRIC: torch.from_numpy(np.asarray(values))}}],
+    maths = link_maths(LINK)
+    return CalibrationStats.fit([{maths.key: {maths.metric: torch.from_numpy(np.asarray(values))}}],
                                 num_classes=num_classes)
 
 
@@ -58,7 +68,7 @@ def write_consistency(weights: Path, stats, source: dict) -> Path:
 
     path = weights / FILE
     data = json.loads(path.read_text())
-    data["consistency"] = stats.to_dict()
+    data[catalog.link_type(LINK).statistics.key] = stats.to_dict()
     data["consistency_source"] = source
     write_json_atomic(path, data, sort_keys=True, newline=True)
     update_manifest_hash(weights, path, command=source.get("command"), key="consistency")
@@ -67,16 +77,15 @@ def write_consistency(weights: Path, stats, source: dict) -> Path:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym calibrate consistency``."""
-    p.add_argument("env_id", help="environment id")
-    p.add_argument("--weights", default=None, help="input weights directory, with the calibration_loop.json of "
-                   "`uno-gym calibrate loop` (default: the shipped weights of the environment; never written)")
-    p.add_argument("--out", required=True, help="new weights folder: a copy of --weights whose calibration_loop.json "
-                   "gets the statistics")
+    add_env(p)
+    add_weights(p, "input weights directory, with the calibration_loop.json of uno-gym calibrate loop (default: the "
+                "shipped weights of the environment; never written)")
+    add_out(p, "new weights folder: a copy of --weights whose calibration_loop.json gets the statistics", required=True)
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym calibrate consistency``."""
-    from uno_gym.cli import new_weights_folder
+    from uno_gym.options import new_weights_folder
 
     from .calibrate_loop import FILE, collect_loop_frames
 
@@ -98,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
               "frames": int(len(rgb)), "episodes": len(episodes)}
     write_consistency(weights, stats, source)
     print(f"wrote consistency into {path}: {len(rgb)} frames from {len(episodes)} episodes")
-    from uno_gym.uncertainty import CONSISTENCY_KEY, CONSISTENCY_METRIC
+    from uno_gym.links import link_maths
 
-    mu, sd = stats.get(CONSISTENCY_KEY, CONSISTENCY_METRIC)
+    maths = link_maths(LINK)
+    mu, sd = stats.get(maths.key, maths.metric)
     print(f"  RGB vs depth expert disagreement: {mu:.4f} ± {sd:.4f}")
     return 0

@@ -1,10 +1,10 @@
 """Deviation-ratio statistics from the deployment distribution: the frames the shipped policy sees in the loop.
 
 UNO's δ compares each image's uncertainty with its in-distribution mean and spread. Fitted on the perception
-validation split (frames of a noisy autopilot), they do not describe the frames a policy meets when it drives
-(``uno-gym inspect diagnose``: a healthy depth sensor got δ 0.81 in clean episodes). This job rolls out the shipped
-policy on the policy-validation seed block (never a study seed) under the training conditions only (fog 0
-and 50), each episode driven by the next front-end of a mix (so the states are those any of them visits),
+validation split (frames of a noisy autopilot), they need not describe the frames a policy meets when it drives:
+a healthy sensor's δ can fall below 1 in clean episodes (``uno-gym inspect diagnose`` measures it). This job
+rolls out the shipped policy on the policy-validation seed block (never a study seed) under the training conditions
+only (fog 0 and 50), each episode driven by the next front-end of a mix (so the states are those any of them visits),
 and fits the same statistics on those frames: ``calibration_loop.json`` beside the weights, used by the
 ``-cl`` front-ends.
 
@@ -21,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uno_gym import catalog
-from uno_gym.cli import comma_list, new_weights_folder
+from uno_gym.options import add_env, add_out, add_seeds, add_weights, comma_list, new_weights_folder
 from uno_gym.provenance import command_line, write_json_atomic
 
 FILE = "calibration_loop.json"
@@ -64,11 +64,14 @@ def fit_loop_calibration(weights: Path, rgb: np.ndarray, depth: np.ndarray, batc
 
 
 def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[float, ...], seed: int = 0,
-                      progress: bool = True) -> tuple[float, dict]:
+                      progress: bool = True, link: str = "absolute") -> tuple[float, dict]:
     """The link power k of the ``-cl`` front-ends, chosen on the perception validation split under the validation
     degradations (``catalog.VALIDATION_DEGRADATIONS``, disjoint from every study condition): the k with the best
     mean mIoU of uno-cl and uno++-cl over those degradations whose in-distribution mIoU (fog 0, fog 50) stays
-    within 1 point of k = 0's; ties go to the smaller k. Returns k and the table it was chosen from."""
+    within 1 point of k = 0's; ties go to the smaller k. Returns k and the table it was chosen from.
+
+    ``link``: the link type whose front-ends (``catalog.linked_front_ends``) share the k (``"absolute"``, the one
+    type with ``chooser="loop"``; its maths: ``uno_gym.links``)."""
     import torch
 
     from uno_gym import conditions as cond_lib
@@ -83,10 +86,12 @@ def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[f
     models, manifest = load_models(weights)
     val, meta = load_split(data, "val")
     c = len(manifest["class_names"])
-    names = [n for n in catalog.linked_front_ends("absolute")]
+    names = [n for n in catalog.linked_front_ends(link)]
+    key = catalog.link_type(link).power.key
     collector = UNOFusion({k: models[k] for k in EXPERT_INPUTS}, EXPERT_INPUTS,
                           tempnets={"rgb": models["tempnet_rgb"], "depth": models["tempnet_depth"]}, metrics=()).eval()
-    modules = {(k, n): compose(n, models, None, manifest["temperatures"], loop=LoopCalibration(loop_stats, k))
+    modules = {(k, n): compose(n, models, None, manifest["temperatures"],
+                               loop=LoopCalibration(loop_stats, values={key: k}))
                for k in candidates for n in names}
     ind = [cd.name for cd in cond_lib.TRAIN_CONDITIONS]
     table: dict = {str(k): {n: {} for n in names} for k in candidates}
@@ -120,7 +125,8 @@ def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[f
 
 def write_loop_calibration(out: Path, stats, link_power: float, selection: dict, source: dict) -> Path:
     """Write ``calibration_loop.json`` into a weights directory and record its sha256 in the manifest there."""
-    data = {**stats.to_dict(), "link_power": float(link_power), "link_selection": selection, "source": source}
+    stem = catalog.link_type("absolute").stem  # the link type this job chooses k of (``chooser="loop"``)
+    data = {**stats.to_dict(), f"{stem}_power": float(link_power), f"{stem}_selection": selection, "source": source}
     path = out / FILE
     write_json_atomic(path, data, sort_keys=True, newline=True)
     update_manifest_hash(out, path, command=source.get("command"))
@@ -145,16 +151,15 @@ def update_manifest_hash(weights: Path, path: Path, command: str | None = None, 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym calibrate loop``."""
     block = catalog.seed_block("policy_validation")
-    p.add_argument("env_id", help="environment id")
-    p.add_argument("--seeds", default=f"{block.start}-{block.start + 47}",
-                   help=f"episode seeds A-B, inside the policy-validation block {block.start}..{block.stop - 1}")
+    add_env(p)
+    add_seeds(p, range(block.start, block.start + 48),
+              f"episode seeds A-B, inside the policy-validation block {block.start}..{block.stop - 1}")
     p.add_argument("--front-ends", default=",".join(DEFAULT_MIX), help="front-ends driving the episodes, in rotation")
     p.add_argument("--stride", type=int, default=4, help="keep every N-th frame")
     p.add_argument("--data", required=True, help="perception dataset with the val split (choosing the link power)")
     p.add_argument("--link-candidates", default="0,0.5,1,2,3,4", help="link powers k to choose from (0: the paper)")
-    p.add_argument("--weights", default=None,
-                   help="input weights directory (default: the shipped weights of the environment; never written)")
-    p.add_argument("--out", required=True, help=f"new weights folder: a copy of --weights with {FILE} written in")
+    add_weights(p, "input weights directory (default: the shipped weights of the environment; never written)")
+    add_out(p, f"new weights folder: a copy of --weights with {FILE} written in", required=True)
 
 
 def run(args: argparse.Namespace) -> int:

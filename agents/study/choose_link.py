@@ -6,7 +6,9 @@ a sensor fails, so it is chosen on the task itself: the shipped policy drives ``
 k on policy-validation seeds (never a study seed) under the validation degradations and the validation sensor
 failures (``catalog.VALIDATION_DEGRADATIONS`` + ``catalog.VALIDATION_SENSOR_FAILURES``, disjoint from every
 study condition and schedule stage) and under the training conditions (fog 0 and 50). No study condition,
-seed or result enters. The choice and its table go into ``calibration_loop.json``.
+seed or result enters. The choice and its table go into ``calibration_loop.json``. The same job chooses k of
+every link type with ``chooser="link"`` on its front-end with ``Link(choose=True)`` (``--front-end``, e.g.
+``uno++-gdc``); the links' maths is ``uno_gym.links``.
 
 ``uno-gym calibrate link uno_gym/Drive-v0 --out results/weights/drive`` (a copy of the shipped weights with k
 written in; the candidates' study in ``results/weights/drive/link_study``)
@@ -19,7 +21,7 @@ import json
 from pathlib import Path
 
 from uno_gym import catalog, plugins
-from uno_gym.cli import seed_range, seeds_text
+from uno_gym.options import add_env, add_out, add_resume, add_seeds, add_weights
 from uno_gym.provenance import command_line, write_json_atomic
 
 CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
@@ -36,7 +38,7 @@ def link_keys() -> dict[str, str]:
 
 
 LINK_KEYS: dict[str, str] = link_keys()
-"""``link_keys()`` of the built-in catalogue (``uno++-gd``, ``uno++-gdc``)."""
+"""``link_keys()`` of the built-in catalogue at import (the front-ends with ``Link(choose=True)``)."""
 PLUGIN = "uno_gym.agents.study.link_candidates"
 """The plugin module that registers the candidates, imported by every study worker too."""
 IN_DIST_SLACK = 0.95
@@ -89,9 +91,8 @@ def choose(table: dict[str, dict[str, float]], candidates: tuple[float, ...], in
 
 
 def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRONT_END) -> Path:
-    """Add ``front_end``'s k (``relative_link_power`` for ``uno++-gd``, ``consistency_link_power`` for
-    ``uno++-gdc``) and its selection record to ``calibration_loop.json`` (and its sha256 to the weights'
-    manifest)."""
+    """Add ``front_end``'s k (``<stem>_power``, its link type's stem: ``relative_link_power`` for ``uno++-gd``) and
+    its selection record to ``calibration_loop.json`` (and its sha256 to the weights' manifest)."""
     from .calibrate_loop import FILE, update_manifest_hash
 
     path = weights / FILE
@@ -109,23 +110,21 @@ def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRON
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym calibrate link``."""
     block = catalog.seed_block("policy_validation")
-    p.add_argument("env_id", help="environment id")
+    add_env(p)
     p.add_argument("--front-end", default=FRONT_END, help=f"whose k to choose: one of {list(LINK_KEYS)}")
-    p.add_argument("--seeds", type=seed_range, default=seeds_text(range(block.start + 100, block.start + 108)),
-                   help=f"episode seeds A-B per (candidate, condition), inside the policy-validation block "
-                   f"{block.start}..{block.stop - 1}")
+    add_seeds(p, range(block.start + 100, block.start + 108), "episode seeds A-B per (candidate, condition), inside "
+              f"the policy-validation block {block.start}..{block.stop - 1}")
     p.add_argument("--workers", type=int, default=0, help="study workers (0: all cores)")
-    p.add_argument("--weights", default=None, help="input weights directory, with calibration_loop.json "
-                   "(default: the shipped weights of the environment; never written)")
-    p.add_argument("--out", required=True, help="new weights folder: a copy of --weights whose calibration_loop.json "
-                   "gets k, with the candidates' study (results, episodes) in OUT/link_study")
-    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
-                   help="continue an interrupted candidates' study in OUT/link_study (--no-resume starts over)")
+    add_weights(p, "input weights directory, with calibration_loop.json (default: the shipped weights of the "
+                "environment; never written)")
+    add_out(p, "new weights folder: a copy of --weights whose calibration_loop.json gets k, with the candidates' study "
+            "(results, episodes) in OUT/link_study", required=True)
+    add_resume(p, "continue an interrupted candidates' study in OUT/link_study (--no-resume starts over)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym calibrate link``."""
-    from uno_gym.cli import new_weights_folder
+    from uno_gym.options import new_weights_folder
 
     from .run import EvalConfig, run_study
 

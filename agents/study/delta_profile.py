@@ -23,17 +23,21 @@ from pathlib import Path
 import numpy as np
 
 from uno_gym import catalog
-from uno_gym.cli import comma_list
+from uno_gym.options import add_env, add_out, add_seeds, comma_list
 from uno_gym.provenance import command_line, write_json_atomic
 
 GRID = 4
 """Regions per side for the peak-region entropy (exploratory column)."""
 ROLES = ("training", "study", "validation", "other")
 """Condition groups, in table order."""
+GD_LINK = "relative"
+"""The link type of the ``-gd`` columns (``catalog.LINK_TYPES``; its maths: ``uno_gym.links``)."""
+GDC_LINK = "consistency"
+"""The link type of the ``uno++-gdc`` columns: its statistic's ratio is the c column."""
 
 
 def condition_role(name: str) -> str:
-    """``training`` (fog 0 / 50), ``study`` (the 14-condition grid), ``validation`` or ``other``."""
+    """``training`` (fog 0 / 50), ``study`` (the study's conditions and schedules), ``validation`` or ``other``."""
     from uno_gym import conditions as cond_lib
 
     from .run import STUDY_SCHEDULES
@@ -57,11 +61,22 @@ def default_conditions() -> tuple[str, ...]:
             *catalog.VALIDATION_SENSOR_FAILURES)
 
 
-def relative_link(deltas: np.ndarray, k: float | np.ndarray) -> np.ndarray:
-    """The ``-gd`` link ``(δ_i / max_j δ_j)^k`` per expert (rows) and frame (columns) of δ ``(E, N)``; ``k`` a
-    number or per-frame powers ``(1, N)`` (the ``-gdc`` link's ``k / c``)."""
-    top = np.maximum(deltas.max(axis=0, keepdims=True), np.finfo(np.float64).tiny)
-    return np.clip(deltas / top, 0.0, 1.0) ** np.asarray(k, np.float64)
+def link_values(link: str, deltas: np.ndarray, k: float, ratio: np.ndarray | None = None) -> np.ndarray:
+    """The link probabilities of link type ``link`` per expert (rows) and frame (columns) of δ ``(E, N)``, at k, with
+    the per-frame deviation ratio ``ratio`` ``(N,)`` of its statistic where it reads one: the front-ends' own maths
+    (``uno_gym.links.weights``), in float64."""
+    import torch
+
+    from uno_gym import links
+
+    d = torch.from_numpy(np.asarray(deltas, np.float64))
+    r = None if ratio is None else torch.from_numpy(np.asarray(ratio, np.float64).reshape(-1))
+    return links.weights(link, d, float(k), ratio=r).numpy()
+
+
+def relative_link(deltas: np.ndarray, k: float) -> np.ndarray:
+    """The ``-gd`` link ``(δ_i / max_j δ_j)^k`` per expert (rows) and frame (columns) of δ ``(E, N)``."""
+    return link_values("relative", deltas, k)
 
 
 def region_peak(pixel_map: np.ndarray, grid: int = GRID) -> np.ndarray:
@@ -86,24 +101,18 @@ def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int =
     of the two experts' disagreement (``consistency``: what ``uno++-gdc`` reads)."""
     import torch
 
+    from uno_gym import links
     from uno_gym.perception.loader import load_loop_calibration
     from uno_gym.perception.weights import load_models
     from uno_gym.preprocess import to_tensors
-    from uno_gym.uncertainty import (
-        CONSISTENCY_KEY,
-        CONSISTENCY_METRIC,
-        DeltaCalibrator,
-        entropy,
-        expert_disagreement,
-        image_mean,
-    )
+    from uno_gym.uncertainty import DeltaCalibrator, entropy, image_mean
     from uno_gym.uno import MODALITIES
 
     models, manifest = load_models(weights)
     loop = load_loop_calibration(weights, len(manifest["class_names"]), required=True)
     cal = DeltaCalibrator(loop.stats, MODALITIES, ("entropy", "temperature"))
-    cons = (None if loop.consistency is None
-            else DeltaCalibrator(loop.consistency, (CONSISTENCY_KEY,), (CONSISTENCY_METRIC,)))
+    statistics = loop.statistics(catalog.link_type(GDC_LINK))
+    cons = None if statistics is None else links.statistic_calibrator(GDC_LINK, statistics)
     out: dict[str, list[np.ndarray]] = {}
     with torch.no_grad():
         for i in range(0, len(rgb), batch):
@@ -118,7 +127,7 @@ def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int =
                 peaks[name] = region_peak(h.numpy())
             delta = cal(torch.stack(values)).numpy()  # (E, B)
             if cons is not None:
-                out.setdefault("consistency", []).append(cons(expert_disagreement(torch.stack(logits))[None, None])[0]
+                out.setdefault("consistency", []).append(links.statistic_ratio(GDC_LINK, cons, torch.stack(logits))
                                                          .numpy())
             for j, name in enumerate(MODALITIES):
                 out.setdefault(name, []).append(delta[j])
@@ -130,9 +139,8 @@ def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float, k_gdc: 
     """One row per condition: its role, the sensor it degrades, mean δ and mean ``-gd`` link (at ``k``) per
     expert, the mean peak-region δ against the training conditions' frames and, where the frames carry them, the
     mean consistency ratio and ``-gdc`` link (power ``k_gdc / c``)."""
+    from uno_gym.conditions import degraded_sensors
     from uno_gym.uno import MODALITIES
-
-    from .report import degraded_sensor
 
     train = [c for c in per_condition if condition_role(c) == "training"]
     if not train:
@@ -142,17 +150,18 @@ def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float, k_gdc: 
     for cond, d in per_condition.items():
         deltas = np.stack([d[m] for m in MODALITIES]).astype(np.float64)
         row = {
-            "condition": cond, "role": condition_role(cond), "degrades": degraded_sensor(cond) or "-",
+            "condition": cond, "role": condition_role(cond),
+            "degrades": s[0] if len(s := degraded_sensors(cond)) == 1 else "-",
             "frames": int(deltas.shape[1]),
             "delta": {m: float(deltas[i].mean()) for i, m in enumerate(MODALITIES)},
-            "link": dict(zip(MODALITIES, map(float, relative_link(deltas, k).mean(axis=1)))),
+            "link": dict(zip(MODALITIES, map(float, link_values(GD_LINK, deltas, k).mean(axis=1)))),
             "peak_delta": {m: float(rises_ratio(d[f"{m}_peak"], ref[m].mean(), ref[m].std()).mean())
                            for m in MODALITIES},
         }
         if k_gdc is not None and "consistency" in d:
             c = np.asarray(d["consistency"], np.float64)
             row["consistency"] = float(c.mean())
-            row["gdc_link"] = dict(zip(MODALITIES, map(float, relative_link(deltas, k_gdc / c[None]).mean(axis=1))))
+            row["gdc_link"] = dict(zip(MODALITIES, map(float, link_values(GDC_LINK, deltas, k_gdc, c).mean(axis=1))))
         rows.append(row)
     order = {r: i for i, r in enumerate(ROLES)}
     return sorted(rows, key=lambda r: (order[r["role"]], r["degrades"], r["delta"].get(r["degrades"], 1.0)))
@@ -216,12 +225,12 @@ def plot(report: dict, path: Path) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym inspect delta-profile``."""
-    p.add_argument("env_id", help="environment id")
+    add_env(p)
     p.add_argument("--conditions", default=None,
                    help="comma-separated conditions (default: training fogs, the study grid, the validation set)")
-    p.add_argument("--seeds", default="1000-1002", help="episode seeds, A-B inclusive (development block)")
+    add_seeds(p, range(1000, 1003), "episode seeds, A-B inclusive (development block)")
     p.add_argument("--stride", type=int, default=5, help="keep every STRIDE-th step's frame")
-    p.add_argument("--out", default=None, help="output directory (default results/diagnosis/<env>)")
+    add_out(p, "output directory (default results/diagnosis/<env>)")
 
 
 def run(args: argparse.Namespace) -> int:

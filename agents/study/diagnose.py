@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uno_gym import catalog
-from uno_gym.cli import comma_list
+from uno_gym.options import add_env, add_out, add_seeds, comma_list
 from uno_gym.perception.metrics import confusion as confusion_counts
 from uno_gym.perception.metrics import iou_per_class
 from uno_gym.provenance import write_json_atomic
@@ -192,12 +192,12 @@ def plot_episode(ep: dict, class_colors: np.ndarray, path: Path, title: str) -> 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym inspect diagnose``."""
-    p.add_argument("env_id", help="environment id")
+    add_env(p)
     p.add_argument("--conditions", default="blackout,fog_100", help="comma-separated conditions")
     p.add_argument("--front-ends", default="uno++,uno,depth", help="comma-separated front-ends (the first is drawn)")
-    p.add_argument("--seeds", default="1000-1009", help="episode seeds, A-B inclusive (development block)")
-    p.add_argument("--data", required=True, help="dataset directory with the val split (`uno-gym perception collect`)")
-    p.add_argument("--out", default=None, help="output directory (default results/diagnosis/<env>)")
+    add_seeds(p, range(1000, 1010), "episode seeds, A-B inclusive (development block)")
+    p.add_argument("--data", required=True, help="dataset directory with the val split (uno-gym perception collect)")
+    add_out(p, "output directory (default results/diagnosis/<env>)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,10 +5,11 @@ endpoint's conditions give sums ``A_s``, ``B_s`` over ``n_s`` cells. A reused, c
 (the oracle) enters each condition of its seed with its one outcome, as in ``stats.compare``; it never adds seeds.
 
 * **superiority** (``a`` above ``b``): one-sided sign-flip permutation test of ``T = sum_s d_s``, ``d_s = (A_s -
-  B_s) / n_s`` (``p = P(T* >= T)`` over the ``2^m`` equally likely sign patterns of the nonzero ``d_s``; exact on
-  their lattice when it is small, else ``n_perm`` seeded draws). For one condition it is the exact one-sided sign
-  test on the discordant seeds (McNemar's). Interval: paired bootstrap over seeds of the pooled difference and
-  ratio (the conditions are fixed by the protocol; only seeds are resampled).
+  B_s) / n_s`` (``p = P(T* >= T)`` over the ``2^m`` equally likely sign patterns of the nonzero ``d_s``;
+  ``stats.sign_flip_test`` with ``alternative="greater"``, the study report's test: exact when the distribution is
+  small, else ``n_perm`` seeded draws). For one condition it is the exact one-sided sign test on the discordant seeds
+  (McNemar's). Interval: paired bootstrap over seeds of the pooled difference and ratio (``stats.resample_counts``;
+  the conditions are fixed by the protocol, so only seeds are resampled).
 * **non-inferiority** (``success(a) >= margin * success(b)``, one condition, so one paired outcome per seed): the
   exact unconditional paired score test of ``noninferiority`` (``H0: p_a <= margin p_b``; its p-value is the
   supremum over the null boundary, so it stays valid at the ceiling, where both arms succeed on every seed and a
@@ -16,8 +17,8 @@ endpoint's conditions give sums ``A_s``, ``B_s`` over ``n_s`` cells. A reused, c
   test. The paired bootstrap interval is descriptive only.
 
 Holm's step-down over all declared endpoints gives each its adjusted p; an endpoint is met when that is at most the
-protocol's alpha. ``best_learned`` is resolved by the protocol's rule (higher pooled OOD success in this run, ties
-to the first listed candidate) before any test.
+protocol's alpha. ``best_learned`` is resolved by the protocol's rule (``stats.best_learned``: higher pooled OOD
+success in this run, ties to the first listed candidate) before any test.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from uno_gym.project_files import docs_path, recorded_path
 from uno_gym.provenance import sha256_file, write_json_atomic
 
 from . import noninferiority, stats
@@ -38,35 +40,6 @@ TEST_NON_INFERIORITY = noninferiority.TEST_NAME
 
 
 # ---------------------------------------------------------------------- tests
-def sign_flip_greater(numerators: list[int], denominators: list[int], n_perm: int = stats.N_PERM,
-                      seed: int = 0) -> tuple[float, str]:
-    """One-sided sign-flip test of ``sum_s numerators[s] / denominators[s] > 0``: ``(P(T* >= T), test name)``."""
-    lattice = math.lcm(*denominators) if denominators else 1
-    signed = [int(x) * (lattice // int(d)) for x, d in zip(numerators, denominators)]
-    v = [abs(x) for x in signed if x != 0]
-    t = sum(signed)
-    if not v:
-        return 1.0, f"exact {TEST_SUPERIORITY}"
-    total = sum(v)
-    if len(v) * (2 * total + 1) <= stats.EXACT_MAX_WORK:
-        dist = np.zeros(2 * total + 1)
-        dist[total] = 1.0
-        for x in v:
-            new = np.zeros_like(dist)
-            new[x:] += 0.5 * dist[:-x]
-            new[:-x] += 0.5 * dist[x:]
-            dist = new
-        return float(min(1.0, dist[np.arange(-total, total + 1) >= t].sum())), f"exact {TEST_SUPERIORITY}"
-    rng = np.random.default_rng(seed)
-    va = np.asarray(v, np.float64)
-    hits, left = 0, n_perm
-    while left:
-        k = min(left, 10_000)
-        hits += int(np.sum((rng.integers(0, 2, size=(k, len(v))) * 2 - 1) @ va >= t))
-        left -= k
-    return (1 + hits) / (1 + n_perm), f"Monte-Carlo {TEST_SUPERIORITY} ({n_perm} draws)"
-
-
 def holm(pvalues: list[float]) -> list[float]:
     """Holm's step-down adjusted p-values (same order as given)."""
     m = len(pvalues)
@@ -76,18 +49,6 @@ def holm(pvalues: list[float]) -> list[float]:
         running = max(running, min(1.0, (m - rank) * pvalues[i]))
         out[i] = running
     return out
-
-
-def _seed_draws(n: int, n_boot: int, seed: int) -> np.ndarray:
-    """(n_boot, n) counts of how often each seed is drawn per resample."""
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, n, size=(n_boot, n)) + (np.arange(n_boot) * n)[:, None]
-    return np.bincount(idx.ravel(), minlength=n_boot * n).reshape(n_boot, n).astype(np.float64)
-
-
-def _ratios(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(b > 0, a / np.where(b > 0, b, 1.0), np.where(a > 0, np.inf, 1.0))
 
 
 # ---------------------------------------------------------------------- per-seed sums
@@ -122,16 +83,15 @@ def analyse(results: dict, e: Endpoint, b: str, conds: tuple[str, ...], n_boot: 
     if not len(n):
         raise ValueError(f"endpoint {e.id}: {e.a!r} and {b!r} share no seed under {list(conds)}")
     mean_a, mean_b = float(A.sum() / n.sum()), float(B.sum() / n.sum())
-    w = _seed_draws(len(n), n_boot, seed)
+    w = stats.resample_counts(np.random.default_rng(seed), len(n), n_boot)  # seeds only: the conditions are fixed
     ba, bb = (w @ A) / (w @ n), (w @ B) / (w @ n)
-    ratios = _ratios(ba, bb)
     out = {"n_seeds": len(n), "cells": int(n.sum()), "mean_a": mean_a, "mean_b": mean_b, "diff": mean_a - mean_b,
-           "diff_ci95": [float(np.quantile(ba - bb, q, method=m)) for q, m in ((0.025, "lower"), (0.975, "higher"))],
-           "ratio": stats.ratio(mean_a, mean_b),
-           "ratio_ci95": [float(np.quantile(ratios, q, method=m)) for q, m in ((0.025, "lower"), (0.975, "higher"))]}
+           "diff_ci95": stats.interval95(ba - bb), "ratio": stats.ratio(mean_a, mean_b),
+           "ratio_ci95": stats.interval95(stats.ratio_array(ba, bb))}
     if e.type == "superiority":
         num = np.rint(A - B).astype(int).tolist()
-        out["p"], out["test"] = sign_flip_greater(num, np.rint(n).astype(int).tolist(), n_perm=n_perm, seed=seed)
+        out["p"], out["test"] = stats.sign_flip_test(num, np.rint(n).astype(int).tolist(), n_perm=n_perm, seed=seed,
+                                                     alternative="greater")
         out["seeds_better"] = [int((A / n > B / n).sum()), int((A / n < B / n).sum())]
     else:
         if np.any(n != 1):
@@ -148,14 +108,9 @@ def analyse(results: dict, e: Endpoint, b: str, conds: tuple[str, ...], n_boot: 
 
 # ---------------------------------------------------------------------- the protocol on the results
 def best_learned(results: dict, proto: Protocol) -> str:
-    """The protocol's rule: the candidate with the higher pooled success over the OOD scope; a tie goes to the first
-    listed. ValueError if no candidate ran."""
-    conds = proto.scope_conditions("ood")
-    best, best_rate = None, -1.0
-    for fe in proto.best_learned_candidates:
-        s = stats.pooled_success(results, fe, conds)
-        if s is not None and s["success_rate"] > best_rate + 1e-12:
-            best, best_rate = fe, s["success_rate"]
+    """The protocol's rule (``stats.best_learned``) on its candidates over its OOD scope: the highest pooled success; a
+    tie goes to the first listed. ValueError if no candidate ran."""
+    best = stats.best_learned(results, proto.best_learned_candidates, proto.scope_conditions("ood"))
     if best is None:
         raise ValueError(f"none of the best-learned candidates {list(proto.best_learned_candidates)} is in the results")
     return best
@@ -253,14 +208,15 @@ def protocol_path(results: dict, given: str | Path | None = None) -> Path | None
     if given:
         return Path(given)
     rec = results.get("protocol")
-    return Path(rec["file"]) if isinstance(rec, dict) and rec.get("file") else None
+    return docs_path(rec["file"]) if isinstance(rec, dict) and rec.get("file") else None
 
 
 def protocol_record(path: str | Path, proto: Protocol, git: dict | None = None) -> dict:
     """What a run records of its protocol: the file, its version, the file's hash and the protocol's frozen commit;
     with ``git`` (the run's ``provenance.git_state``) the commit that ran (``head_commit``) and whether its tree was
     ``clean``."""
-    rec = {"file": str(path), "version": proto.version, "sha256": sha256_file(path), "frozen_commit": proto.frozen_commit}
+    rec = {"file": recorded_path(path), "version": proto.version, "sha256": sha256_file(path),
+           "frozen_commit": proto.frozen_commit}
     if git is not None:
         rec["head_commit"], rec["clean"] = git.get("commit"), git.get("clean")
     return rec

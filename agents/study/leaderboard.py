@@ -20,13 +20,15 @@ from typing import Any
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.project_files import docs_path
 from uno_gym.provenance import write_json_atomic
 
 from . import stats
 from .endpoints import Endpoint, analyse, check_protocol_record
 from .protocol import Protocol
 
-PERCEPTION_ROOT = Path("docs/results/perception")
+PERCEPTION_ROOT = docs_path("docs/results/perception")
+"""The committed perception evaluations (checkout or installed copy, ``uno_gym.project_files``)."""
 
 
 def perception_figures(env_id: str, root: str | Path = PERCEPTION_ROOT) -> dict[str, dict[str, Any]]:
@@ -80,6 +82,7 @@ def leaderboard_row(results: dict, proto: Protocol, fe: str, perception: dict | 
     for f in proto.families:
         s = stats.pooled_success(results, fe, f.conditions)
         row["families"][f.name] = None if s is None else {"rate": s["success_rate"], "ci95": s["success_ci95"]}
+    row["resistance"] = resistance(row, proto)
     worst, worst_e = None, None
     for cond, healthy in non_inferiority_conditions(proto).items():
         e = Endpoint(f"lb-{cond}", "non_inferiority", fe, healthy, f"condition:{cond}", False, 0.9)
@@ -111,6 +114,29 @@ def build_leaderboard(results: dict, proto: Protocol, perception_root: str | Pat
         r["rank"] = None
     return {"env_id": env, "protocol": proto.version, "families": [f.name for f in proto.families],
             "rows": ranked + priv, "seeds": [proto.seeds.start, proto.seeds.stop - 1], "episodes": proto.episodes}
+
+
+def resistance(row: dict, proto: Protocol) -> dict[str, float | None]:
+    """Each OOD family's success relative to the row's own clean success (MultiCorrupt's resistance ability): how
+    much of what a front-end achieves in distribution it keeps under each family; None without clean success."""
+    clean = (row.get("clean") or {}).get("rate")
+    out: dict[str, float | None] = {}
+    for f in proto.families:
+        fam = row["families"].get(f.name)
+        if f.ood:
+            out[f.name] = None if not clean or fam is None else fam["rate"] / clean
+    return out
+
+
+def render_resistance(board: dict) -> list[str]:
+    """The resistance table: one row per front-end (board order), one column per OOD family."""
+    fams = [f for f in board["families"] if any(f in (r.get("resistance") or {}) for r in board["rows"])]
+    lines = ["| front-end | " + " | ".join(fams) + " |", "|" + "---|" * (len(fams) + 1)]
+    for r in board["rows"]:
+        res = r.get("resistance") or {}
+        name = f"{r['front_end']} (privileged)" if r["privileged"] else r["front_end"]
+        lines.append(f"| {name} | " + " | ".join(_num(res.get(f), 2) for f in fams) + " |")
+    return lines
 
 
 def _v(x: dict | None, digits: int = 2) -> str:
@@ -165,7 +191,9 @@ def leaderboard_section(board: dict, figure: str | None = None, command: str | N
              "worst single-sensor ratio: the lowest success ratio to the healthy single expert over the one-sensor "
              "conditions, with its one-sided 95 % lower bound (exact paired test); mIoU (95 % scene-bootstrap interval) "
              "and ms per frame from the perception evaluation. Privileged references are shown, never ranked.", "",
-             *render_table(board), ""]
+             *render_table(board), "",
+             "Resistance: each OOD family's success relative to the row's own clean success (fog 0), "
+             "how much of its in-distribution success a front-end keeps:", "", *render_resistance(board), ""]
     if figure:
         lines += [f"![{env} leaderboard]({figure})", ""]
     return "\n".join(lines)

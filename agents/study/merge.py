@@ -12,6 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
+from uno_gym.options import add_out
 from uno_gym.provenance import write_json_atomic
 
 MUST_MATCH = ("env_id", "episodes", "seed", "semantic_size", "env_kwargs", "weights")
@@ -52,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``uno-gym study merge``."""
     p.add_argument("first", type=Path, help="a study directory (results.json, episodes.jsonl)")
     p.add_argument("second", type=Path, help="another study of the same grid with other front-ends")
-    p.add_argument("--out", type=Path, required=True, help="directory of the merged study")
+    add_out(p, "directory of the merged study", type=Path, required=True)
 
 
 def run(args: argparse.Namespace) -> int:

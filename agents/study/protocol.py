@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from uno_gym import catalog
+from uno_gym.project_files import docs_path
 
 FORMAT = "uno-gym protocol"
 """The ``format`` field every protocol file carries."""
@@ -40,16 +41,17 @@ TBD = "TBD"
 BEST_LEARNED = "best_learned"
 ENDPOINT_TYPES = ("superiority", "non_inferiority")
 STATUSES = ("draft", "frozen", "test")
+"""``draft``: not run yet; ``frozen``: its code is frozen and it may run once; ``test``: a tiny protocol for tests and
+smoke runs, exempt from the confirmatory rules (seed block, episodes)."""
 MULTIPLICITY_SCOPES = {
     "env": "each environment's declared endpoints are one family (the environments are separate studies)",
 }
 """What one Holm family holds, by the name the protocol's ``multiplicity.scope`` gives it."""
-"""``draft``: not run yet; ``frozen``: its code is frozen and it may run once; ``test``: a tiny protocol for tests and
-smoke runs, exempt from the confirmatory rules (seed block, episodes)."""
 MIN_EPISODES = 30
 MIN_SEED = 100_000
 FENCE = re.compile(r"```json[ \t]*\n(.*?)\n```", re.S)
-PROTOCOLS_DIR = Path("docs/protocols")
+PROTOCOLS_DIR = docs_path("docs/protocols")
+"""The protocol files: the checkout's ``docs/protocols``, or the installed copy's (``uno_gym.project_files``)."""
 CURRENT = PROTOCOLS_DIR / "v1.md"
 """The protocol ``uno-gym benchmark`` runs unless told another."""
 
@@ -139,11 +141,14 @@ class Protocol:
         raise ValueError(f"protocol {self.version}: unknown scope {scope!r}; valid: 'ood', 'family:<one of "
                          f"{[f.name for f in self.families]}>', 'condition:<one of its conditions>'")
 
-    def reference_run(self, env_id: str, root: str | Path = ".") -> Path:
-        """The directory of this protocol's run on ``env_id`` (its results.json and episodes.jsonl)."""
+    def reference_run(self, env_id: str, root: str | Path | None = None) -> Path:
+        """The directory of this protocol's run on ``env_id`` (its results.json and episodes.jsonl): under ``root``
+        if given, else a ``docs/...`` path resolved by ``project_files.docs_path`` (checkout or installed copy) and
+        any other path relative to the working directory."""
         if env_id not in self.reference_runs:
             raise ValueError(f"protocol {self.version} has no run for {env_id!r}; it names {list(self.reference_runs)}")
-        return Path(root) / self.reference_runs[env_id]
+        rel = self.reference_runs[env_id]
+        return Path(root) / rel if root is not None else docs_path(rel)
 
 
 # ---------------------------------------------------------------------- parsing and checks
@@ -477,43 +482,18 @@ V1_SUBJECT_HISTORY = (
     "the shipped weights and policies as they stand, which predate the continuous pooling switches "
     "(docs/history.md).")
 """The subject's development history, declared in v1's data."""
-V1_PLACEHOLDER_FAMILIES = {
-    "clean": (["fog_0"], False, "no degradation"),
-    "in_distribution": (["fog_50"], False, "the training fog"),
-    "single_sensor": ([f"{PLACEHOLDER}:single_sensor"], True, "one sensor degraded or dead"),
-    "joint": ([f"{PLACEHOLDER}:joint"], True, "both sensors partly degraded at once"),
-    "complementary": ([f"{PLACEHOLDER}:complementary"], True, "each sensor dead in a different region"),
-}
-
-
-def degraded_sensor(name: str) -> str | None:
-    """The one sensor a condition or schedule degrades (``"rgb"`` / ``"depth"``), else None: fog beyond the training
-    levels degrades RGB (depth is geometric), a corruption its modality, a training stage nothing."""
-    from uno_gym import conditions as cond_lib
-
-    hit: set[str] = set()
-    for _, c in cond_lib.stages(name):
-        if c.fog not in catalog.TRAIN_FOGS:
-            hit.add("rgb")
-        parts = getattr(c, "parts", None) or ()
-        for part in parts:  # a composite condition degrades each part's modality
-            hit.add(part.modality)
-        if c.corruption is not None and not parts:
-            hit.add(c.modality)
-    return hit.pop() if len(hit) == 1 else None
-
-
 def single_sensor_conditions(conditions: tuple[str, ...]) -> dict[str, str]:
-    """OOD condition -> the healthy single expert, for each condition that degrades exactly one sensor."""
-    from .stats import condition_kind
+    """OOD condition -> the healthy single expert, for each condition that degrades exactly one sensor
+    (``uno_gym.conditions.degraded_sensors``)."""
+    from uno_gym import conditions as cond_lib
 
     out = {}
     for c in conditions:
-        if c.startswith(PLACEHOLDER) or condition_kind(c) != "ood":
+        if c.startswith(PLACEHOLDER) or cond_lib.condition_kind(c) != "ood":
             continue
-        sensor = degraded_sensor(c)
-        if sensor is not None:
-            out[c] = "depth" if sensor == "rgb" else "rgb"
+        sensors = cond_lib.degraded_sensors(c)
+        if len(sensors) == 1:
+            out[c] = "depth" if sensors[0] == "rgb" else "rgb"
     return out
 
 
@@ -541,15 +521,11 @@ def endpoints_for(subject: str, families: dict[str, dict], privileged: tuple[str
 
 
 def v1_data() -> dict:
-    """The v1 draft: the grid from ``uno_gym.catalog.PROTOCOL_GRIDS["v1"]`` when it exists, else placeholders."""
-    grid = getattr(catalog, "PROTOCOL_GRIDS", {}).get("v1")
-    if grid:
-        from .stats import condition_kind
+    """The v1 draft: its grid is ``uno_gym.catalog.PROTOCOL_GRIDS["v1"]``, family by family."""
+    from uno_gym.conditions import condition_kind
 
-        families = {name: {"conditions": list(conds), "ood": all(condition_kind(c) == "ood" for c in conds)}
-                    for name, conds in grid.items()}
-    else:
-        families = {k: {"conditions": c, "ood": o, "doc": d} for k, (c, o, d) in V1_PLACEHOLDER_FAMILIES.items()}
+    families = {name: {"conditions": list(conds), "ood": all(condition_kind(c) == "ood" for c in conds)}
+                for name, conds in catalog.PROTOCOL_GRIDS["v1"].items()}
     privileged = ("oracle", "privileged-switch")
     return {
         "format": FORMAT, "version": "v1", "status": "draft", "frozen_commit": TBD,
@@ -558,7 +534,7 @@ def v1_data() -> dict:
         "seeds": {"block": "confirmatory_study", "start": V1_SEED}, "episodes_per_pair": 30, "env_kwargs": {},
         "front_ends": {"subject": "uno++-gdc", "all": list(V1_FRONT_ENDS), "privileged": list(privileged),
                        "subject_history": V1_SUBJECT_HISTORY},
-        "best_learned": {"candidates": ["ssma", "fusenet"],
+        "best_learned": {"candidates": list(catalog.best_learned_candidates()),
                          "rule": "the candidate with the higher pooled OOD success in this run; a tie goes to the "
                                  "first listed"},
         "families": families,

@@ -34,7 +34,6 @@ from .report_build import (
     _jsonable,
     build_report,
     degradation_rows,
-    degraded_sensor,
     log,
     pair_rows,
 )
@@ -55,7 +54,7 @@ from .report_markdown import (
 )
 
 __all__ = ["DEGRADATION_SHARE", "PAIRING_NOTE", "REUSED_MARK", "SUMMARY_LINES", "add_arguments", "build_report",
-           "comparison_table", "counting_notes", "degradation_rows", "degradation_table", "degraded_sensor",
+           "comparison_table", "counting_notes", "degradation_rows", "degradation_table",
            "environment_lines", "log", "pair_rows", "plot_forest", "plot_heatmap", "readme_markers", "readme_section",
            "render_markdown", "run", "success_table", "summary_lines", "update_readme", "write_csvs", "write_report"]
 

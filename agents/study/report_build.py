@@ -17,13 +17,12 @@ import numpy as np
 
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
-from uno_gym.catalog import TRAIN_FOGS
 
 from . import stats
 
 log = logging.getLogger("uno_gym.agents.study.report")  # one logger for every part of the report
 
-__all__ = ["DEGRADATION_SHARE", "build_report", "degradation_rows", "degraded_sensor", "pair_rows"]
+__all__ = ["DEGRADATION_SHARE", "build_report", "degradation_rows", "pair_rows"]
 
 
 def _mean(values: list[float]) -> float:
@@ -67,7 +66,9 @@ def build_report(results: dict, a: str = catalog.HEADLINE, n_boot: int = stats.N
                 for scope, cs in scopes.items() if cs}
 
     out["pooled"] = _guard("pooled success", pooled, {})
-    out["best_learned"] = _guard("best learned fusion", lambda: stats.best_learned(results), None)
+    # the protocol's rule (a tie goes to the first listed) in catalog.best_learned_candidates() order: ssma, fusenet
+    out["best_learned"] = _guard("best learned fusion",
+                                 lambda: stats.best_learned(results, catalog.best_learned_candidates()), None)
     if a in fes:
         out["comparisons"] = _guard("paired comparisons",
                                     lambda: stats.comparisons(results, a=a, n_boot=n_boot, seed=seed), [])
@@ -121,20 +122,6 @@ def _row_map(report: dict) -> dict[tuple[str, str], dict]:
     return {(r["condition"], r["front_end"]): r for r in report.get("rows") or []}
 
 
-def degraded_sensor(name: str) -> str | None:
-    """The one sensor an OOD condition or schedule degrades (``"rgb"`` / ``"depth"``), else None.
-
-    In-simulation fog beyond the training levels degrades RGB only (depth is geometric); a corruption degrades
-    its modality; training stages (fog 0 / 50) degrade nothing."""
-    hit: set[str] = set()
-    for _, c in cond_lib.stages(name):
-        if c.fog not in TRAIN_FOGS:
-            hit.add("rgb")
-        if c.corruption is not None:
-            hit.add(c.modality)
-    return hit.pop() if len(hit) == 1 else None
-
-
 DEGRADATION_SHARE = 0.9
 """Graceful degradation: success at least this fraction of the better single expert's under a one-sensor failure."""
 
@@ -149,7 +136,8 @@ def degradation_rows(report: dict, subject: str, reference: str = catalog.HEADLI
     rows = _row_map(report)
     out = []
     for cond in conds:
-        sensor = degraded_sensor(cond) if stats.condition_kind(cond) == "ood" else None
+        sensors = cond_lib.degraded_sensors(cond) if stats.condition_kind(cond) == "ood" else ()
+        sensor = sensors[0] if len(sensors) == 1 else None
         rate = {fe: rows[(cond, fe)]["success_rate"] for fe in ("rgb", "depth", subject, reference)
                 if (cond, fe) in rows}
         if sensor is None or len(rate) < 4:

@@ -194,8 +194,8 @@ def render_markdown(report: dict) -> str:
         md += [f"## Paired comparisons: {a} vs each front-end, pooled\n",
                f"Over shared episode seeds: success difference and ratio with paired-bootstrap 95% intervals "
                f"(seed {boot.get('seed', 0)}), p and the test that gave it; seeds x conditions = what each row "
-               f"pools, the seeds being the unit. best_learned = {report.get('best_learned')} (the better of SSMA "
-               f"and FuseNet on pooled OOD success).\n",
+               f"pools, the seeds being the unit. best_learned = {report.get('best_learned')} (the learned fusion "
+               f"with the highest pooled OOD success; a tie goes to the first in catalogue order).\n",
                *comparison_table(report, ("ood", "clean")), "", *counting_notes(report), "",
                "## Paired comparisons per condition\n", *comparison_table(report, tuple(_order(report)[0])), ""]
     if deg := degradation_table(report, a):

@@ -29,8 +29,8 @@ from tqdm import tqdm
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.catalog import ORACLE
-from uno_gym.cli import comma_list, seed_range, seeds_text
 from uno_gym.intervals import wilson_interval
+from uno_gym.options import add_env, add_out, add_resume, add_seeds, add_weights, comma_list
 from uno_gym.plugins import loaded_modules, plugin_hashes, recorded_refs
 from uno_gym.provenance import (
     config_hash,
@@ -295,25 +295,23 @@ def _video(cfg: EvalConfig, policy_file: Path, path: Path) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
+    add_env(p)
     p.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS),
                    help="comma-separated conditions/schedules, or 'all' (paper grid + schedules)")
     p.add_argument("--front-ends", default=",".join(DEFAULT_FRONT_ENDS),
                    help="comma-separated front-ends (plugins included), or 'all'")
-    p.add_argument("--seeds", type=seed_range,
-                   default=seeds_text(range(EvalConfig.seed, EvalConfig.seed + EvalConfig.episodes)),
-                   help="episode seeds A-B (inclusive): one episode per seed and (condition, front-end)")
+    add_seeds(p, range(EvalConfig.seed, EvalConfig.seed + EvalConfig.episodes),
+              "episode seeds A-B (inclusive): one episode per seed and (condition, front-end)")
     p.add_argument("--workers", type=int, default=EvalConfig.workers, help="worker processes (0: all cores)")
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local multiprocessing, or ray (pip install 'uno-gym[ray]')")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
-                   help="skip episodes already logged in --out (same config only; --no-resume starts over)")
+    add_resume(p, "skip episodes already logged in --out (same config only; --no-resume starts over)")
     p.add_argument("--policy", default=None, help="policy zip (default: the shipped one)")
-    p.add_argument("--out", default=None, help="results directory (default results/evaluate/<env>)")
+    add_out(p, "results directory (default results/evaluate/<env>)")
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=EvalConfig.video,
                    help="also write the side-by-side GIF episode.gif (one more episode per front-end)")
-    p.add_argument("--weights", default=None, help="perception weights directory (default: the shipped ones)")
+    add_weights(p)
     p.add_argument("--perception-backend", default=EvalConfig.perception_backend,
                    choices=("auto", "eager", "onnxruntime", "torch"),
                    help="how learned front-ends run: auto (fast path) or eager (the torch modules as trained)")

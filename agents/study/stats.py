@@ -28,6 +28,11 @@ under RGB-only corruptions) may be a copy of another condition's episodes, marke
 outcome, so it weighs in ``d_s`` like a measured cell but can never add seeds: the seed is the unit. For a
 front-end's pooled success (``pooled_success``) the interval is a Wilson interval at the seed-clustered
 effective sample size ``n_eff`` (see there), never at the count of cells or of distinct measurements.
+
+This module is the one statistics core of the study report and of a protocol's endpoints (``endpoints``): the
+sign-flip test (``sign_flip_test``, two-sided here, one-sided for a superiority endpoint), the seed resampling of
+the bootstraps (``resample_counts``) and the best-learned rule (``best_learned``); condition kinds come from
+``uno_gym.conditions``.
 """
 
 from __future__ import annotations
@@ -42,8 +47,9 @@ from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.intervals import wilson_interval
 
-"""The learned fusions ``best_learned`` chooses from (the better on the OOD mean; ties go to the first)."""
 BEST_LEARNED = "best_learned"
+"""The label of the comparison against the best learned fusion (``best_learned``: the highest pooled OOD success;
+a tie goes to the first listed candidate)."""
 N_BOOT = 10_000
 """Default bootstrap resamples."""
 N_PERM = 100_000
@@ -55,6 +61,11 @@ EXACT_MAX_WORK = 20_000_000
 TEST_MCNEMAR = "exact McNemar"
 TEST_SIGN_FLIP = "exact seed sign-flip permutation"
 TEST_SIGN_FLIP_MC = "Monte-Carlo seed sign-flip permutation"
+TEST_SIGN_FLIP_GREATER = "exact one-sided seed sign-flip permutation"
+TEST_SIGN_FLIP_GREATER_MC = "Monte-Carlo one-sided seed sign-flip permutation"
+SIGN_FLIP_TESTS: dict[str, tuple[str, str]] = {"two-sided": (TEST_SIGN_FLIP, TEST_SIGN_FLIP_MC),
+                                               "greater": (TEST_SIGN_FLIP_GREATER, TEST_SIGN_FLIP_GREATER_MC)}
+"""``sign_flip_test``'s alternatives -> the names of its (exact, Monte-Carlo) test."""
 COMPARISON_KEYS: tuple[str, ...] = ("a", "b", "scope", "ratio", "ratio_ci95", "diff", "diff_ci95", "p", "test", "n",
                                     "n_conditions")
 """Keys of every entry ``comparisons`` returns: ``p`` from ``test``; ``n`` = seeds (the unit) both arms ran in
@@ -82,31 +93,36 @@ def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> float:
 
 
 def sign_flip_test(numerators: Sequence[int], denominators: Sequence[int] | None = None, n_perm: int = N_PERM,
-                   seed: int = 0) -> tuple[float, str]:
-    """Two-sided paired sign-flip permutation test of per-unit differences ``d_s = numerators[s] / denominators[s]``.
+                   seed: int = 0, alternative: str = "two-sided") -> tuple[float, str]:
+    """Paired sign-flip permutation test of per-unit differences ``d_s = numerators[s] / denominators[s]``.
 
     The statistic is ``T = sum_s d_s``; under H0 every ``d_s`` is symmetric about 0, so each of the ``2^m``
-    sign patterns of the ``m`` nonzero ``d_s`` is equally likely and ``p = P(|T*| >= |T|)``. The ``d_s`` are
-    exact fractions (default denominator 1), put on their common lattice ``1/lcm(denominators)`` as integers.
-    Exact when ``m * lattice width <= EXACT_MAX_WORK`` (the null distribution by convolution) or ``m <=
-    EXACT_MAX_SEEDS`` (all patterns enumerated); otherwise ``n_perm`` seeded random sign draws with
-    ``p = (1 + hits) / (1 + n_perm)``. Returns ``(p, test name)``.
+    sign patterns of the ``m`` nonzero ``d_s`` is equally likely. ``alternative``: ``"two-sided"``
+    (``p = P(|T*| >= |T|)``, the study report) or ``"greater"`` (``p = P(T* >= T)``, a protocol's superiority
+    endpoint). The ``d_s`` are exact fractions (default denominator 1), put on their common lattice
+    ``1/lcm(denominators)`` as integers. Exact when ``m * lattice width <= EXACT_MAX_WORK`` (the null distribution
+    by convolution) or ``m <= EXACT_MAX_SEEDS`` (all patterns enumerated); otherwise ``n_perm`` seeded random sign
+    draws with ``p = (1 + hits) / (1 + n_perm)``. Returns ``(p, test name)`` (``SIGN_FLIP_TESTS``).
     """
+    if alternative not in SIGN_FLIP_TESTS:
+        raise ValueError(f"alternative must be one of {list(SIGN_FLIP_TESTS)}, got {alternative!r}")
     num = [int(x) for x in numerators]
     den = [1] * len(num) if denominators is None else [int(x) for x in denominators]
     if len(num) != len(den) or any(d <= 0 for d in den) or any(x != n for x, n in zip(num, numerators)):
         raise ValueError(f"need integer numerators and positive integer denominators of one length, got {numerators!r}, "
                          f"{denominators!r}")
+    exact, monte_carlo = SIGN_FLIP_TESTS[alternative]
+    two_sided = alternative == "two-sided"
     lattice = math.lcm(*den) if den else 1
-    v = [abs(x) * (lattice // d) for x, d in zip(num, den) if x != 0]
-    t = abs(sum(x * (lattice // d) for x, d in zip(num, den)))
-    if not v or t == 0:
-        return 1.0, TEST_SIGN_FLIP
-    width = 2 * sum(v) + 1
-    if len(v) * width <= EXACT_MAX_WORK:
-        return _sign_flip_convolve(v, t), TEST_SIGN_FLIP
+    signed = [x * (lattice // d) for x, d in zip(num, den)]
+    v = [abs(x) for x in signed if x != 0]
+    t = abs(sum(signed)) if two_sided else sum(signed)
+    if not v or (two_sided and t == 0):
+        return 1.0, exact
+    if len(v) * (2 * sum(v) + 1) <= EXACT_MAX_WORK:
+        return _sign_flip_convolve(v, t, two_sided), exact
     if len(v) <= EXACT_MAX_SEEDS:
-        return _sign_flip_enumerate(v, t), TEST_SIGN_FLIP
+        return _sign_flip_enumerate(v, t, two_sided), exact
     if n_perm < 1:
         raise ValueError(f"n_perm must be positive, got {n_perm}")
     rng = np.random.default_rng(seed)
@@ -114,14 +130,15 @@ def sign_flip_test(numerators: Sequence[int], denominators: Sequence[int] | None
     hits, left = 0, n_perm
     while left:
         k = min(left, 10_000)
-        signs = rng.integers(0, 2, size=(k, len(v))) * 2 - 1
-        hits += int(np.sum(np.abs(signs @ va) >= t))
+        draws = (rng.integers(0, 2, size=(k, len(v))) * 2 - 1) @ va
+        hits += int(np.sum((np.abs(draws) if two_sided else draws) >= t))
         left -= k
-    return (1 + hits) / (1 + n_perm), f"{TEST_SIGN_FLIP_MC} ({n_perm} draws)"
+    return (1 + hits) / (1 + n_perm), f"{monte_carlo} ({n_perm} draws)"
 
 
-def _sign_flip_convolve(v: list[int], t: int) -> float:
-    """Exact ``P(|sum_s +-v_s| >= t)`` by convolving the sign distributions on the integer lattice."""
+def _sign_flip_convolve(v: list[int], t: int, two_sided: bool) -> float:
+    """Exact ``P(|sum_s +-v_s| >= t)`` (one-sided: ``P(sum_s +-v_s >= t)``) by convolving the sign distributions on
+    the integer lattice."""
     total = sum(v)
     dist = np.zeros(2 * total + 1)
     dist[total] = 1.0  # index = value + total
@@ -130,12 +147,13 @@ def _sign_flip_convolve(v: list[int], t: int) -> float:
         new[x:] += 0.5 * dist[:-x]
         new[:-x] += 0.5 * dist[x:]
         dist = new
-    values = np.abs(np.arange(-total, total + 1))
-    return float(min(1.0, dist[values >= t].sum()))
+    values = np.arange(-total, total + 1)
+    return float(min(1.0, dist[(np.abs(values) if two_sided else values) >= t].sum()))
 
 
-def _sign_flip_enumerate(v: list[int], t: int) -> float:
-    """Exact ``P(|sum_s +-v_s| >= t)`` over all ``2^m`` sign patterns (meet in the middle, integer arithmetic)."""
+def _sign_flip_enumerate(v: list[int], t: int, two_sided: bool) -> float:
+    """Exact ``P(|sum_s +-v_s| >= t)`` (one-sided: ``P(sum_s +-v_s >= t)``) over all ``2^m`` sign patterns (meet in
+    the middle, integer arithmetic)."""
     def sums(x: list[int]) -> np.ndarray:
         k = len(x)
         signs = 1 - 2 * ((np.arange(2 ** k)[:, None] >> np.arange(k)) & 1)
@@ -143,8 +161,9 @@ def _sign_flip_enumerate(v: list[int], t: int) -> float:
 
     h = len(v) // 2
     left, right = sums(v[:h]), np.sort(sums(v[h:]))
-    # |l + r| >= t  <=>  r >= t - l  or  r <= -t - l  (disjoint, t > 0)
-    hits = (len(right) - np.searchsorted(right, t - left, side="left")) + np.searchsorted(right, -t - left, side="right")
+    hits = len(right) - np.searchsorted(right, t - left, side="left")  # l + r >= t
+    if two_sided:  # |l + r| >= t  <=>  r >= t - l  or  r <= -t - l  (disjoint, t > 0)
+        hits = hits + np.searchsorted(right, -t - left, side="right")
     return float(min(1.0, int(hits.sum()) / 2 ** len(v)))
 
 
@@ -155,7 +174,8 @@ def ratio(a: float, b: float) -> float:
     return 1.0 if a == 0 else math.inf
 
 
-def _ratios(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def ratio_array(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``ratio`` elementwise over bootstrap draws."""
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(b > 0, a / np.where(b > 0, b, 1.0), np.where(a > 0, np.inf, 1.0))
 
@@ -185,8 +205,8 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = Non
     mean_a, mean_b = float((w * a).sum() / w.sum()), float((w * b).sum() / w.sum())
     k, n = a.shape
     rng = np.random.default_rng(seed)
-    ck = _resample_counts(rng, k, n_boot) if k > 1 else np.ones((n_boot, 1))
-    cn = _resample_counts(rng, n, n_boot)
+    ck = resample_counts(rng, k, n_boot) if k > 1 else np.ones((n_boot, 1))
+    cn = resample_counts(rng, n, n_boot)
     def weighted(x: np.ndarray) -> np.ndarray:  # sum over cells of (condition count * seed count * x), per draw
         return ((ck @ x) * cn).sum(axis=1)
 
@@ -194,40 +214,32 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = Non
     keep = tot > 0  # a draw of only missing cells has no estimate
     ba = weighted(w * a)[keep] / tot[keep]
     bb = weighted(w * b)[keep] / tot[keep]
-    diffs, ratios = ba - bb, _ratios(ba, bb)
+    diffs, ratios = ba - bb, ratio_array(ba, bb)
     return {
-        "diff": mean_a - mean_b, "diff_ci95": _interval(diffs),
-        "ratio": ratio(mean_a, mean_b), "ratio_ci95": _interval(ratios),
+        "diff": mean_a - mean_b, "diff_ci95": interval95(diffs),
+        "ratio": ratio(mean_a, mean_b), "ratio_ci95": interval95(ratios),
         "mean_a": mean_a, "mean_b": mean_b, "n_boot": int(keep.sum()),
     }
 
 
-def _resample_counts(rng: np.random.Generator, n: int, n_boot: int) -> np.ndarray:
-    """(n_boot, n) float counts: how often each of ``n`` units is drawn in each resample with replacement."""
+def resample_counts(rng: np.random.Generator, n: int, n_boot: int) -> np.ndarray:
+    """(n_boot, n) float counts: how often each of ``n`` units is drawn in each resample with replacement.
+
+    The one seed resampling of the study report (``paired_bootstrap``) and of a protocol's endpoints
+    (``endpoints.analyse``): the same ``rng`` state gives the same draws, so intervals are reproducible per seed."""
     idx = rng.integers(0, n, size=(n_boot, n)) + (np.arange(n_boot) * n)[:, None]
     return np.bincount(idx.ravel(), minlength=n_boot * n).reshape(n_boot, n).astype(np.float64)
 
 
-def _interval(values: np.ndarray) -> list[float]:
+def interval95(values: np.ndarray) -> list[float]:
+    """The 2.5/97.5 percentile interval of bootstrap draws, as the lower/higher order statistics (an infinite
+    ratio stays infinite rather than becoming NaN)."""
     return [float(np.quantile(values, 0.025, method="lower")), float(np.quantile(values, 0.975, method="higher"))]
 
 
 # ---------------------------------------------------------------------- the study's results
-def condition_kind(name: str) -> str:
-    """``"clean"``, ``"in_distribution"``, ``"ood"`` (per ``uno_gym.conditions``) or ``"unknown"`` for a condition.
-
-    A schedule is OOD when any of its stages is not a training condition. ``fog_0`` is ``"clean"``
-    (it is also in distribution).
-    """
-    try:
-        stages = [c for _, c in cond_lib.stages(name)]
-    except ValueError:
-        return "unknown"
-    if any(not c.in_distribution for c in stages):
-        return "ood"
-    if all(c.fog == 0 and c.corruption is None for c in stages):
-        return "clean"
-    return "in_distribution"
+condition_kind = cond_lib.condition_kind
+"""``"clean"``, ``"in_distribution"``, ``"ood"`` or ``"unknown"`` (``uno_gym.conditions.condition_kind``)."""
 
 
 def _split_key(key: str, pair: dict) -> tuple[str, str]:
@@ -390,17 +402,25 @@ def compare(results: dict, a: str, b: str, conds: Sequence[str], n_boot: int = N
             "cells": len(shared), "mean_a": boot["mean_a"], "mean_b": boot["mean_b"], "seeds_better": better}
 
 
-def best_learned(results: dict, candidates: Sequence[str] | None = None) -> str | None:
-    """The better of ``candidates`` on pooled OOD success (all conditions if none is OOD); None if none ran."""
-    candidates = catalog.learned_fusions() if candidates is None else candidates
-    conds, fes, _ = study_grid(results)
-    pool = scope_conditions(conds)["ood"] or conds
+def best_learned(results: dict, candidates: Sequence[str] | None = None,
+                 conds: Sequence[str] | None = None) -> str | None:
+    """The best learned fusion: the candidate with the highest pooled success (``pooled_success``) over ``conds``; a
+    tie goes to the first listed candidate. None if no candidate ran any of ``conds``.
+
+    The one rule of the study report and of a protocol (``endpoints.evaluate_endpoints`` passes the protocol's
+    candidates and its OOD scope). Defaults: ``candidates`` = ``catalog.best_learned_candidates()`` (``ssma``
+    before ``fusenet``, plugins last: the order protocol v1 declares); ``conds`` = the results' OOD
+    conditions (all of them if none is OOD). Rates closer than 1e-12 are a tie.
+    """
+    candidates = catalog.best_learned_candidates() if candidates is None else candidates
+    if conds is None:
+        all_conds = study_grid(results)[0]
+        conds = scope_conditions(all_conds)["ood"] or all_conds
     best, best_rate = None, -1.0
     for fe in candidates:
-        if fe in fes:
-            s = pooled_success(results, fe, pool)
-            if s is not None and s["success_rate"] > best_rate:
-                best, best_rate = fe, s["success_rate"]
+        s = pooled_success(results, fe, conds)
+        if s is not None and s["success_rate"] > best_rate + 1e-12:
+            best, best_rate = fe, s["success_rate"]
     return best
 
 

@@ -9,11 +9,12 @@ MIN_SIDE = 8
 
 
 def check_severity(severity: object) -> int:
-    """Return ``severity`` as an int, or raise if it is not an integer in 1..5."""
-    if isinstance(severity, (bool, np.bool_)) or not isinstance(severity, (int, np.integer)):
-        raise ValueError(f"severity must be an int from 1 to 5, got {severity!r} ({type(severity).__name__})")
-    if not 1 <= int(severity) <= 5:
-        raise ValueError(f"severity must be an int from 1 to 5, got {int(severity)}")
+    """Return ``severity`` as an int; ValueError unless it is an integer (Python or NumPy, not a bool) from 1 to 5.
+
+    The one severity check of the corruptions, the parts and the conditions (``uno_gym.conditions`` re-exports it)."""
+    if isinstance(severity, (bool, np.bool_)) or not isinstance(severity, (int, np.integer)) or not 1 <= severity <= 5:
+        raise ValueError(f"severity must be an integer from 1 to 5 (1, 2, 3, 4 or 5), got {severity!r} "
+                         f"({type(severity).__name__})")
     return int(severity)
 
 

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym.catalog import TRAIN_FOGS
+from uno_gym.options import add_env, add_frames, add_out
 
 from .dataset import SPLITS, DatasetMeta, completed_chunks, write_chunk, write_meta
 
@@ -167,13 +168,12 @@ def collect(env_id: str, out: str, frames: int, split: str, seed: int, width: in
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("env_id", help="environment id, e.g. uno_gym/Drive-v0")
-    p.add_argument("--out", required=True, help="dataset directory")
+    add_env(p)
+    add_out(p, "dataset directory", required=True)
     p.add_argument("--frames", type=int, default=4000, help="frames in this split")
     p.add_argument("--split", choices=SPLITS, default="train", help="which split to collect")
     p.add_argument("--seed", type=int, default=0, help="base seed (each chunk derives its own)")
-    p.add_argument("--frame-width", dest="width", metavar="PIXELS", type=int, default=64, help="frame width in pixels")
-    p.add_argument("--frame-height", dest="height", metavar="PIXELS", type=int, default=64, help="frame height in pixels")
+    add_frames(p, 64)
     p.add_argument("--chunk-frames", type=int, default=240, help="frames per HDF5 chunk (unit of resume)")
     p.add_argument("--scene-frames", type=int, default=None,
                    help=f"frames per scene (one reset each; default per split: {SCENE_FRAMES})")

@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
+from uno_gym.options import add_env, add_out, add_weights
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
 from uno_gym.provenance import environment
 from uno_gym.uncertainty import CalibrationStats
@@ -274,10 +275,10 @@ def front_end_costs(ev: _Evaluator, test: dict[str, np.ndarray], max_depth: floa
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("env_id", help="environment id (selects the shipped weights unless --weights is given)")
+    add_env(p, "environment (selects the shipped weights unless --weights is given): an id or its family")
     p.add_argument("--data", required=True, help="dataset directory with a test/ split")
-    p.add_argument("--weights", default=None, help="weights directory (default: the shipped ones)")
-    p.add_argument("--out", default="results/perception", help="output directory")
+    add_weights(p)
+    add_out(p, "output directory", default="results/perception")
     p.add_argument("--conditions", default=None, help="comma-separated condition names (default: the paper grid)")
     p.add_argument("--seed", type=int, default=0, help="seed of the corruptions")
     p.add_argument("--max-frames", type=int, default=None, help="cap on frames per condition")

@@ -1,10 +1,8 @@
 """Perception front-ends: what turns one RGB-D frame into class probabilities for a policy.
 
-Every front-end has ``predict(rgb, depth) -> (probs, deltas)``: ``rgb`` uint8 (B,H,W,3) or (H,W,3),
-``depth`` float32 metres (B,H,W,1) or (H,W,1); ``probs`` float32 (B,C,H,W) summing to one over C;
-``deltas`` maps expert name -> float32 (B,) deviation ratios (empty for non-UNO front-ends).
-The oracle instead reads the ground-truth segmentation (``predict_segmentation``).
-Learned front-ends run on a torch ``device`` (default ``"cpu"``) and always return NumPy arrays.
+Every front-end is a ``uno_gym.FrontEnd`` (the contract, stated once in ``uno_gym.contract``); the oracle reads
+the ground-truth segmentation instead (``predict_segmentation``). Learned front-ends run on a torch ``device``
+(default ``"cpu"``) and always return NumPy arrays.
 """
 
 from __future__ import annotations
@@ -14,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from uno_gym.catalog import ORACLE
-from uno_gym.plugins import FrontEnd  # noqa: F401  (the contract, re-exported here)
+from uno_gym.contract import FrontEnd  # the contract, re-exported here
 
 DEVICE_CHOICES = "'cpu', 'cuda', 'cuda:N', 'mps', 'meta', 'auto' (cuda if available, else cpu) or a torch.device"
 """The devices ``check_device`` accepts, as listed in its error messages."""
@@ -44,7 +42,7 @@ def check_device(device: Any) -> torch.device:
     return dev
 
 
-class OracleFrontEnd:
+class OracleFrontEnd(FrontEnd):
     """Ground truth as one-hot probabilities: the upper bound on what perception can give a policy."""
 
     name = ORACLE

@@ -27,7 +27,7 @@ from uno_gym.preprocess import to_tensors
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
-from .frontend import check_device
+from .frontend import FrontEnd, check_device
 from .weights import is_shipped, load_models, shipped_dir, verify_sha256
 
 EXPERT_INPUTS = {"rgb": "rgb", "depth": "depth"}
@@ -82,7 +82,7 @@ def _to_numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().cpu().numpy().astype(np.float32)
 
 
-class LearnedFrontEnd:
+class LearnedFrontEnd(FrontEnd):
     """A front-end over trained networks: ``predict(rgb uint8, depth metres) -> (probs, deltas)`` in NumPy.
 
     ``max_depth`` (metres mapped to 1) and ``frame_size`` ((h, w) of the training frames, ``None`` if unknown)
@@ -177,6 +177,14 @@ class LoopCalibration:
         """The artefact ``key`` (None if absent)."""
         return self.values.get(key)
 
+    def power(self, kind: catalog.LinkType) -> float | None:
+        """The stored k of link type ``kind`` (None if absent)."""
+        return self.get(kind.power.key)
+
+    def statistics(self, kind: catalog.LinkType) -> CalibrationStats | None:
+        """The further statistics link type ``kind`` reads (None if it reads none or they are absent)."""
+        return None if kind.statistics is None else self.get(kind.statistics.key)
+
     def has(self, artefact: Artefact) -> bool:
         """Whether it holds ``artefact`` (of ``calibration_loop.json``)."""
         return artefact.file == LOOP_CALIBRATION and (artefact.key is None or artefact.key in self.values)
@@ -248,8 +256,8 @@ def available(front_end: str | FrontEndEntry, loop: LoopCalibration | None) -> b
     return not missing_artefacts(front_end, loop)
 
 
-def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationStats | None, temperatures: dict,
-            metrics: tuple[str, ...] = UNO_METRICS, loop: LoopCalibration | None = None,
+def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats: CalibrationStats | None,
+            temperatures: dict, metrics: tuple[str, ...] = UNO_METRICS, loop: LoopCalibration | None = None,
             link_power: float | None = None) -> torch.nn.Module:
     """The torch module of front-end ``name`` (rgb, depth) -> (probs, deltas) from trained parts, as its catalogue
     entry says.
@@ -258,7 +266,8 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
     where the side information decides nothing (``load_front_end`` wraps it).
     ``loop``: the in-loop statistics and the links' k the loop-calibrated entries need; ``link_power`` overrides the
     entry's k (choosing it on validation degradations)."""
-    entry = catalog.front_end(name)
+    entry = name if isinstance(name, FrontEndEntry) else catalog.front_end(name)  # an entry: a one-off variant
+    name = entry.name
     if not entry.builtin or entry.kind == "oracle":
         raise ValueError(f"front-end {name!r} is not composed from weights; composed ones: "
                          f"{', '.join(catalog.composed_front_ends())}")
@@ -279,7 +288,7 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
     k = 0.0
     if kind is not None:
         k = float(link_power if link_power is not None else
-                  entry.link.power if entry.link.power is not None else loop.get(kind.power.key))
+                  entry.link.power if entry.link.power is not None else loop.power(kind))
     experts = {e: models[e] for e in EXPERT_INPUTS}
     deviation = calibration.deviation
     return UNOFusion(
@@ -291,9 +300,8 @@ def compose(name: str, models: dict[str, torch.nn.Module], stats: CalibrationSta
         fusion=entry.fusion,
         temperatures={e: temperatures[e] for e in EXPERT_INPUTS} if entry.calibration == "temperature" else None,
         link_power=k,
-        link_relative=kind is not None and kind.relative,
-        consistency=loop.get(kind.statistics.key) if kind is not None and kind.statistics and k else None,
-    ).eval()  # k = 0: no link, so no statistics to scale it
+        **({} if kind is None else {"link": kind.name, "link_statistics": loop.statistics(kind) if k else None}),
+    ).eval()  # the link type's maths is uno_gym.links'; k = 0: no link, so no statistics read
 
 
 def _rules() -> dict:
@@ -311,7 +319,7 @@ def _frame_size(manifest: dict) -> tuple[int, int] | None:
 
 def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = None,
                    device: str | torch.device = "cpu", backend: str = "auto",
-                   link_power: float | None = None) -> LearnedFrontEnd:
+                   link_power: float | None = None, **overrides: Any) -> LearnedFrontEnd:
     """A shipped (or ``weights``-directory) perception front-end by name, on torch ``device``.
 
     Names: rgb, depth, softmult, softmult_t, noisyor, noisyor_t, fusenet, ssma, uno, uno++, and any front-end
@@ -323,9 +331,18 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
     batch-norm-folded networks), "eager" (the trained modules as they are), "onnxruntime" or "torch"; see
     ``LearnedFrontEnd``.
     ``link_power``: overrides the stored k of a ``-cl`` / ``-gd`` front-end (candidates while choosing it).
-    Unknown names, environments, devices, backends and missing or damaged files raise ValueError.
+    ``overrides``: other spec fields of a composed front-end for this load only (``catalog.VARIANT_FIELDS``:
+    ``fusion``, ``calibration``, ``leak``, ``link``), e.g. ``load_front_end("uno++", calibration="loop")``; nothing
+    is registered and the front-end keeps its name (``uno_gym.register_variant`` names one for the studies).
+    Unknown names, environments, devices, backends, spec fields and missing or damaged files raise ValueError.
     """
     entry = catalog.front_end(name)  # ValueError naming the valid ones
+    if overrides:
+        unknown = sorted(set(overrides) - set(catalog.VARIANT_FIELDS))
+        if unknown:
+            raise ValueError(f"load_front_end: unknown keyword arguments {unknown}; spec fields: "
+                             f"{', '.join(catalog.VARIANT_FIELDS)}")
+        entry = catalog.derive_front_end(entry, **overrides)  # ValueError for a plugin, the oracle or a broken spec
     if entry.kind == "plugin":
         from uno_gym.plugins import build_plugin_front_end
 
@@ -366,6 +383,6 @@ def load_front_end(name: str, env: str = "Drive", weights: str | Path | None = N
                                       frame_size=_frame_size(manifest), device=dev, backend=backend)
                    for m in EXPERT_INPUTS}
         return PrivilegedSwitch(name, experts, entry.fusion)
-    module = compose(name, models, stats, manifest["temperatures"], loop=loop, link_power=link_power)
+    module = compose(entry, models, stats, manifest["temperatures"], loop=loop, link_power=link_power)
     return LearnedFrontEnd(name, module, num_classes, float(manifest["max_depth"]), tuple(manifest["class_names"]),
                            frame_size=_frame_size(manifest), device=dev, backend=backend)

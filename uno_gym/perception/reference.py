@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from uno_gym.catalog import MODALITIES
+from uno_gym.contract import FrontEnd
 from uno_gym.fusion import get_fusion_rule
 
 
@@ -38,7 +39,7 @@ def _masks(degraded: Mapping[str, np.ndarray] | None, shape: tuple[int, ...]) ->
     return out
 
 
-class PrivilegedSwitch:
+class PrivilegedSwitch(FrontEnd):
     """``predict(rgb, depth, degraded)``: the healthy expert alone where one sensor is degraded, else the fusion;
     without ``degraded`` nothing is known to be degraded, so it is the fusion everywhere (the perception wrappers
     always pass the environment's masks, and refuse an environment without them)."""

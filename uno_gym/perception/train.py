@@ -23,6 +23,7 @@ from tqdm import tqdm
 from uno_gym.catalog import TRAIN_FOGS
 from uno_gym.models.config import ModelConfig, build
 from uno_gym.models.tempnet import tempnet_loss
+from uno_gym.options import add_env, add_out
 from uno_gym.preprocess import depth_to_tensor, rgb_to_tensor
 from uno_gym.provenance import command_line
 
@@ -292,9 +293,9 @@ def _fit_temperatures(models: dict, val) -> dict[str, float]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("env_id", help="environment id the dataset was collected from (checked against it)")
+    add_env(p, "environment the dataset was collected from (checked against it): an id or its family")
     p.add_argument("--data", required=True, help="dataset directory (with train/ and val/ splits)")
-    p.add_argument("--out", required=True, help="output directory for weights, logs and checkpoints")
+    add_out(p, "output directory for weights, logs and checkpoints", required=True)
     p.add_argument("--seed", type=int, default=TrainConfig.seed, help="training seed")
     p.add_argument("--epochs", type=int, default=TrainConfig.epochs, help="epochs per segmentation model")
     p.add_argument("--tempnet-epochs", type=int, default=TrainConfig.tempnet_epochs, help="epochs per TempNet")
