@@ -1,1 +1,2 @@
-"""Policies (``uno_gym.agents.policy``) and the robustness study (``uno_gym.agents.study``) on the perception wrapper."""
+"""Policies (``uno_gym.agents.policy``) and the robustness study on the perception wrapper, one folder per job:
+``engine`` (run a study), ``report``, ``benchmark``, ``calibrate``, ``inspect``."""

@@ -39,7 +39,7 @@ LADDER: tuple[tuple[int, str | None], ...] = (
     (1, "patch25"), (1, "patch50"), (1, "patch75"), *((s, None) for s in SEVERITIES),
     (2, "patch25"), (2, "patch50"), (3, "patch25"), (3, "patch50"))
 """Candidate strengths of a part: severity 1 over a random patch of 25 / 50 / 75 % of the frame (drawn per frame,
-``uno_gym.parts.Patch``), the whole frame at severities 1 to 5, and severities 2 and 3 over 25 / 50 % patches (the
+``uno_gym.conditions.Patch``), the whole frame at severities 1 to 5, and severities 2 and 3 over 25 / 50 % patches (the
 severity scale alone starts too strong for some parts: the Drive depth expert keeps about 20 % of its clean mIoU
 under depth noise at severity 1, and the two environments' experts differ in how fast they fall)."""
 

@@ -28,8 +28,8 @@ def naive(env_id: str, conditions, front_ends, episodes: int, seed: int, env_kwa
     import torch
 
     import uno_gym  # noqa: F401
+    from uno_gym.agents.engine.run import policy_path
     from uno_gym.agents.policy.load import load_policy
-    from uno_gym.agents.study.run import policy_path
     from uno_gym.wrappers import PerceptionObservation
 
     torch.set_num_threads(1)
@@ -55,7 +55,7 @@ def naive(env_id: str, conditions, front_ends, episodes: int, seed: int, env_kwa
 def engine(env_id: str, conditions, front_ends, episodes: int, seed: int, workers: int, env_kwargs: dict,
            out: Path) -> tuple[dict, dict]:
     """The study engine; returns (episodes keyed like ``naive``, the run record)."""
-    from uno_gym.agents.study.run import EvalConfig, run_study
+    from uno_gym.agents.engine.run import EvalConfig, run_study
 
     cfg = EvalConfig(env_id=env_id, episodes=episodes, conditions=tuple(conditions), front_ends=tuple(front_ends),
                      seed=seed, workers=workers, env_kwargs=env_kwargs, video=False)
@@ -67,8 +67,8 @@ def engine(env_id: str, conditions, front_ends, episodes: int, seed: int, worker
 
 def main() -> None:
     from uno_gym import catalog
-    from uno_gym.agents.study.backends import default_workers
-    from uno_gym.agents.study.run import DEFAULT_CONDITIONS, STUDY_SCHEDULES
+    from uno_gym.agents.engine.backends import default_workers
+    from uno_gym.agents.engine.run import DEFAULT_CONDITIONS, STUDY_SCHEDULES
     from uno_gym.conditions import names
     from uno_gym.options import comma_list
 

@@ -83,16 +83,16 @@ def tiny_study(tmp_path_factory):
     manifest = train_perception(data, root / "weights", cfg, progress=False, command="test")
     # the -cl front-ends' loop calibration, here simply the split's statistics with link power 2 (the real one
     # comes from policy rollouts: `uno-gym calibrate loop`, tested on its own)
-    from uno_gym.agents.study.calibrate_loop import write_loop_calibration
+    from uno_gym.agents.calibrate.loop import write_loop_calibration
     from uno_gym.uncertainty import CalibrationStats
 
     split = CalibrationStats.load(root / "weights" / "calibration.json")
     write_loop_calibration(root / "weights", split, 2.0, {"rule": "test"}, {"command": "test"})
-    from uno_gym.agents.study.choose_link import write_choice
+    from uno_gym.agents.calibrate.choose_link import write_choice
 
     write_choice(root / "weights", 6.0, {"rule": "test"})  # the -gd front-ends' relative link power
     # the -gdc front-end's consistency statistics (normally `uno-gym calibrate consistency`) and its k
-    from uno_gym.agents.study.calibrate_consistency import fit_consistency, write_consistency
+    from uno_gym.agents.calibrate.consistency import fit_consistency, write_consistency
 
     spread = np.array([0.05, 0.1, 0.15])  # the experts' clean disagreement
     write_consistency(root / "weights", fit_consistency(spread, split.num_classes), {"command": "test"})

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from uno_gym.agents.study import benchmark as bench
-from uno_gym.agents.study.protocol import load_protocol, read_block, write_protocol
+from uno_gym.agents.benchmark import benchmark as bench
+from uno_gym.agents.benchmark.protocol import load_protocol, read_block, write_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "uno_gym/Drive-v0"
@@ -121,7 +121,7 @@ def test_a_reference_that_does_not_reproduce_is_refused(reference, tmp_path):
 
 def test_sample_is_spread_over_front_ends_and_fixed_by_the_protocol():
     data = read_block((ROOT / "tests" / "fixtures" / "tiny_protocol.md").read_text())
-    from uno_gym.agents.study.protocol import parse_protocol
+    from uno_gym.agents.benchmark.protocol import parse_protocol
 
     proto = parse_protocol(data)
     pairs = {}
@@ -164,7 +164,7 @@ def frozen(tmp_path):
     """A checkout frozen as the protocol says: commit X (the code), then Y = X + the protocol file naming X."""
     from dataclasses import replace
 
-    from uno_gym.agents.study.protocol import parse_protocol
+    from uno_gym.agents.benchmark.protocol import parse_protocol
 
     repo = tmp_path / "repo"
     (repo / "docs").mkdir(parents=True)

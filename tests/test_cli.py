@@ -171,7 +171,7 @@ try:
     cli.main(['study', 'merge', '--help'])
 except SystemExit:
     pass
-assert [c.module for c in cli.COMMANDS if c.module in sys.modules] == ['uno_gym.agents.study.merge']
+assert [c.module for c in cli.COMMANDS if c.module in sys.modules] == ['uno_gym.agents.engine.merge']
 """
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import uno_gym  # registers the environments
-from agents.study.plan import input_signature, reuse_map
-from uno_gym import catalog, parts
+from uno_gym import catalog
 from uno_gym import conditions as cond_lib
-from uno_gym.parts import HalfPlane, MaskRegion, Part, Rect
+from uno_gym.agents.engine.plan import input_signature, reuse_map
+from uno_gym.conditions import HalfPlane, MaskRegion, Part, Rect, parts
 from uno_gym.perception.frames import condition_frames
 
 

@@ -125,7 +125,8 @@ def test_bad_schedules(schedule, match):
 
 
 def test_condition_kinds_and_degraded_sensors_are_one_implementation():
-    from uno_gym.agents.study import protocol, report, stats
+    from uno_gym.agents.benchmark import protocol
+    from uno_gym.agents.report import report, stats
     from uno_gym.degrade import checks
 
     assert stats.condition_kind is conditions.condition_kind and conditions.check_severity is checks.check_severity

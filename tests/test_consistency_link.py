@@ -109,7 +109,7 @@ def test_unofusion_checks_what_consistency_needs():
 def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     import shutil
 
-    from uno_gym.agents.study.calibrate_loop import update_manifest_hash
+    from uno_gym.agents.calibrate.loop import update_manifest_hash
     from uno_gym.perception import load_front_end
 
     root, _, results = tiny_study
@@ -133,8 +133,8 @@ def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
 
 
 def test_consistency_statistics_and_choice_are_written_beside_the_loop_calibration(tmp_path):
-    from uno_gym.agents.study.calibrate_consistency import fit_consistency, write_consistency
-    from uno_gym.agents.study.choose_link import check_front_end, write_choice
+    from uno_gym.agents.calibrate.choose_link import check_front_end, write_choice
+    from uno_gym.agents.calibrate.consistency import fit_consistency, write_consistency
 
     (tmp_path / "calibration_loop.json").write_text(json.dumps({"link_power": 0.0, "relative_link_power": 2.0}))
     (tmp_path / "manifest.json").write_text(json.dumps({"sha256": {}}))
@@ -154,7 +154,7 @@ def test_consistency_statistics_and_choice_are_written_beside_the_loop_calibrati
 
 
 def test_delta_profile_pure_parts(tmp_path):
-    from uno_gym.agents.study import delta_profile as dp
+    from uno_gym.agents.inspect import delta_profile as dp
 
     deltas = np.array([[0.5, 1.0], [1.0, 0.25]])
     np.testing.assert_allclose(dp.relative_link(deltas, 2.0), [[0.25, 1.0], [1.0, 0.0625]])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uno_gym.agents.study.diagnose import _mode_downsample, misreads, render
+from uno_gym.agents.inspect.diagnose import _mode_downsample, misreads, render
 from uno_gym.cli import main
 from uno_gym.perception.metrics import iou_per_class as iou  # the one IoU the diagnosis uses
 

@@ -15,8 +15,8 @@ import pytest
 from conftest import ENV
 
 from uno_gym import conditions as cond_lib
-from uno_gym.agents.study import plan, store, worker
-from uno_gym.agents.study.run import STUDY_SCHEDULES, EvalConfig, run_study
+from uno_gym.agents.engine import plan, store, worker
+from uno_gym.agents.engine.run import STUDY_SCHEDULES, EvalConfig, run_study
 
 SMALL = {"width": 32, "height": 32, "max_episode_steps": 25}  # gym.make caps episodes: fast tests
 
@@ -159,7 +159,7 @@ def test_kill_then_resume_equals_an_uninterrupted_run(tiny_study, tiny_policy, t
     ref = run_study(cfg, tmp_path / "ref", tiny_policy, progress=False)
     out = tmp_path / "killed"
     payload = json.dumps({**cfg.__dict__, "workers": 2})
-    code = ("import json\nfrom uno_gym.agents.study.run import EvalConfig, run_study\n"
+    code = ("import json\nfrom uno_gym.agents.engine.run import EvalConfig, run_study\n"
             f"run_study(EvalConfig(**json.loads({payload!r})), {str(out)!r}, {str(tiny_policy)!r}, progress=False)\n")
     proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -198,7 +198,7 @@ def test_resume_refuses_a_different_config(tiny_study, tiny_policy, tmp_path):
 @pytest.mark.slow
 def test_one_run_per_output_folder(tiny_study, tiny_policy, tmp_path):
     """A second run into a folder another process is writing to is refused; a killed holder frees it."""
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.study.store import OutputLock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom uno_gym.agents.engine.store import OutputLock\n"
                                f"with OutputLock({str(tmp_path)!r}):\n    print('held', flush=True)\n    time.sleep(600)\n"],
                               stdout=subprocess.PIPE, text=True)
     try:

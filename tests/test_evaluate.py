@@ -10,8 +10,8 @@ import sys
 import pytest
 from conftest import ENV
 
-from uno_gym.agents.study.run import EvalConfig, run_study, validate
-from uno_gym.agents.study.stats import wilson_interval
+from uno_gym.agents.engine.run import EvalConfig, run_study, validate
+from uno_gym.agents.report.stats import wilson_interval
 
 
 def test_wilson_interval_known_values():
@@ -54,7 +54,7 @@ def test_tiny_study_writes_every_output(tiny_study, tiny_policy, tmp_path):
     assert results["config"]["episodes"] == 2
     assert json.loads((tmp_path / "results.json").read_text())["pairs"].keys() == results["pairs"].keys()
     assert (tmp_path / "episode.gif").stat().st_size > 1000
-    with open(tmp_path / "results.csv") as f:  # agents/study/report.py's per-pair table
+    with open(tmp_path / "results.csv") as f:  # agents/report/report.py's per-pair table
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and {"condition", "front_end", "success_rate"} <= set(rows[0])
     assert {(r["condition"], r["front_end"]) for r in rows} == {(c, f) for c in cfg.conditions for f in cfg.front_ends}
@@ -84,8 +84,8 @@ def test_shipped_policy_loads_and_acts():
     import gymnasium as gym
     import numpy as np
 
+    from uno_gym.agents.engine.run import policy_path
     from uno_gym.agents.policy.load import load_policy
-    from uno_gym.agents.study.run import policy_path
     from uno_gym.wrappers import PerceptionObservation
 
     path = policy_path("uno_gym/Drive-v0")
@@ -104,7 +104,7 @@ def test_front_ends_all_is_every_shipped_front_end_and_the_oracle():
     import argparse
 
     from uno_gym import catalog
-    from uno_gym.agents.study.run import add_arguments, config_from_args
+    from uno_gym.agents.engine.run import add_arguments, config_from_args
 
     p = argparse.ArgumentParser()
     add_arguments(p)

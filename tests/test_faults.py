@@ -22,8 +22,8 @@ import time
 import pytest
 from conftest import ENV
 
-from uno_gym.agents.study import ray_backend
-from uno_gym.agents.study.run import EvalConfig, run_study
+from uno_gym.agents.engine import ray_backend
+from uno_gym.agents.engine.run import EvalConfig, run_study
 
 pytestmark = pytest.mark.slow
 

@@ -59,7 +59,7 @@ def test_a_variant_reading_a_stored_k_equals_the_front_end_it_copies(variant):
     b = load_front_end("uno++-gdc-copy", env="Navigate", backend="eager").predict(*FRAMES)
     np.testing.assert_array_equal(a[0], b[0])
     assert a[1].keys() == b[1].keys() and all(np.array_equal(a[1][k], b[1][k]) for k in a[1])
-    from uno_gym.agents.study import choose_link
+    from uno_gym.agents.calibrate import choose_link
 
     assert "uno++-gdc-copy" not in choose_link.link_keys()  # it reads the k chosen on uno++-gdc
 

@@ -119,7 +119,7 @@ def _old_numpy_relative_link(deltas: np.ndarray, k) -> np.ndarray:
 
 def test_delta_profile_links_are_the_front_ends_links(fixed_delta):
     from uno_gym import links
-    from uno_gym.agents.study import delta_profile as dp
+    from uno_gym.agents.inspect import delta_profile as dp
     from uno_gym.fusion import combine_noisy_or
     from uno_gym.uncertainty import CONSISTENCY_KEY, CONSISTENCY_METRIC, CalibrationStats
     from uno_gym.uno import uno_fuse
@@ -228,7 +228,7 @@ def test_every_link_type_has_its_maths_and_nothing_else_reads_its_kind():
         assert (kind.statistics is None) == (links.LINK_MATHS[name].statistic is None), name
     assert not hasattr(catalog.LinkType, "relative")
     root = Path(__file__).parents[1]
-    for path in ("uno_gym/uno.py", "uno_gym/perception/loader.py", "agents/study/delta_profile.py"):
+    for path in ("uno_gym/uno.py", "uno_gym/perception/loader.py", "agents/inspect/delta_profile.py"):
         text = (root / path).read_text()
         assert "link_relative" not in text and ".relative" not in text and "expert_disagreement(" not in text, path
 

@@ -88,7 +88,7 @@ def test_relative_link_mutes_the_leak_with_the_failing_expert(fixed_delta):
 def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
     import shutil
 
-    from uno_gym.agents.study.calibrate_loop import update_manifest_hash
+    from uno_gym.agents.calibrate.loop import update_manifest_hash
     from uno_gym.perception import load_front_end
 
     root, _, _ = tiny_study
@@ -108,7 +108,7 @@ def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
 
 
 def test_relative_link_choice_rule():
-    from uno_gym.agents.study.choose_link import candidate_name, choose
+    from uno_gym.agents.calibrate.choose_link import candidate_name, choose
 
     ind, val = ("fog_0", "fog_50"), ("contrast", "signal_loss")
     table = {candidate_name(0): {"fog_0": 1.0, "fog_50": 1.0, "contrast": 0.5, "signal_loss": 0.2},
@@ -141,7 +141,7 @@ def test_cl_front_ends_need_the_loop_file(tiny_study, tmp_path):
 
 @pytest.mark.slow
 def test_link_power_is_chosen_on_validation_degradations(tiny_study):
-    from uno_gym.agents.study.calibrate_loop import choose_link_power
+    from uno_gym.agents.calibrate.loop import choose_link_power
     from uno_gym.uncertainty import CalibrationStats
 
     root, _, _ = tiny_study
@@ -158,7 +158,7 @@ def test_link_power_is_chosen_on_validation_degradations(tiny_study):
 
 
 def test_link_choice_runs_on_validation_conditions_only():
-    from uno_gym.agents.study.choose_link import success_table, validation_conditions
+    from uno_gym.agents.calibrate.choose_link import success_table, validation_conditions
 
     train, validation = validation_conditions()
     assert train == ("fog_0", "fog_50")
@@ -171,10 +171,10 @@ def test_link_choice_runs_on_validation_conditions_only():
 
 def test_link_candidates_plugin_registers_every_candidate():
     import uno_gym
-    from uno_gym.agents.study import choose_link
+    from uno_gym.agents.calibrate import choose_link
 
     with uno_gym.registry_scope():  # the candidates are gone afterwards
-        import uno_gym.agents.study.link_candidates as cand  # registers on import
+        import uno_gym.agents.calibrate.link_candidates as cand  # registers on import
 
         for k in choose_link.CANDIDATES:
             entry = catalog.front_end(choose_link.candidate_name(k))

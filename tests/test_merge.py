@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from uno_gym.agents.study.merge import merge_results
+from uno_gym.agents.engine.merge import merge_results
 
 
 def _study(front_ends, seed=1000, policy="abc"):

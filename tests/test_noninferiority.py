@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from uno_gym.agents.study import noninferiority as ni
+from uno_gym.agents.benchmark import noninferiority as ni
 
 N_SEEDS = 30
 N_SIM = 20_000

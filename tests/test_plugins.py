@@ -14,7 +14,7 @@ from conftest import ENV
 
 import uno_gym
 from uno_gym import catalog, conditions, degrade
-from uno_gym.agents.study.plan import reuse_map
+from uno_gym.agents.engine.plan import reuse_map
 from uno_gym.plugins import CheckedFrontEnd, load_plugins
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -194,8 +194,8 @@ def test_a_missing_plugin_module_is_a_clear_cli_error():
 # ---------------------------------------------------------------------- end to end, no other edit
 @pytest.mark.slow
 def test_plugins_run_through_the_study_report_and_perception_eval(plugin_file, tiny_study, tiny_policy, tmp_path):
-    from uno_gym.agents.study.report import build_report
-    from uno_gym.agents.study.run import EvalConfig, run_study
+    from uno_gym.agents.engine.run import EvalConfig, run_study
+    from uno_gym.agents.report.report import build_report
     from uno_gym.perception.evaluate import evaluate_perception, table_rows
 
     root, _, _ = tiny_study
@@ -261,7 +261,7 @@ def test_recorded_plugin_paths_are_relative_to_the_working_directory(tmp_path):
 
 
 def test_report_reloads_the_plugins_a_study_recorded(tmp_path, monkeypatch):
-    from uno_gym.agents.study.report import _load_study_plugins
+    from uno_gym.agents.report.report import _load_study_plugins
 
     (tmp_path / "examples").mkdir()
     (tmp_path / "examples" / "wet.py").write_text(

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from uno_gym import project_files
-from uno_gym.agents.study.protocol import CURRENT, load_protocol
+from uno_gym.agents.benchmark.protocol import CURRENT, load_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 

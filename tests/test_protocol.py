@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from uno_gym import catalog
-from uno_gym.agents.study import endpoints, leaderboard, noninferiority, protocol, stats
-from uno_gym.agents.study.protocol import check_runnable, load_protocol, parse_protocol, read_block, render_markdown
+from uno_gym.agents.benchmark import endpoints, leaderboard, noninferiority, protocol
+from uno_gym.agents.benchmark.protocol import check_runnable, load_protocol, parse_protocol, read_block, render_markdown
+from uno_gym.agents.report import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "fixtures" / "tiny_protocol.md"
@@ -26,10 +27,28 @@ def _tiny() -> dict:
 # ---------------------------------------------------------------------- the file
 @pytest.mark.parametrize("path", [TINY, V1])
 def test_protocol_files_are_rendered_from_their_data(path):
-    """The prose is generated from the JSON block: rendering the parsed block gives the file byte for byte."""
+    """The prose is generated from the JSON block: rendering the parsed block gives the file byte for byte. A frozen
+    file never changes again (its runs record its sha256), so only its prose below the generator's own line (which
+    names where the writer lives) must match today's renderer."""
     proto = load_protocol(path)
-    assert render_markdown(proto) == path.read_text()
-    assert read_block(path.read_text()) == proto.data
+    text = path.read_text()
+    assert read_block(text) == proto.data
+    if proto.status == "frozen":
+        assert render_markdown(proto).split("\n")[3:] == text.split("\n")[3:]
+    else:
+        assert render_markdown(proto) == text
+
+
+def test_a_frozen_protocol_file_is_the_one_its_runs_recorded():
+    """Every committed run of v1 (its run.json) recorded the sha256 and frozen commit of the file as it is now."""
+    from uno_gym.provenance import sha256_file
+
+    proto = load_protocol(V1)
+    for env in proto.envs:
+        run = proto.reference_run(env, root=ROOT) / "run.json"
+        if run.is_file():
+            recorded = json.loads(run.read_text())["config"]["protocol"]
+            assert recorded == {"sha256": sha256_file(V1), "frozen_commit": proto.frozen_commit}, env
 
 
 def test_v1_declares_what_a_reviewer_needs_and_is_runnable_only_once_frozen():
@@ -328,7 +347,7 @@ def test_leaderboard_command_writes_beside_the_results_and_into_the_readme(tmp_p
     assert leaderboard._main([str(tmp_path / "run"), "--readme", str(tmp_path / "README.md")]) == 0
     text = (tmp_path / "README.md").read_text()
     assert "| 1 | " in text and "![Drive-v0 leaderboard](run/leaderboard.png)" in text
-    assert "`python -m uno_gym.agents.study.leaderboard run --readme README.md`" in text
+    assert "`python -m uno_gym.agents.benchmark.leaderboard run --readme README.md`" in text
     del res["protocol"]
     (tmp_path / "run" / "results.json").write_text(json.dumps(res))
     assert leaderboard._main([str(tmp_path / "run")]) == 2  # no protocol recorded, none given

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from uno_gym.agents.study.report import environment_lines
-from uno_gym.agents.study.run import _open_log
+from uno_gym.agents.engine.run import _open_log
+from uno_gym.agents.report.report import environment_lines
 from uno_gym.provenance import command_line, environment, environment_differences, write_json_atomic
 
 
@@ -129,7 +129,7 @@ def test_the_source_root_is_the_checkout_of_the_imported_package():
 
 # ---------------------------------------------------------------------- what the resume config hashes
 def test_resume_config_hashes_each_plugins_source_and_not_the_git_state(tmp_path):
-    from uno_gym.agents.study.run import EvalConfig, study_config
+    from uno_gym.agents.engine.run import EvalConfig, study_config
     from uno_gym.plugins import plugin_hashes
     from uno_gym.provenance import config_hash, sha256_file
 
@@ -154,7 +154,7 @@ def test_resume_config_hashes_each_plugins_source_and_not_the_git_state(tmp_path
 
 
 def test_a_protocol_run_hashes_its_protocol_into_the_resume_config(tmp_path):
-    from uno_gym.agents.study.run import EvalConfig, study_config
+    from uno_gym.agents.engine.run import EvalConfig, study_config
     from uno_gym.provenance import config_hash
 
     policy = tmp_path / "policy.zip"

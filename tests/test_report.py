@@ -10,7 +10,7 @@ import pytest
 from test_stats import make_results  # tests/ is on sys.path (no package)
 
 from uno_gym import cli, plots
-from uno_gym.agents.study import report
+from uno_gym.agents.report import report
 
 OUTCOMES = {
     ("fog_0", "oracle"): [1, 1, 1, 1], ("fog_0", "uno++"): [1, 1, 1, 0], ("fog_0", "ssma"): [1, 1, 0, 0],
@@ -79,7 +79,7 @@ def test_failing_plot_does_not_fail_the_report(tmp_path, monkeypatch, caplog):
         raise RuntimeError("plotting broke")
 
     monkeypatch.setattr(plots, "heatmap", boom)
-    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.study.report"):
+    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.report.report"):
         report.write_report(make_results(OUTCOMES), tmp_path, n_boot=50)
     assert not (tmp_path / "success_heatmap.png").exists()
     for name in ("results.json", "results.csv", "results.md", "forest.png"):
@@ -106,7 +106,7 @@ def test_results_without_seeds_are_not_paired(tmp_path, capsys, caplog):
     for p in res["pairs"].values():  # an old schema: counts in "episodes", seedless records in "per_episode"
         p["per_episode"] = [{k: v for k, v in e.items() if k != "seed"} for e in p.pop("episodes")]
         p["episodes"] = len(p["per_episode"])
-    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.study.report"):
+    with caplog.at_level(logging.WARNING, logger="uno_gym.agents.report.report"):
         report.write_report(res, tmp_path, n_boot=50)  # tables still written, no comparisons by index
     data = _strict((tmp_path / "results.json").read_text())
     assert data["comparisons"] == [] and "pairing" not in data and len(data["rows"]) == len(OUTCOMES)
@@ -183,7 +183,7 @@ def test_degradation_table_compares_the_subject_with_the_healthy_sensor(tmp_path
 def test_evaluate_prints_a_summary_of_at_most_40_lines(tmp_path, capsys):
     """The main job's terminal output: the success table and where the report is, never the whole report; a grid
     larger than the line budget is cut with a pointer to the report."""
-    from uno_gym.agents.study.run import print_summary
+    from uno_gym.agents.engine.run import print_summary
 
     report.write_report(make_results(OUTCOMES, reused=REUSED), tmp_path, n_boot=50)
     print_summary(tmp_path)

@@ -10,7 +10,7 @@ import pytest
 
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
-from uno_gym.agents.study import stats
+from uno_gym.agents.report import stats
 
 
 def make_results(outcomes: dict[tuple[str, str], list[int]], seeds: list[int] | None = None,
@@ -337,7 +337,7 @@ def test_reused_pairs_count_once():
 
 
 def test_reuse_marked_per_episode_like_the_engine():
-    # agents/study/store.py copies the source's episodes with episode["reused_from"] and pair["reused_from"]
+    # agents/engine/store.py copies the source's episodes with episode["reused_from"] and pair["reused_from"]
     res = make_results({("snow", "depth"): [1, 0, 1], ("frost", "depth"): [1, 0, 1], ("snow", "uno++"): [1, 1, 1],
                         ("frost", "uno++"): [0, 0, 1]})
     for e in res["pairs"]["frost|depth"]["episodes"]:

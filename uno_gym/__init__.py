@@ -14,8 +14,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")
 
-__version__ = "0.1.0"
-
+from uno_gym.catalog import VERSION as __version__  # noqa: E402
 from uno_gym.envs import register_envs  # noqa: E402
 from uno_gym.plugins import (  # noqa: E402
     FrontEnd,
@@ -27,6 +26,8 @@ from uno_gym.plugins import (  # noqa: E402
     registry_scope,
 )
 
+_POLICY_LOADER = "uno_gym.agents.policy.load"
+
 register_envs()  # installed plugins' entry points load on the catalogue's first query, not here
 
 
@@ -34,9 +35,11 @@ def load_policy(env: str, device: str = "cpu"):
     """The shipped policy of ``env`` (a Gymnasium id such as ``"uno_gym/Drive-v0"``, or its family ``"Drive"``),
     checked against its manifest's sha256 record, as a Stable-Baselines3 PPO (``.predict(obs, deterministic=True)``);
     a path to a policy zip or run directory loads that instead (``uno_gym.agents.policy.load.load_policy``)."""
-    from uno_gym.agents.policy.load import load_policy as _load  # lazy: Stable-Baselines3 is heavy
+    import importlib
 
-    return _load(env, device=device)
+    # by name, like the CLI's command table: the package's modules never import uno_gym.agents (tests/test_layers.py);
+    # lazy: Stable-Baselines3 is heavy
+    return importlib.import_module(_POLICY_LOADER).load_policy(env, device=device)
 
 
 __all__ = ["FrontEnd", "__version__", "check_front_end", "load_plugins", "load_policy", "register_degradation",

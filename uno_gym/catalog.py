@@ -18,6 +18,9 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+VERSION = "0.1.0"
+"""The package version (``uno_gym.__version__``; recorded in every manifest)."""
+
 MODALITIES: tuple[str, ...] = ("rgb", "depth")
 """Sensor streams a front-end can read (the oracle reads neither: it reads ground truth)."""
 
@@ -165,7 +168,7 @@ class LinkType:
     """Whether it needs both modality experts (inputs rgb and depth); with one of them dropped at run time its
     statistic is not read."""
     candidates: str = ""
-    """``"link"``-chosen types: the factory attribute prefix of their candidates (``agents/study/link_candidates``)."""
+    """``"link"``-chosen types: the factory attribute prefix of their candidates (``agents/calibrate/link_candidates``)."""
     doc: str = ""
 
     def __post_init__(self) -> None:
@@ -407,6 +410,17 @@ _BUILTIN_FRONT_ENDS: tuple[FrontEndEntry, ...] = (
 
 _FRONT_ENDS: dict[str, FrontEndEntry] = {e.name: e for e in _BUILTIN_FRONT_ENDS}
 _ENTRY_POINTS = {"loaded": False}
+_HOOKS: dict[str, Callable[..., Any] | None] = {"load_entry_points": None, "check_fusion_rule": None}
+"""What the catalogue calls but does not own (it imports no other project module): ``load_entry_points``, the loader
+of installed packages' ``uno_gym.plugins`` entry points, and ``check_fusion_rule(name)``, which raises ValueError for
+an unknown fusion rule. ``uno_gym.plugins`` installs both when it is imported (``import uno_gym`` imports it)."""
+
+
+def install_hook(name: str, fn: Callable[..., Any]) -> None:
+    """Fill the hook slot ``name`` (``_HOOKS``); ``uno_gym.plugins`` does, at its import."""
+    if name not in _HOOKS:
+        raise ValueError(f"unknown catalogue hook {name!r}; hooks: {', '.join(_HOOKS)}")
+    _HOOKS[name] = fn
 
 
 def _table() -> dict[str, FrontEndEntry]:
@@ -417,13 +431,12 @@ def _table() -> dict[str, FrontEndEntry]:
 
 
 def load_entry_points() -> None:
-    """Load the installed ``uno_gym.plugins`` entry points, once per process (``uno_gym.plugins``); the catalogue's
-    queries and the degradation registry call it on first use."""
-    if not _ENTRY_POINTS["loaded"]:
+    """Load the installed ``uno_gym.plugins`` entry points, once per process (the hook ``uno_gym.plugins``
+    installs); the catalogue's queries and the degradation registry call it on first use."""
+    loader = _HOOKS["load_entry_points"]
+    if not _ENTRY_POINTS["loaded"] and loader is not None:  # None only while uno_gym itself is being imported
         _ENTRY_POINTS["loaded"] = True  # first: the plugins' own registrations query the catalogue
-        from uno_gym.plugins import load_entry_point_plugins
-
-        load_entry_point_plugins()
+        loader()
 
 
 def add_front_end(entry: FrontEndEntry) -> None:
@@ -503,10 +516,8 @@ def derive_front_end(base: str | FrontEndEntry, name: str | None = None, **spec:
     if renamed:
         changes.update(name=name, study_rank=None, summary=False)
     out = replace(entry, link=link, **changes)  # the entry's rules run again
-    if "fusion" in spec:
-        from uno_gym.fusion import get_fusion_rule
-
-        get_fusion_rule(out.fusion)  # ValueError naming the known rules
+    if "fusion" in spec and _HOOKS["check_fusion_rule"] is not None:
+        _HOOKS["check_fusion_rule"](out.fusion)  # ValueError naming the known rules
     return out
 
 
@@ -636,6 +647,24 @@ TRAIN_FOGS: tuple[float, ...] = (0.0, 50.0)
 """Perception and policies are trained on these in-simulation fog levels only (the paper's split)."""
 
 
+def parse_seeds(text: str) -> range:
+    """The one parser of episode seeds: ``A-B`` (inclusive) or ``A`` as a range (ValueError if malformed;
+    ``uno_gym.options.seed_range`` is its command-line form)."""
+    lo, _, hi = str(text).strip().partition("-")
+    try:
+        seeds = range(int(lo), int(hi or lo) + 1)
+    except ValueError:
+        raise ValueError(f"seeds must be 'A-B' or 'A' (integers), got {text!r}") from None
+    if not seeds or seeds.start < 0:
+        raise ValueError(f"seeds {text!r} must be A-B with 0 <= A <= B")
+    return seeds
+
+
+def seeds_text(seeds: range) -> str:
+    """``range`` -> ``"A-B"`` (the inverse of ``parse_seeds``), for defaults and help."""
+    return f"{seeds.start}-{seeds.stop - 1}" if len(seeds) else "none"
+
+
 @dataclass(frozen=True)
 class SeedBlock:
     """A half-open range of episode seeds reserved for one use."""
@@ -653,16 +682,9 @@ class SeedBlock:
         return range(self.start, self.stop)
 
     def parse(self, text: str | range) -> list[int]:
-        """Seeds ``"A-B"`` (inclusive) or ``"A"`` from a command line (parsed by ``uno_gym.options.seed_range``), or
-        a range of them, all inside this block (ValueError if not)."""
-        import argparse
-
-        from uno_gym.options import seed_range, seeds_text
-
-        try:
-            seeds = list(text if isinstance(text, range) else seed_range(text))
-        except argparse.ArgumentTypeError as err:
-            raise ValueError(str(err)) from None
+        """Seeds ``"A-B"`` (inclusive) or ``"A"`` from a command line (``parse_seeds``), or a range of them, all
+        inside this block (ValueError if not)."""
+        seeds = list(text if isinstance(text, range) else parse_seeds(text))
         if not seeds or any(s not in self for s in seeds):
             shown = seeds_text(text) if isinstance(text, range) else text
             raise ValueError(f"seeds {shown!r} must lie in the {self.name} block {self.start}..{self.stop - 1}")
@@ -701,7 +723,7 @@ COMPOSITE_CONDITIONS: Mapping[str, str] = MappingProxyType({
     "val_comp_flatline_tb": "depth_flatline:5@top_moving+flatline:5@bottom_moving",
 })
 """Named composite conditions -> their parts (``uno_gym.conditions.composite``: ``<part>[:<severity>][@<region>]``
-joined by ``+``; regions ``uno_gym.parts.REGIONS``)."""
+joined by ``+``; regions ``uno_gym.conditions.REGIONS``)."""
 
 PROTOCOL_GRIDS: Mapping[str, Mapping[str, tuple[str, ...]]] = MappingProxyType({
     "v1": MappingProxyType({
@@ -757,3 +779,35 @@ def seed_block(name: str) -> SeedBlock:
     if name not in SEED_BLOCKS:
         raise ValueError(f"unknown seed block {name!r}; valid: {list(SEED_BLOCKS)}")
     return SEED_BLOCKS[name]
+
+# ---------------------------------------------------------------------- moved modules
+MOVED_MODULES: Mapping[str, str] = MappingProxyType({
+    "uno_gym.agents.study.plan": "uno_gym.agents.engine.plan",
+    "uno_gym.agents.study.worker": "uno_gym.agents.engine.worker",
+    "uno_gym.agents.study.backends": "uno_gym.agents.engine.backends",
+    "uno_gym.agents.study.ray_backend": "uno_gym.agents.engine.ray_backend",
+    "uno_gym.agents.study.store": "uno_gym.agents.engine.store",
+    "uno_gym.agents.study.run": "uno_gym.agents.engine.run",
+    "uno_gym.agents.study.merge": "uno_gym.agents.engine.merge",
+    "uno_gym.agents.study.video": "uno_gym.agents.engine.video",
+    "uno_gym.agents.study.stats": "uno_gym.agents.report.stats",
+    "uno_gym.agents.study.report": "uno_gym.agents.report.report",
+    "uno_gym.agents.study.report_build": "uno_gym.agents.report.report_build",
+    "uno_gym.agents.study.report_markdown": "uno_gym.agents.report.report_markdown",
+    "uno_gym.agents.study.report_figures": "uno_gym.agents.report.report_figures",
+    "uno_gym.agents.study.headline": "uno_gym.agents.report.headline",
+    "uno_gym.agents.study.protocol": "uno_gym.agents.benchmark.protocol",
+    "uno_gym.agents.study.endpoints": "uno_gym.agents.benchmark.endpoints",
+    "uno_gym.agents.study.noninferiority": "uno_gym.agents.benchmark.noninferiority",
+    "uno_gym.agents.study.leaderboard": "uno_gym.agents.benchmark.leaderboard",
+    "uno_gym.agents.study.benchmark": "uno_gym.agents.benchmark.benchmark",
+    "uno_gym.agents.study.calibrate_loop": "uno_gym.agents.calibrate.loop",
+    "uno_gym.agents.study.calibrate_consistency": "uno_gym.agents.calibrate.consistency",
+    "uno_gym.agents.study.choose_link": "uno_gym.agents.calibrate.choose_link",
+    "uno_gym.agents.study.link_candidates": "uno_gym.agents.calibrate.link_candidates",
+    "uno_gym.agents.study.diagnose": "uno_gym.agents.inspect.diagnose",
+    "uno_gym.agents.study.delta_profile": "uno_gym.agents.inspect.delta_profile",
+})
+"""Module paths that results recorded before the study code moved into rooms (``agents/engine``, ``report``,
+``benchmark``, ``calibrate``, ``inspect``) -> their home now, so a recorded plugin reference (a results file's
+``"plugins"``) still loads (``uno_gym.plugins.load_plugins``)."""

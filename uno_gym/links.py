@@ -16,8 +16,8 @@ float64 tensors). So a new link type touches these two files, or none: ``registe
 maths at run time (plugins, tests) and every front-end composed with ``Link(type=name)`` uses it.
 
 Before this module a new link type touched five files (``uno_gym/catalog.py``, ``uno_gym/uno.py``: ``uno_fuse``
-and ``UNOFusion``, ``uno_gym/perception/loader.py``: ``compose``, ``agents/study/delta_profile.py``, and for new
-statistics ``agents/study/calibrate_consistency.py``), each re-reading the row's ``relative`` and ``statistics``.
+and ``UNOFusion``, ``uno_gym/perception/loader.py``: ``compose``, ``agents/inspect/delta_profile.py``, and for new
+statistics ``agents/calibrate/consistency.py``), each re-reading the row's ``relative`` and ``statistics``.
 """
 
 from __future__ import annotations

@@ -127,15 +127,14 @@ def comma_list(value: str | None, all_values: tuple[str, ...]) -> tuple[str, ...
 
 
 def seed_range(text: str) -> range:
-    """The one parser of episode seeds: ``A-B`` (inclusive) or ``A`` as a range (ArgumentTypeError if malformed)."""
-    lo, _, hi = str(text).strip().partition("-")
+    """The command-line form of the one parser of episode seeds (``catalog.parse_seeds``): ``A-B`` (inclusive) or
+    ``A`` as a range (ArgumentTypeError if malformed)."""
+    from uno_gym import catalog
+
     try:
-        seeds = range(int(lo), int(hi or lo) + 1)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seeds must be 'A-B' or 'A' (integers), got {text!r}") from None
-    if not seeds or seeds.start < 0:
-        raise argparse.ArgumentTypeError(f"seeds {text!r} must be A-B with 0 <= A <= B")
-    return seeds
+        return catalog.parse_seeds(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def seed_range_or_none(text: str) -> range:
@@ -144,8 +143,10 @@ def seed_range_or_none(text: str) -> range:
 
 
 def seeds_text(seeds: range) -> str:
-    """``range`` -> ``"A-B"`` (the inverse of ``seed_range``), for defaults and help."""
-    return f"{seeds.start}-{seeds.stop - 1}" if len(seeds) else "none"
+    """``range`` -> ``"A-B"`` (the inverse of ``seed_range``; ``catalog.seeds_text``), for defaults and help."""
+    from uno_gym import catalog
+
+    return catalog.seeds_text(seeds)
 
 
 def env_id(text: str) -> str:

@@ -46,6 +46,7 @@ from uno_gym.contract import (  # noqa: F401  (the contract, re-exported)
     output_violations,
     raise_violations,
 )
+from uno_gym.factories import resolve_factory  # noqa: F401  (re-exported: its home before uno_gym.factories)
 
 ENTRY_POINT_GROUP = "uno_gym.plugins"
 _LOADED: list[str] = []
@@ -63,21 +64,6 @@ def _check_name(name: object, what: str) -> str:
     if not isinstance(name, str) or not name.strip() or name != name.strip() or "," in name or "|" in name:
         raise ValueError(f"{what} name must be a non-empty string without spaces at its ends, ',' or '|', got {name!r}")
     return name
-
-
-def resolve_factory(factory: Callable[..., Any] | str) -> Callable[..., Any]:
-    """A callable, or a ``"module:attr"`` string imported now (so any process can rebuild it by name)."""
-    if callable(factory):
-        return factory
-    if isinstance(factory, str) and factory.count(":") == 1:
-        module, attr = factory.split(":")
-        try:
-            obj = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as err:
-            raise ValueError(f"cannot import factory {factory!r}: {err}") from err
-        if callable(obj):
-            return obj
-    raise ValueError(f"factory must be a callable or a 'module:attr' string naming one, got {factory!r}")
 
 
 # ---------------------------------------------------------------------- front-ends
@@ -289,10 +275,11 @@ def registry_scope() -> Iterator[None]:
     it again.
 
     ``with uno_gym.registry_scope(): uno_gym.register_front_end(...)``: what tests use instead of unregistering."""
-    from uno_gym import degrade, fusion, parts
+    from uno_gym import degrade, fusion
+    from uno_gym.conditions import regions
 
     tables: list[dict] = [catalog._FRONT_ENDS, catalog._VARIANTS, catalog._ENTRY_POINTS, fusion.FUSION_RULES,
-                          fusion.SELECTION_RULES, parts.REGIONS, *degrade.registry._PLUGINS.values()]
+                          fusion.SELECTION_RULES, regions.REGIONS, *degrade.registry._PLUGINS.values()]
     links = sys.modules.get("uno_gym.links")  # the link types (their rows and maths), where loaded
     for module, attr in ((catalog, "_LINK_TYPES"), (links, "LINK_MATHS"), (links, "METRIC_DIRECTION")):
         if isinstance(getattr(module, attr, None), dict):
@@ -371,6 +358,8 @@ def load_plugins(modules: str | Sequence[str] | None) -> tuple[str, ...]:
     for ref in refs:
         if not ref:
             continue
+        if not ref.endswith(".py") and (moved := catalog.MOVED_MODULES.get(ref.partition(":")[0])):
+            ref = moved + ref[len(ref.partition(":")[0]):]  # recorded before the module moved
         if ":" in ref and not ref.endswith(".py") and ref in _LOADED:  # a registering function runs once
             loaded.append(ref)
             continue
@@ -465,3 +454,14 @@ def load_entry_point_plugins() -> tuple[str, ...]:
             continue
         loaded.append(ref)
     return tuple(loaded)
+
+
+def _check_fusion_rule(name: str) -> None:
+    from uno_gym.fusion import get_fusion_rule
+
+    get_fusion_rule(name)  # ValueError naming the known rules
+
+
+# The catalogue imports no other project module: what it calls but does not own is installed here.
+catalog.install_hook("load_entry_points", load_entry_point_plugins)
+catalog.install_hook("check_fusion_rule", _check_fusion_rule)

@@ -40,9 +40,7 @@ def config_hash(config: dict) -> str:
 def source_root() -> Path:
     """The project's source root: the folder above the imported ``uno_gym`` package (the checkout whose code runs,
     which is not necessarily the working directory)."""
-    import uno_gym
-
-    return Path(uno_gym.__file__).resolve().parents[1]
+    return Path(__file__).resolve().parents[1]  # this file lies in the uno_gym package
 
 
 def git_output(root: str | Path, *args: str, strip: bool = True) -> str | None:
@@ -147,9 +145,9 @@ def versions() -> dict[str, str]:
     import stable_baselines3
     import torch
 
-    import uno_gym
+    from uno_gym.catalog import VERSION
 
-    return {"python": platform.python_version(), "uno_gym": uno_gym.__version__, "torch": torch.__version__,
+    return {"python": platform.python_version(), "uno_gym": VERSION, "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
             "numpy": np.__version__}
 
@@ -215,3 +213,14 @@ def environment_differences(recorded: dict | None, current: dict) -> list[str]:
     a = flat({k: recorded.get(k) for k in ENVIRONMENT_KEYS})
     b = flat({k: current.get(k) for k in ENVIRONMENT_KEYS})
     return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def environment_lines(env: dict) -> list[str]:
+    """A recorded ``provenance.environment()`` as Markdown bullets: versions, CPU and its vector flags, the
+    resolved perception backend, threads (what another machine must match to reproduce the episodes)."""
+    versions = ", ".join(f"{k} {v}" for k, v in (env.get("versions") or {}).items())
+    cpu = env.get("cpu") or {}
+    return [f"- versions: {versions}",
+            f"- CPU: {cpu.get('model')} ({cpu.get('machine')}); vector flags: {' '.join(cpu.get('vector_flags') or [])}; "
+            f"torch kernels: {cpu.get('torch_capability')}; oneDNN: {cpu.get('onednn')}",
+            f"- perception backend: {env.get('perception_backend')}; threads: {env.get('threads')}"]

@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+from uno_gym.provenance import environment_lines
+
 from .tables import write_readme, write_tables
 
 
@@ -36,8 +38,6 @@ def run(args: argparse.Namespace) -> int:
     write_tables(results, Path(args.results_dir))
     if args.readme is not None:
         write_readme(args.results_dir, args.readme)
-    from uno_gym.agents.study.report import environment_lines
-
     print("environment of the evaluation:" if results.get("environment") else "environment of the evaluation: not recorded")
     for line in environment_lines(results["environment"]) if results.get("environment") else ():
         print(" ", line)

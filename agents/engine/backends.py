@@ -10,8 +10,8 @@ import os
 import signal
 from collections.abc import Iterator, Sequence
 
-from .plan import Task
-from .worker import EpisodeWorker, WorkerSpec
+from uno_gym.agents.engine.plan import Task
+from uno_gym.agents.engine.worker import EpisodeWorker, WorkerSpec
 
 BACKENDS = ("local", "ray")
 
@@ -57,7 +57,7 @@ def run_local(spec: WorkerSpec, tasks: Sequence[Task], workers: int) -> Iterator
     ctx = mp.get_context("forkserver")
     # imported once in the fork server, so each worker starts without re-importing torch, SB3, the envs
     ctx.set_forkserver_preload(["torch", "stable_baselines3", "uno_gym.agents.policy.load", "uno_gym.perception.loader",
-                                "uno_gym.wrappers", "uno_gym.agents.study.worker"])
+                                "uno_gym.wrappers", "uno_gym.agents.engine.worker"])
     with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker, initargs=(spec,)) as pool:  # exit: terminate
         yield from pool.imap_unordered(_run_task, tasks, chunksize=1)
 
@@ -68,7 +68,7 @@ def run_tasks(spec: WorkerSpec, tasks: Sequence[Task], workers: int, backend: st
     if backend == "local":
         return run_local(spec, tasks, workers)
     if backend == "ray":
-        from .ray_backend import run_ray
+        from uno_gym.agents.engine.ray_backend import run_ray
 
         return run_ray(spec, tasks, workers, ray_address)
     raise ValueError(f"unknown backend {backend!r}; valid: {list(BACKENDS)}")

@@ -34,9 +34,8 @@ def collect_loop_frames(env_id: str, seeds: list[int], front_ends: tuple[str, ..
     """RGB and depth frames every ``stride`` steps of the shipped policy's episodes; episode k runs seed k under
     the training condition k mod 2 (fog 0, fog 50), driven by front-end k mod len(front_ends)."""
     from uno_gym import conditions as cond_lib
+    from uno_gym.agents.inspect.diagnose import rollout_frames
     from uno_gym.agents.policy.load import load_policy
-
-    from .diagnose import rollout_frames
 
     train = [c.name for c in cond_lib.TRAIN_CONDITIONS]
     plan = [(seed, front_ends[k % len(front_ends)], train[k % len(train)]) for k, seed in enumerate(seeds)]
@@ -50,10 +49,9 @@ def fit_loop_calibration(weights: Path, rgb: np.ndarray, depth: np.ndarray, batc
     """``CalibrationStats`` of the metrics UNO uses (entropy, temperature), per expert, on in-loop frames."""
     import torch
 
+    from uno_gym.agents.inspect.diagnose import frame_metrics
     from uno_gym.perception.weights import load_models
     from uno_gym.uncertainty import CalibrationStats
-
-    from .diagnose import frame_metrics
 
     values = frame_metrics(weights, rgb, depth, batch)
     n = len(rgb)

@@ -305,8 +305,7 @@ def check_runnable(proto: Protocol, source: str = "protocol") -> None:
     the catalogue (plugins loaded), OOD flags that agree with the conditions, a frozen commit, and (unless its status
     is ``test``) the seeds in the confirmatory block (>= ``MIN_SEED``) and at least ``MIN_EPISODES`` episodes."""
     from uno_gym import conditions as cond_lib
-
-    from .stats import condition_kind
+    from uno_gym.agents.report.stats import condition_kind
 
     problems = []
     holes = [c for c in proto.conditions if c.startswith(PLACEHOLDER)]
@@ -416,7 +415,7 @@ def endpoint_text(proto: Protocol, e: Endpoint) -> str:
 def render_markdown(proto: Protocol) -> str:
     """The protocol file: prose rendered from the data, then the data as its ```json block."""
     lines = [f"# Benchmark protocol {proto.version} ({proto.status})", "",
-             "Generated from the JSON block at the end by `agents/study/protocol.py` (`write_protocol`): edit the block "
+             "Generated from the JSON block at the end by `agents/benchmark/protocol.py` (`write_protocol`): edit the block "
              "and regenerate, never the prose. `uno-gym study report --protocol`, the leaderboard and `uno-gym "
              "benchmark` read the block.", "",
              f"- **Environments**: {', '.join(f'`{e}`' for e in proto.envs)}; the protocol's runs: "
@@ -545,7 +544,7 @@ def v1_data() -> dict:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    """``python -m uno_gym.agents.study.protocol write-v1 [PATH]``: (re)write the v1 draft from the data;
+    """``python -m uno_gym.agents.benchmark.protocol write-v1 [PATH]``: (re)write the v1 draft from the data;
     ``check PATH``: load it and say whether it is runnable; ``freeze PATH COMMIT``: set its status to frozen at the
     code commit ``COMMIT`` (the commit that only changes the protocol file comes after it) and check it is runnable."""
     import sys

@@ -205,8 +205,8 @@ def run(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     from uno_gym import conditions as cond_lib
+    from uno_gym.agents.engine.run import policy_path
     from uno_gym.agents.policy.load import load_policy
-    from uno_gym.agents.study.run import policy_path
     from uno_gym.wrappers import PerceptionObservation
 
     entry = catalog.env_entry(args.env_id)

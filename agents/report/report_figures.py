@@ -1,6 +1,6 @@
 """A study's figures: the success heatmap and the forest plot of paired differences.
 
-Part of ``uno_gym.agents.study.report``, which re-exports the public names.
+Part of ``uno_gym.agents.report.report``, which re-exports the public names.
 """
 
 from __future__ import annotations
@@ -10,10 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from uno_gym import catalog
-
-from . import stats
-from .report_build import _env_name, _order, _row_map
-from .report_markdown import REUSED_MARK, _episodes_line, _f
+from uno_gym.agents.report import stats
+from uno_gym.agents.report.report_build import _env_name, _order, _row_map
+from uno_gym.agents.report.report_markdown import REUSED_MARK, _episodes_line, _f
 
 __all__ = ["plot_forest", "plot_heatmap"]
 

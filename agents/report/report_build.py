@@ -1,7 +1,7 @@
 """A study's report as numbers: per-pair rows, pooled success, the best learned fusion, the paired comparisons
 (``stats``) and the graceful-degradation rows, added to a copy of its results (``build_report``).
 
-Part of ``uno_gym.agents.study.report``, which re-exports the public names; Markdown is ``report_markdown``,
+Part of ``uno_gym.agents.report.report``, which re-exports the public names; Markdown is ``report_markdown``,
 figures ``report_figures``.
 """
 
@@ -17,10 +17,9 @@ import numpy as np
 
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
+from uno_gym.agents.report import stats
 
-from . import stats
-
-log = logging.getLogger("uno_gym.agents.study.report")  # one logger for every part of the report
+log = logging.getLogger("uno_gym.agents.report.report")  # one logger for every part of the report
 
 __all__ = ["DEGRADATION_SHARE", "build_report", "degradation_rows", "pair_rows"]
 

@@ -1,7 +1,7 @@
 """Statistics for the robustness study, with the episode seed (the scene) as the unit.
 
 Every front-end runs the same episode seeds, so front-ends are compared per seed (paired), never as
-independent samples. Input is the study's ``results`` dict (``agents/study/run.py``):
+independent samples. Input is the study's ``results`` dict (``agents/engine/run.py``):
 ``results["pairs"]["<condition>|<front-end>"]`` holds the episodes of one pair, under ``"episodes"``
 (a list) or ``"per_episode"``. Episodes are matched across front-ends and conditions by their ``"seed"``
 only; results whose episodes carry no seed cannot be paired and are refused (``ValueError``).

@@ -2,7 +2,7 @@
 
 ``uno-gym study report RESULTS_DIR`` reads ``RESULTS_DIR/results.json`` (written by ``uno-gym evaluate``) and
 writes, next to it: ``results.json`` with ``comparisons`` (paired UNO++-vs-X statistics, see
-``uno_gym.agents.study.stats``), ``pooled`` and ``best_learned`` added; ``results.csv`` (one row per
+``uno_gym.agents.report.stats``), ``pooled`` and ``best_learned`` added; ``results.csv`` (one row per
 (condition, front-end)); ``comparisons.csv``; ``results.md``; ``success_heatmap.png`` (condition x
 front-end, values in the cells) and ``forest.png`` (paired differences with 95% intervals). With
 ``--readme README.md`` it also rewrites the README block between ``<!-- study:<Env-vN>:start -->`` and
@@ -23,11 +23,8 @@ from typing import Any
 
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
-from uno_gym.provenance import write_json_atomic
-from uno_gym.readme import replace_block
-
-from . import stats
-from .report_build import (
+from uno_gym.agents.report import stats
+from uno_gym.agents.report.report_build import (
     DEGRADATION_SHARE,
     _env_name,
     _guard,
@@ -37,8 +34,8 @@ from .report_build import (
     log,
     pair_rows,
 )
-from .report_figures import plot_forest, plot_heatmap
-from .report_markdown import (
+from uno_gym.agents.report.report_figures import plot_forest, plot_heatmap
+from uno_gym.agents.report.report_markdown import (
     PAIRING_NOTE,
     REUSED_MARK,
     SUMMARY_LINES,
@@ -52,6 +49,8 @@ from .report_markdown import (
     success_table,
     summary_lines,
 )
+from uno_gym.provenance import write_json_atomic
+from uno_gym.readme import replace_block
 
 __all__ = ["DEGRADATION_SHARE", "PAIRING_NOTE", "REUSED_MARK", "SUMMARY_LINES", "add_arguments", "build_report",
            "comparison_table", "counting_notes", "degradation_rows", "degradation_table",
@@ -160,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     if args.readme is not None and not Path(args.readme).is_file():
         raise ValueError(f"no README at {args.readme}")
     report = _write(results, Path(args.results_dir), args.a, args.n_boot, args.seed)
-    from .endpoints import write_endpoints
+    from uno_gym.agents.benchmark.endpoints import write_endpoints
 
     if (ev := write_endpoints(results, Path(args.results_dir), args.protocol)) is not None:
         print(f"protocol {ev['protocol']}: {sum(r['met'] for r in ev['endpoints'])} of {len(ev['endpoints'])} declared "

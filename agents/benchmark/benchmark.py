@@ -28,6 +28,10 @@ from typing import Any
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.agents.benchmark.endpoints import _clean, protocol_record
+from uno_gym.agents.benchmark.leaderboard import PERCEPTION_ROOT, leaderboard_row, perception_figures, render_table
+from uno_gym.agents.benchmark.protocol import CURRENT, Protocol, check_runnable, load_protocol
+from uno_gym.agents.report import stats
 from uno_gym.options import add_env, add_out, comma_list
 from uno_gym.provenance import (
     environment_differences,
@@ -38,11 +42,6 @@ from uno_gym.provenance import (
     write_json_atomic,
 )
 
-from . import stats
-from .endpoints import _clean, protocol_record
-from .leaderboard import PERCEPTION_ROOT, leaderboard_row, perception_figures, render_table
-from .protocol import CURRENT, Protocol, check_runnable, load_protocol
-
 SAMPLE_EPISODES = 12
 """Reference episodes re-run before anything else (at least 10)."""
 SAMPLE_FRONT_ENDS = 3
@@ -52,7 +51,7 @@ COMPARED = ("success", "steps", "return")
 
 
 def _config(proto: Protocol, env_id: str, ref: dict, front_ends: tuple[str, ...], workers: int):
-    from .run import EvalConfig
+    from uno_gym.agents.engine.run import EvalConfig
 
     cfg = ref.get("config") or {}
     return EvalConfig(env_id=env_id, episodes=proto.episodes, conditions=proto.conditions, front_ends=front_ends,
@@ -63,7 +62,7 @@ def _config(proto: Protocol, env_id: str, ref: dict, front_ends: tuple[str, ...]
 
 def policy_for(ref: dict, env_id: str) -> Path:
     """The policy the reference ran (its recorded file, else the shipped one), checked by its hash."""
-    from .run import policy_path
+    from uno_gym.agents.engine.run import policy_path
 
     want = ref.get("policy_sha256")
     for cand in (ref.get("policy"), policy_path(env_id)):
@@ -77,7 +76,7 @@ def load_reference(proto: Protocol, env_id: str, reference: str | Path | None = 
                    protocol_file: str | Path | None = None) -> tuple[Path, dict]:
     """The reference run's directory and results; ValueError unless it is a run of ``proto`` on ``env_id`` (with
     ``protocol_file``: a recorded run of that file, ``endpoints.check_protocol_record``)."""
-    from .endpoints import check_protocol_record, check_results
+    from uno_gym.agents.benchmark.endpoints import check_protocol_record, check_results
 
     ref_dir = Path(reference) if reference else proto.reference_run(env_id)
     path = ref_dir / "results.json"
@@ -126,12 +125,11 @@ def sample_cells(ref: dict, proto: Protocol, n_episodes: int = SAMPLE_EPISODES,
 
 def reproduce(ref: dict, proto: Protocol, env_id: str, workers: int) -> dict[str, Any]:
     """Re-run ``sample_cells`` here; the per-episode comparison and the environment differences."""
+    from uno_gym.agents.engine.backends import default_workers, run_tasks
+    from uno_gym.agents.engine.plan import Task
+    from uno_gym.agents.engine.run import study_environment
+    from uno_gym.agents.engine.worker import WorkerSpec
     from uno_gym.plugins import loaded_modules
-
-    from .backends import default_workers, run_tasks
-    from .plan import Task
-    from .run import study_environment
-    from .worker import WorkerSpec
 
     cfg = _config(proto, env_id, ref, proto.front_ends, workers)
     cells = sample_cells(ref, proto)
@@ -155,7 +153,7 @@ def reproduce(ref: dict, proto: Protocol, env_id: str, workers: int) -> dict[str
 
 def comparison_rows(merged: dict, proto: Protocol, fe: str, others: list[str]) -> list[dict]:
     """``fe`` against every reference front-end: pooled OOD, each family and clean (``stats.compare``)."""
-    from .leaderboard import clean_conditions
+    from uno_gym.agents.benchmark.leaderboard import clean_conditions
 
     scopes = {"ood": proto.scope_conditions("ood"), **{f"family:{f.name}": f.conditions for f in proto.families},
               "clean": clean_conditions(proto)}
@@ -209,8 +207,8 @@ def benchmark(env_id: str, front_ends: tuple[str, ...], out: str | Path, protoco
               reference: str | Path | None = None, workers: int = 0, progress: bool = True,
               perception_root: str | Path = PERCEPTION_ROOT) -> dict:
     """The whole benchmark (see the module docstring); returns the report written to ``out``."""
-    from .merge import merge_results
-    from .run import run_study
+    from uno_gym.agents.engine.merge import merge_results
+    from uno_gym.agents.engine.run import run_study
 
     t0 = time.time()
     proto = load_protocol(protocol)
@@ -333,9 +331,9 @@ def make_reference(env_id: str, protocol: str | Path = CURRENT, workers: int = 0
     ``protocol`` entry holds the protocol file, version, sha256 and frozen commit and the run's ``head_commit`` and
     ``clean``; the file's sha256 and the frozen commit enter the resume config, so resuming the run under an edited
     protocol file or another frozen commit is refused."""
-    from .endpoints import write_endpoints
-    from .leaderboard import write_leaderboard
-    from .run import run_study
+    from uno_gym.agents.benchmark.endpoints import write_endpoints
+    from uno_gym.agents.benchmark.leaderboard import write_leaderboard
+    from uno_gym.agents.engine.run import run_study
 
     proto = load_protocol(protocol)
     check_runnable(proto, str(protocol))

@@ -10,9 +10,8 @@ from typing import Any
 import numpy as np
 
 from uno_gym import catalog
+from uno_gym.agents.engine.plan import Task
 from uno_gym.catalog import ORACLE
-
-from .plan import Task
 
 
 @dataclass(frozen=True)

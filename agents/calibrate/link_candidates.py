@@ -7,8 +7,7 @@ candidates, so nothing else imports it.
 from __future__ import annotations
 
 from uno_gym import catalog, plugins
-
-from .choose_link import CANDIDATES, candidate_name
+from uno_gym.agents.calibrate.choose_link import CANDIDATES, candidate_name
 
 
 class Candidate:

@@ -28,6 +28,11 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym import conditions as cond_lib
+from uno_gym.agents.engine.backends import BACKENDS, default_workers, run_tasks
+from uno_gym.agents.engine.plan import plan
+from uno_gym.agents.engine.store import EpisodeLog, OutputLock, assemble
+from uno_gym.agents.engine.video import VIDEO_CONDITION, record_video
+from uno_gym.agents.engine.worker import WorkerSpec
 from uno_gym.catalog import ORACLE
 from uno_gym.intervals import wilson_interval
 from uno_gym.options import add_env, add_out, add_resume, add_seeds, add_weights, comma_list
@@ -41,12 +46,6 @@ from uno_gym.provenance import (
     source_root,
     write_json_atomic,
 )
-
-from .backends import BACKENDS, default_workers, run_tasks
-from .plan import plan
-from .store import EpisodeLog, OutputLock, assemble
-from .video import VIDEO_CONDITION, record_video
-from .worker import WorkerSpec
 
 __all__ = ["EvalConfig", "VIDEO_CONDITION", "record_video", "run_study", "summarize", "validate"]
 
@@ -266,7 +265,7 @@ def _run_study_locked(cfg: EvalConfig, out: Path, policy_file: Path, progress: b
     if spec.plugins:  # so `uno-gym study report` imports them again (paths under the working directory kept relative)
         results["plugins"] = recorded_refs(spec.plugins)
     write_json_atomic(out / "results.json", results)
-    from .report import write_report
+    from uno_gym.agents.report.report import write_report
 
     write_report(results, out)
     if cfg.video:
@@ -346,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
 def print_summary(out: Path) -> None:
     """The study's short summary (``report.summary_lines``: at most 40 lines) from the results.json the report
     wrote; the full report stays in ``out/results.md``."""
-    from .report import summary_lines
+    from uno_gym.agents.report.report import summary_lines
 
     try:
         report = json.loads((out / "results.json").read_text())

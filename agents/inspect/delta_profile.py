@@ -39,8 +39,7 @@ GDC_LINK = "consistency"
 def condition_role(name: str) -> str:
     """``training`` (fog 0 / 50), ``study`` (the study's conditions and schedules), ``validation`` or ``other``."""
     from uno_gym import conditions as cond_lib
-
-    from .run import STUDY_SCHEDULES
+    from uno_gym.agents.engine.run import STUDY_SCHEDULES
 
     if name in {c.name for c in cond_lib.TRAIN_CONDITIONS}:
         return "training"
@@ -54,8 +53,7 @@ def condition_role(name: str) -> str:
 def default_conditions() -> tuple[str, ...]:
     """Training fogs, the study's degrading conditions, the validation degradations and sensor failures."""
     from uno_gym import conditions as cond_lib
-
-    from .run import STUDY_SCHEDULES
+    from uno_gym.agents.engine.run import STUDY_SCHEDULES
 
     return (*cond_lib.names(), *STUDY_SCHEDULES, *catalog.VALIDATION_DEGRADATIONS,
             *catalog.VALIDATION_SENSOR_FAILURES)
@@ -239,12 +237,11 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from uno_gym import conditions as cond_lib
+    from uno_gym.agents.engine.run import policy_path
+    from uno_gym.agents.inspect.diagnose import rollout_frames
     from uno_gym.agents.policy.load import load_policy
-    from uno_gym.agents.study.run import policy_path
     from uno_gym.perception.loader import LOOP_CALIBRATION
     from uno_gym.perception.weights import shipped_dir
-
-    from .diagnose import rollout_frames
 
     entry = catalog.env_entry(args.env_id)
     seeds = catalog.seed_block("development_study").parse(args.seeds)

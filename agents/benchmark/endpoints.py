@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
+from uno_gym.agents.benchmark import noninferiority
+from uno_gym.agents.benchmark.protocol import BEST_LEARNED, Endpoint, Protocol, load_protocol
+from uno_gym.agents.report import stats
 from uno_gym.project_files import docs_path, recorded_path
 from uno_gym.provenance import sha256_file, write_json_atomic
-
-from . import noninferiority, stats
-from .protocol import BEST_LEARNED, Endpoint, Protocol, load_protocol
 
 TEST_SUPERIORITY = "one-sided seed sign-flip permutation"
 TEST_NON_INFERIORITY = noninferiority.TEST_NAME

@@ -1,7 +1,7 @@
 """A study's report as text: ``results.md``, the README block, the environment bullets and the short summary
 ``uno-gym evaluate`` prints.
 
-Part of ``uno_gym.agents.study.report``, which re-exports the public names.
+Part of ``uno_gym.agents.report.report``, which re-exports the public names.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from uno_gym import catalog
+from uno_gym.agents.report import stats
+from uno_gym.agents.report.report_build import DEGRADATION_SHARE, _env_name, _order, _row_map, degradation_rows
+from uno_gym.provenance import environment_lines  # noqa: F401  (re-exported)
 from uno_gym.readme import markers
-
-from . import stats
-from .report_build import DEGRADATION_SHARE, _env_name, _order, _row_map, degradation_rows
 
 __all__ = ["PAIRING_NOTE", "REUSED_MARK", "SUMMARY_LINES", "comparison_table", "counting_notes", "degradation_table",
            "environment_lines", "readme_markers", "readme_section", "render_markdown", "success_table", "summary_lines"]
@@ -250,17 +250,6 @@ def summary_lines(report: dict, out_dir: str | Path, max_lines: int = SUMMARY_LI
     if len(shown) < len(conds):
         text.insert(1 + len(shown) + 1, f"... {len(conds) - len(shown)} more conditions: see the report")
     return head + text + tail
-
-
-def environment_lines(env: dict) -> list[str]:
-    """A recorded ``provenance.environment()`` as Markdown bullets: versions, CPU and its vector flags, the
-    resolved perception backend, threads (what another machine must match to reproduce the episodes)."""
-    versions = ", ".join(f"{k} {v}" for k, v in (env.get("versions") or {}).items())
-    cpu = env.get("cpu") or {}
-    return [f"- versions: {versions}",
-            f"- CPU: {cpu.get('model')} ({cpu.get('machine')}); vector flags: {' '.join(cpu.get('vector_flags') or [])}; "
-            f"torch kernels: {cpu.get('torch_capability')}; oneDNN: {cpu.get('onednn')}",
-            f"- perception backend: {env.get('perception_backend')}; threads: {env.get('threads')}"]
 
 
 def readme_markers(env_name: str, block: str | None = None) -> tuple[str, str]:

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
                      if (d / "episodes.jsonl").is_file())
     (args.out / "episodes.jsonl").write_bytes(lines)
     write_json_atomic(args.out / "results.json", merged)
-    from .report import write_report
+    from uno_gym.agents.report.report import write_report
 
     write_report(merged, args.out)
     print(f"merged {len(merged['pairs'])} pairs into {args.out}")

@@ -22,8 +22,8 @@ import time
 from collections import deque
 from collections.abc import Iterator, Sequence
 
-from .plan import Task
-from .worker import EpisodeWorker, WorkerSpec
+from uno_gym.agents.engine.plan import Task
+from uno_gym.agents.engine.worker import EpisodeWorker, WorkerSpec
 
 log = logging.getLogger(__name__)
 

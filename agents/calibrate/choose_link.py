@@ -39,7 +39,7 @@ def link_keys() -> dict[str, str]:
 
 LINK_KEYS: dict[str, str] = link_keys()
 """``link_keys()`` of the built-in catalogue at import (the front-ends with ``Link(choose=True)``)."""
-PLUGIN = "uno_gym.agents.study.link_candidates"
+PLUGIN = "uno_gym.agents.calibrate.link_candidates"
 """The plugin module that registers the candidates, imported by every study worker too."""
 IN_DIST_SLACK = 0.95
 """A candidate is eligible if its in-distribution success is at least this fraction of k = 0's."""
@@ -93,7 +93,7 @@ def choose(table: dict[str, dict[str, float]], candidates: tuple[float, ...], in
 def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRONT_END) -> Path:
     """Add ``front_end``'s k (``<stem>_power``, its link type's stem: ``relative_link_power`` for ``uno++-gd``) and
     its selection record to ``calibration_loop.json`` (and its sha256 to the weights' manifest)."""
-    from .calibrate_loop import FILE, update_manifest_hash
+    from uno_gym.agents.calibrate.loop import FILE, update_manifest_hash
 
     path = weights / FILE
     if not path.is_file():
@@ -124,9 +124,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym calibrate link``."""
+    from uno_gym.agents.engine.run import EvalConfig, run_study
     from uno_gym.options import new_weights_folder
-
-    from .run import EvalConfig, run_study
 
     entry = catalog.env_entry(args.env_id)
     front_end = check_front_end(args.front_end)

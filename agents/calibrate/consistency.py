@@ -64,7 +64,7 @@ def fit_consistency(values: np.ndarray, num_classes: int):
 
 def write_consistency(weights: Path, stats, source: dict) -> Path:
     """Add ``consistency`` (and its source) to ``calibration_loop.json``; record the file's new sha256."""
-    from .calibrate_loop import FILE, update_manifest_hash
+    from uno_gym.agents.calibrate.loop import FILE, update_manifest_hash
 
     path = weights / FILE
     data = json.loads(path.read_text())
@@ -85,9 +85,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym calibrate consistency``."""
+    from uno_gym.agents.calibrate.loop import FILE, collect_loop_frames
     from uno_gym.options import new_weights_folder
-
-    from .calibrate_loop import FILE, collect_loop_frames
 
     entry = catalog.env_entry(args.env_id)
     weights = new_weights_folder(args.weights, args.out, entry.id)

@@ -17,7 +17,8 @@ import numpy as np
 
 from uno_gym.catalog import COMPOSITE_CONDITIONS, MODALITIES, TRAIN_FOGS
 from uno_gym.degrade.checks import check_severity
-from uno_gym.parts import Part, parse_part, part_only_names, valid_parts
+
+from .parts import Part, parse_part, part_only_names, valid_parts
 
 DEFAULT_SEVERITY = 3
 FOG_RANGE = (0.0, 100.0)
@@ -51,7 +52,7 @@ class Condition:
     in_distribution: bool = False
     """True for the conditions perception and policies are trained on (fog 0 and fog 50)."""
     parts: tuple[Part, ...] = ()
-    """A composite condition's degradations (``uno_gym.parts.Part``), applied in order; ``()``: the single
+    """A composite condition's degradations (``uno_gym.conditions.Part``), applied in order; ``()``: the single
     (``modality``, ``corruption``, ``severity``) above. For a composite, ``corruption`` is the parts' labels joined
     by ``+`` and ``modality`` the one modality they degrade (None when they degrade both)."""
 
@@ -103,7 +104,7 @@ class Condition:
 def _check_parts(parts: object) -> tuple[Part, ...]:
     """A composite's parts as a tuple; ValueError for a non-part or a part listed twice, naming the valid parts."""
     if not isinstance(parts, (tuple, list)) or not all(isinstance(p, Part) for p in parts):
-        raise ValueError(f"parts must be a sequence of uno_gym.parts.Part, got {parts!r}; valid parts: {valid_parts()}")
+        raise ValueError(f"parts must be a sequence of uno_gym.conditions.Part, got {parts!r}; valid parts: {valid_parts()}")
     seen = [(p.modality, p.corruption) for p in parts]
     twice = sorted({p.part_name for p, k in zip(parts, seen) if seen.count(k) > 1})
     if twice:
@@ -208,9 +209,9 @@ def resolve(name: str | Condition, severity: int | None = None) -> Condition:
 
 def composite(spec: str | tuple | list, name: str | None = None) -> Condition:
     """A condition of several parts: ``spec`` a name like ``"snow:2+depth_shot_noise@right_moving"`` (parts joined by
-    ``+``, each ``<part>[:<severity>][@<region>]``, ``uno_gym.parts``) or a sequence of ``Part``; ``name`` defaults to
-    the spec. One whole-frame part is the plain single-part condition (same pixels as its own name). ValueError for
-    an unknown part or region, a bad severity or a part listed twice, naming the valid parts."""
+    ``+``, each ``<part>[:<severity>][@<region>]``, ``uno_gym.conditions.parts``) or a sequence of ``Part``; ``name``
+    defaults to the spec. One whole-frame part is the plain single-part condition (same pixels as its own name).
+    ValueError for an unknown part or region, a bad severity or a part listed twice, naming the valid parts."""
     if isinstance(spec, str):
         if not spec or any(not t for t in spec.split("+")):
             raise ValueError(f"bad composite condition {spec!r}: parts joined by '+', each "
