@@ -85,7 +85,8 @@ _GL = None
 
 
 def _gl_lib():
-    """The few GL entry points the fast path calls, through ctypes (PyOpenGL's wrappers cost ~20 us a call)."""
+    """The few GL entry points the fast path calls, through ctypes (PyOpenGL's wrappers check and convert on every
+    call, a cost the fast path's many small calls would pay each frame; ``benchmarks/render_speed.py``)."""
     global _GL
     if _GL is None:
         lib = None

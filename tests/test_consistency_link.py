@@ -109,8 +109,7 @@ def test_unofusion_checks_what_consistency_needs():
 def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     import shutil
 
-    from uno_gym.agents.calibrate.loop import update_manifest_hash
-    from uno_gym.perception import load_front_end
+    from uno_gym.perception import load_front_end, loop_calibration
 
     root, _, results = tiny_study
     assert "uno++-gdc" in json.dumps(results)  # in the perception tables
@@ -123,11 +122,7 @@ def test_gdc_front_end_loads_with_its_statistics_and_k(tiny_study, tmp_path):
     rgb = np.zeros((1, 32, 32, 3), np.uint8)
     probs, deltas = fe.predict(rgb, np.ones((1, 32, 32, 1), np.float32))
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)
-    path = weights / "calibration_loop.json"
-    data = json.loads(path.read_text())
-    del data["consistency"]
-    path.write_text(json.dumps(data))
-    update_manifest_hash(weights, path)
+    loop_calibration.update(weights, {}, drop=["consistency"])
     with pytest.raises(ValueError, match="calibrate consistency|calibrate-consistency"):
         load_front_end("uno++-gdc", env="Navigate", weights=weights)
 

@@ -88,8 +88,7 @@ def test_relative_link_mutes_the_leak_with_the_failing_expert(fixed_delta):
 def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
     import shutil
 
-    from uno_gym.agents.calibrate.loop import update_manifest_hash
-    from uno_gym.perception import load_front_end
+    from uno_gym.perception import load_front_end, loop_calibration
 
     root, _, _ = tiny_study
     weights = tmp_path / "w"
@@ -97,11 +96,7 @@ def test_gd_front_ends_need_the_chosen_relative_link(tiny_study, tmp_path):
     fe = load_front_end("uno++-gd", env="Navigate", weights=weights)
     assert fe.module.link_power == 6.0 and fe.module.link == "relative" and fe.module.leak is not None
     assert load_front_end("uno-gd", env="Navigate", weights=weights, link_power=2.0).module.link_power == 2.0
-    path = weights / "calibration_loop.json"
-    data = json.loads(path.read_text())
-    del data["relative_link_power"]
-    path.write_text(json.dumps(data))
-    update_manifest_hash(weights, path)
+    loop_calibration.update(weights, {}, drop=["relative_link_power"])
     with pytest.raises(ValueError, match="calibrate link|choose-link"):
         load_front_end("uno++-gd", env="Navigate", weights=weights)
     assert load_front_end("uno++-cl", env="Navigate", weights=weights).module.link_power == 2.0

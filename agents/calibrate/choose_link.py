@@ -17,12 +17,11 @@ written in; the candidates' study in ``results/weights/drive/link_study``)
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from uno_gym import catalog, plugins
 from uno_gym.options import add_env, add_out, add_resume, add_seeds, add_weights
-from uno_gym.provenance import command_line, write_json_atomic
+from uno_gym.provenance import command_line
 
 CANDIDATES: tuple[float, ...] = (0.0, 2.0, 6.0, 20.0)
 """Relative link powers tried (0: the fusion of ``uno++-cl`` without its link; 20: nearly a hard choice)."""
@@ -93,18 +92,13 @@ def choose(table: dict[str, dict[str, float]], candidates: tuple[float, ...], in
 def write_choice(weights: Path, k: float, selection: dict, front_end: str = FRONT_END) -> Path:
     """Add ``front_end``'s k (``<stem>_power``, its link type's stem: ``relative_link_power`` for ``uno++-gd``) and
     its selection record to ``calibration_loop.json`` (and its sha256 to the weights' manifest)."""
-    from uno_gym.agents.calibrate.loop import FILE, update_manifest_hash
+    from uno_gym.perception import loop_calibration
 
-    path = weights / FILE
-    if not path.is_file():
-        raise ValueError(f"{path} is missing: run `uno-gym calibrate loop` first (the -gd front-ends build on it)")
-    data = json.loads(path.read_text())
     stem = link_keys()[check_front_end(front_end)]
-    data[f"{stem}_power"] = float(k)
-    data[f"{stem}_selection"] = selection
-    write_json_atomic(path, data, sort_keys=True, newline=True)
-    update_manifest_hash(weights, path, command=selection.get("command"), key=stem)
-    return path
+    missing = (f"{loop_calibration.path_of(weights)} is missing: run `uno-gym calibrate loop` first (the -gd "
+               "front-ends build on it)")
+    return loop_calibration.update(weights, {f"{stem}_power": float(k), f"{stem}_selection": selection},
+                                   command=selection.get("command"), key=stem, missing=missing)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

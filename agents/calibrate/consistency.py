@@ -13,14 +13,13 @@ stride). No study condition, seed or result enters. Writes ``consistency`` into 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from uno_gym import catalog
 from uno_gym.options import add_env, add_out, add_weights
-from uno_gym.provenance import command_line, write_json_atomic
+from uno_gym.provenance import command_line
 
 LINK = "consistency"
 """The link type whose statistic this job fits (``catalog.LINK_TYPES``; the statistic itself: ``uno_gym.links``)."""
@@ -28,25 +27,17 @@ LINK = "consistency"
 
 def frame_disagreement(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> np.ndarray:
     """Per frame, the link's statistic: the share of pixels where the RGB and depth experts' top classes differ
-    (``expert_disagreement``)."""
+    (``expert_disagreement``): one ``expert_pass``."""
     import torch
 
     from uno_gym.links import link_maths
-    from uno_gym.perception.loader import EXPERT_INPUTS
+    from uno_gym.perception.expert_pass import expert_pass
     from uno_gym.perception.weights import load_models
-    from uno_gym.preprocess import to_tensors
 
     statistic = link_maths(LINK).statistic
-
     models, manifest = load_models(weights)
-    out: list[np.ndarray] = []
-    with torch.no_grad():
-        for i in range(0, len(rgb), batch):
-            r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
-            inputs = {"rgb": r, "depth": d}
-            logits = torch.stack([models[n](inputs[m]) for n, m in EXPERT_INPUTS.items()])
-            out.append(statistic(logits).numpy())
-    return np.concatenate(out)
+    return expert_pass(models, manifest, rgb, depth,
+                       lambda b: {LINK: statistic(torch.stack(list(b.logits.values()))).numpy()}, batch)[LINK]
 
 
 def fit_consistency(values: np.ndarray, num_classes: int):
@@ -64,15 +55,11 @@ def fit_consistency(values: np.ndarray, num_classes: int):
 
 def write_consistency(weights: Path, stats, source: dict) -> Path:
     """Add ``consistency`` (and its source) to ``calibration_loop.json``; record the file's new sha256."""
-    from uno_gym.agents.calibrate.loop import FILE, update_manifest_hash
+    from uno_gym.perception import loop_calibration
 
-    path = weights / FILE
-    data = json.loads(path.read_text())
-    data[catalog.link_type(LINK).statistics.key] = stats.to_dict()
-    data["consistency_source"] = source
-    write_json_atomic(path, data, sort_keys=True, newline=True)
-    update_manifest_hash(weights, path, command=source.get("command"), key="consistency")
-    return path
+    return loop_calibration.update(weights, {catalog.link_type(LINK).statistics.key: stats.to_dict(),
+                                             "consistency_source": source},
+                                   command=source.get("command"), key="consistency")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -85,22 +72,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym calibrate consistency``."""
-    from uno_gym.agents.calibrate.loop import FILE, collect_loop_frames
+    from uno_gym.agents.calibrate.loop import collect_loop_frames
     from uno_gym.options import new_weights_folder
+    from uno_gym.perception import loop_calibration
 
     entry = catalog.env_entry(args.env_id)
     weights = new_weights_folder(args.weights, args.out, entry.id)
-    path = weights / FILE
+    path = loop_calibration.path_of(weights)
     if not path.is_file():
         raise ValueError(f"{path} is missing: run `uno-gym calibrate loop` first (its plan is replayed here)")
-    plan = json.loads(path.read_text())["source"]
+    recorded = loop_calibration.read(weights)
+    plan = recorded["source"]
     seeds = list(range(plan["seeds"][0], plan["seeds"][1] + 1))
     block = catalog.seed_block("policy_validation")
     if any(s not in block for s in seeds):
         raise ValueError(f"the recorded seeds {plan['seeds']} leave the policy-validation block")
     rgb, depth, episodes = collect_loop_frames(entry.id, seeds, tuple(plan["front_ends"]), int(plan["stride"]))
     values = frame_disagreement(weights, rgb, depth)
-    stats = fit_consistency(values, json.loads(path.read_text())["num_classes"])
+    stats = fit_consistency(values, recorded["num_classes"])
     source = {"command": command_line(),
               "env_id": entry.id, "seeds": plan["seeds"], "stride": plan["stride"], "front_ends": plan["front_ends"],
               "frames": int(len(rgb)), "episodes": len(episodes)}

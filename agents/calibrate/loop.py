@@ -14,7 +14,6 @@ and fits the same statistics on those frames: ``calibration_loop.json`` beside t
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +21,9 @@ from tqdm import tqdm
 
 from uno_gym import catalog
 from uno_gym.options import add_env, add_out, add_seeds, add_weights, comma_list, new_weights_folder
-from uno_gym.provenance import command_line, write_json_atomic
+from uno_gym.provenance import command_line
 
-FILE = "calibration_loop.json"
+FILE = catalog.LOOP_FILE
 DEFAULT_MIX: tuple[str, ...] = tuple(n for n in catalog.study_front_ends() if not catalog.loop_calibrated(n))
 """Front-ends that drive the calibration episodes, in rotation: the default study's, less the ones this fits."""
 
@@ -34,7 +33,7 @@ def collect_loop_frames(env_id: str, seeds: list[int], front_ends: tuple[str, ..
     """RGB and depth frames every ``stride`` steps of the shipped policy's episodes; episode k runs seed k under
     the training condition k mod 2 (fog 0, fog 50), driven by front-end k mod len(front_ends)."""
     from uno_gym import conditions as cond_lib
-    from uno_gym.agents.inspect.diagnose import rollout_frames
+    from uno_gym.agents.engine.rollout import rollout_frames
     from uno_gym.agents.policy.load import load_policy
 
     train = [c.name for c in cond_lib.TRAIN_CONDITIONS]
@@ -49,11 +48,11 @@ def fit_loop_calibration(weights: Path, rgb: np.ndarray, depth: np.ndarray, batc
     """``CalibrationStats`` of the metrics UNO uses (entropy, temperature), per expert, on in-loop frames."""
     import torch
 
-    from uno_gym.agents.inspect.diagnose import frame_metrics
+    from uno_gym.perception.expert_pass import expert_metrics
     from uno_gym.perception.weights import load_models
     from uno_gym.uncertainty import CalibrationStats
 
-    values = frame_metrics(weights, rgb, depth, batch)
+    values = expert_metrics(weights, rgb, depth, batch)
     n = len(rgb)
     batches = ({e: {m: torch.from_numpy(v[i : i + batch]) for m, v in per_m.items()} for e, per_m in values.items()}
                for i in range(0, n, batch))  # the same running accumulation as batch by batch
@@ -123,27 +122,11 @@ def choose_link_power(weights: Path, data: Path, loop_stats, candidates: tuple[f
 
 def write_loop_calibration(out: Path, stats, link_power: float, selection: dict, source: dict) -> Path:
     """Write ``calibration_loop.json`` into a weights directory and record its sha256 in the manifest there."""
+    from uno_gym.perception import loop_calibration
+
     stem = catalog.link_type("absolute").stem  # the link type this job chooses k of (``chooser="loop"``)
     data = {**stats.to_dict(), f"{stem}_power": float(link_power), f"{stem}_selection": selection, "source": source}
-    path = out / FILE
-    write_json_atomic(path, data, sort_keys=True, newline=True)
-    update_manifest_hash(out, path, command=source.get("command"))
-    return path
-
-
-def update_manifest_hash(weights: Path, path: Path, command: str | None = None, key: str = "loop_calibration") -> None:
-    """Record ``path``'s sha256 in the weights' manifest (as for every shipped file), and under ``key`` the command
-    that wrote it, if given."""
-    manifest_path = weights / "manifest.json"
-    if not manifest_path.is_file():
-        return
-    from uno_gym.provenance import sha256_file
-
-    manifest = json.loads(manifest_path.read_text())
-    manifest.setdefault("sha256", {})[path.name] = sha256_file(path)
-    if command is not None:
-        manifest[key] = command
-    write_json_atomic(manifest_path, manifest, newline=True)
+    return loop_calibration.write(out, data, command=source.get("command"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -67,7 +67,7 @@ class RayEpisodeWorker(EpisodeWorker):
 
 
 def _shutdown_local_ray(ray) -> None:
-    """``ray.shutdown()`` of the local Ray this run started, in ~0.3 s rather than ~1.5 s.
+    """``ray.shutdown()`` of the local Ray this run started, without waiting out its monitor's grace period.
 
     Its autoscaler monitor spends its whole 1 s grace period on SIGTERM; with no autoscaling it holds
     nothing, so it is killed outright first (Ray internals, hence the fallback to a plain shutdown).

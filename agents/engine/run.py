@@ -8,9 +8,9 @@ collision rate, mean return and mean deviation ratio per expert; writes Markdown
 success per condition and front-end, and (``--video``) a side-by-side GIF of one episode per front-end. The terminal gets a
 short summary (the success table and where the report is); the full report is ``results.md``.
 
-The default run is the main job, a quick look (about 160 s of CPU, under 2 minutes on 2 idle cores): the project's
-``uno++-gdc``, the paper's ``uno++``, the learned fusions, the single experts and the oracle, clean and under two
-faults of each sensor, on two seeds. Full study:
+The default run is the main job, a quick look: the project's ``uno++-gdc``, the paper's ``uno++``, the learned
+fusions, the single experts and the oracle, clean and under two faults of each sensor, on two seeds (small
+enough for a laptop; what it costs: ``benchmarks/study_speed.py``). Full study:
 ``uno-gym evaluate uno_gym/Drive-v0 --seeds 1000-1029 --conditions all --front-ends all``.
 """
 
@@ -336,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:  # already reported by the run loop; no traceback
         import gc
 
-        gc.freeze()  # exit within 2 s: spares the interpreter's final collections over torch's/SB3's objects (~1 s)
+        gc.freeze()  # exit at once: spares the interpreter's final collections over torch's/SB3's many objects
         return 130
     print_summary(out)
     return 0 if results["pairs"] else 1

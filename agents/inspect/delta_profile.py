@@ -17,7 +17,6 @@ never the confirmatory.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -96,13 +95,13 @@ def rises_ratio(values: np.ndarray, mean: float, std: float) -> np.ndarray:
 def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, np.ndarray]:
     """Per frame: δ_min of each expert under the loop statistics (keys ``rgb``, ``depth``), its peak-region
     entropy (``rgb_peak``, ``depth_peak``) and, where the shipped loop calibration has them, the deviation ratio
-    of the two experts' disagreement (``consistency``: what ``uno++-gdc`` reads)."""
+    of the two experts' disagreement (``consistency``: what ``uno++-gdc`` reads): one ``expert_pass``."""
     import torch
 
     from uno_gym import links
+    from uno_gym.perception.expert_pass import expert_pass
     from uno_gym.perception.loader import load_loop_calibration
     from uno_gym.perception.weights import load_models
-    from uno_gym.preprocess import to_tensors
     from uno_gym.uncertainty import DeltaCalibrator, entropy, image_mean
     from uno_gym.uno import MODALITIES
 
@@ -111,26 +110,24 @@ def frame_deltas(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int =
     cal = DeltaCalibrator(loop.stats, MODALITIES, ("entropy", "temperature"))
     statistics = loop.statistics(catalog.link_type(GDC_LINK))
     cons = None if statistics is None else links.statistic_calibrator(GDC_LINK, statistics)
-    out: dict[str, list[np.ndarray]] = {}
-    with torch.no_grad():
-        for i in range(0, len(rgb), batch):
-            r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), float(manifest["max_depth"]))
-            values, peaks, logits = [], {}, []
-            for name in MODALITIES:
-                x = {"rgb": r, "depth": d}[name]
-                z = models[name](x)
-                h = entropy(z)
-                logits.append(z)
-                values.append(torch.stack([image_mean(h), image_mean(models[f"tempnet_{name}"](x))]))
-                peaks[name] = region_peak(h.numpy())
-            delta = cal(torch.stack(values)).numpy()  # (E, B)
-            if cons is not None:
-                out.setdefault("consistency", []).append(links.statistic_ratio(GDC_LINK, cons, torch.stack(logits))
-                                                         .numpy())
-            for j, name in enumerate(MODALITIES):
-                out.setdefault(name, []).append(delta[j])
-                out.setdefault(f"{name}_peak", []).append(peaks[name])
-    return {k: np.concatenate(v) for k, v in out.items()}
+
+    def measure(b) -> dict[str, np.ndarray]:
+        values, peaks = [], {}
+        for name in MODALITIES:
+            h = entropy(b.logits[name])
+            values.append(torch.stack([image_mean(h), image_mean(models[f"tempnet_{name}"](b.inputs[name]))]))
+            peaks[name] = region_peak(h.numpy())
+        delta = cal(torch.stack(values)).numpy()  # (E, B)
+        out = {}
+        if cons is not None:
+            logits = torch.stack([b.logits[name] for name in MODALITIES])
+            out["consistency"] = links.statistic_ratio(GDC_LINK, cons, logits).numpy()
+        for j, name in enumerate(MODALITIES):
+            out[name] = delta[j]
+            out[f"{name}_peak"] = peaks[name]
+        return out
+
+    return expert_pass(models, manifest, rgb, depth, measure, batch)
 
 
 def summarise(per_condition: dict[str, dict[str, np.ndarray]], k: float, k_gdc: float | None = None) -> list[dict]:
@@ -237,10 +234,10 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from uno_gym import conditions as cond_lib
+    from uno_gym.agents.engine.rollout import rollout_frames
     from uno_gym.agents.engine.run import policy_path
-    from uno_gym.agents.inspect.diagnose import rollout_frames
     from uno_gym.agents.policy.load import load_policy
-    from uno_gym.perception.loader import LOOP_CALIBRATION
+    from uno_gym.perception import loop_calibration
     from uno_gym.perception.weights import shipped_dir
 
     entry = catalog.env_entry(args.env_id)
@@ -251,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
     for c in conds:
         cond_lib.check_name(c)
     weights = shipped_dir(entry.id)
-    loop = json.loads((weights / LOOP_CALIBRATION).read_text())
+    loop = loop_calibration.read(weights)
     k = float(loop.get("relative_link_power") or 0.0)
     k_gdc = loop.get("consistency_link_power")
     policy = load_policy(policy_path(entry.id))

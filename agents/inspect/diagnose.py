@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uno_gym import catalog
+from uno_gym.agents.engine.rollout import recorded_env, rollout_frames
 from uno_gym.options import add_env, add_out, add_seeds, comma_list
 from uno_gym.perception.metrics import confusion as confusion_counts
 from uno_gym.perception.metrics import iou_per_class
@@ -33,20 +34,6 @@ def _mode_downsample(seg: np.ndarray, size: int, num_classes: int) -> np.ndarray
     from uno_gym.wrappers import area_downsample
 
     return area_downsample(onehot, (size, size))[0].argmax(0)
-
-
-def recorded_env(env_id: str, front_end: str) -> Any:
-    """``PerceptionObservation`` over an env that remembers its last raw observation (``.env.last``)."""
-    import gymnasium as gym
-
-    from uno_gym.wrappers import PerceptionObservation
-
-    class Recorder(gym.ObservationWrapper):
-        def observation(self, observation):
-            self.last = observation
-            return observation
-
-    return PerceptionObservation(Recorder(gym.make(env_id)), front_end, (32, 32))
 
 
 def run_diagnosed_episode(env: Any, policy: Any, condition: str, seed: int, keep_frames: bool = False) -> dict:
@@ -84,54 +71,6 @@ def misreads(confusion: np.ndarray, class_names: tuple[str, ...], top: int = 3) 
     np.fill_diagonal(share, 0.0)
     order = np.argsort(share, axis=None)[::-1][:top]
     return [(class_names[i], class_names[j], float(share[i, j])) for i, j in zip(*np.unravel_index(order, share.shape))]
-
-
-def rollout_frames(env_id: str, policy: Any, episodes: list[tuple[int, str, str]], stride: int = 1,
-                   max_frames: int | None = None, progress: bool = False) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """The raw RGB and depth frames the policy sees, every ``stride`` steps, over ``episodes`` of (seed,
-    front-end driving, condition), up to ``max_frames`` in all; also each episode's step count."""
-    envs: dict[str, Any] = {}
-    rgb, depth, steps = [], [], []
-    for seed, fe, cond in tqdm(episodes, desc="rollouts", unit="episode", disable=not progress):
-        env = envs.setdefault(fe, recorded_env(env_id, fe))
-        obs, _ = env.reset(seed=seed, options={"condition": cond})
-        step = 0
-        while max_frames is None or len(rgb) < max_frames:
-            action, _ = policy.predict(obs, deterministic=True)
-            obs, _, term, trunc, _ = env.step(action)
-            step += 1
-            if step % stride == 0:
-                rgb.append(env.env.last["rgb"].copy())
-                depth.append(env.env.last["depth"].copy())
-            if term or trunc:
-                break
-        steps.append(step)
-    for env in envs.values():
-        env.close()
-    return np.stack(rgb), np.stack(depth), steps
-
-
-def frame_metrics(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, dict[str, np.ndarray]]:
-    """Expert -> metric -> per-image values ``(N,)`` of the entropy and TempNet temperature UNO uses, on uint8
-    RGB and metric depth frames (in batches of ``batch``), with the networks of ``weights`` (and their
-    ``max_depth``)."""
-    import torch
-
-    from uno_gym.perception.weights import load_models
-    from uno_gym.preprocess import to_tensors
-    from uno_gym.uno import per_image_metrics
-
-    models, manifest = load_models(weights)
-    max_depth = float(manifest["max_depth"])
-    out: dict[str, dict[str, list[np.ndarray]]] = {}
-    with torch.no_grad():
-        for i in range(0, len(rgb), batch):
-            r, d = to_tensors(rgb[i : i + batch], depth[i : i + batch].astype(np.float32), max_depth)
-            for expert, x in (("rgb", r), ("depth", d)):
-                vals = per_image_metrics(models[expert], models[f"tempnet_{expert}"], x, ("entropy", "temperature"))
-                for m, v in vals.items():
-                    out.setdefault(expert, {}).setdefault(m, []).append(v.numpy())
-    return {e: {m: np.concatenate(v) for m, v in per_m.items()} for e, per_m in out.items()}
 
 
 def calibration_table(env_id: str, in_loop: dict[str, dict[str, np.ndarray]],
@@ -251,15 +190,16 @@ def run(args: argparse.Namespace) -> int:
                      f"after {ep['steps']} steps{' (off road)' if ep['offroad'] else ''}")
         env.close()
     from uno_gym.perception.dataset import load_split
+    from uno_gym.perception.expert_pass import expert_metrics
     from uno_gym.perception.weights import shipped_dir
 
     weights = shipped_dir(entry.id)
     rgb, depth, _ = rollout_frames(entry.id, policy, [(s, catalog.HEADLINE, "fog_0") for s in seeds[:3]],
                                    max_frames=600)
-    in_loop = frame_metrics(weights, rgb, depth)
+    in_loop = expert_metrics(weights, rgb, depth)
     val, _ = load_split(args.data, "val")
     sel = np.flatnonzero(val["fog"] == 0.0)
-    split = frame_metrics(weights, val["rgb"][sel], val["depth"][sel].astype(np.float32))
+    split = expert_metrics(weights, val["rgb"][sel], val["depth"][sel].astype(np.float32))
     report = {"env_id": entry.id, "seeds": [seeds[0], seeds[-1]], "rows": rows, "drawn": drawn,
               "calibration": calibration_table(entry.id, in_loop, split), "in_loop_frames": int(len(rgb)),
               "split_frames": int(len(sel))}

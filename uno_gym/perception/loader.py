@@ -10,10 +10,7 @@ environment that differs, and runs on a torch ``device`` (outputs come back to t
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -27,7 +24,10 @@ from uno_gym.preprocess import to_tensors
 from uno_gym.uncertainty import CalibrationStats
 from uno_gym.uno import UNOFusion
 
+from . import loop_calibration
 from .frontend import FrontEnd, check_device
+from .loop_calibration import FILE as LOOP_CALIBRATION
+from .loop_calibration import LoopCalibration
 from .weights import is_shipped, load_models, shipped_dir, verify_sha256
 
 EXPERT_INPUTS = {"rgb": "rgb", "depth": "depth"}
@@ -89,11 +89,12 @@ class LearnedFrontEnd(FrontEnd):
     describe the training data; the module runs on ``device`` (moved there here). ``backend`` (one of
     ``uno_gym.models.inference.BACKENDS``): how the networks run. ``"eager"``: ``module`` itself;
     ``"auto"`` (default): the fast path, ONNX Runtime on the CPU when installed, else torch, over batch-norm-folded
-    copies of the networks with the fusion in the same graph (about 2x faster per frame at batch 1, see
-    ``benchmarks/perception_speed.py``), or eager where a module has no inference graph. On random inputs every
-    backend gives the eager probabilities within float rounding (``tests/test_fast_inference.py`` holds them to
-    1e-4), and on rendered frames every path (batch size, backend, oneDNN, threads) gives the same fused classes
-    (``benchmarks/backend_agreement.py``; the SegNet pooling switches are continuous, ``models/switches.py``).
+    copies of the networks with the fusion in the same graph (faster per frame at small batches: one graph, no
+    Python between the networks; measured by ``benchmarks/perception_speed.py``), or eager where a module has no
+    inference graph. On random inputs every backend gives the eager probabilities within float rounding
+    (``tests/test_fast_inference.py`` holds them to 1e-4), and on rendered frames every path (batch size, backend,
+    oneDNN, threads) gives the same fused classes (``benchmarks/backend_agreement.py``; the SegNet pooling switches
+    are continuous, ``models/switches.py``).
     ``module`` stays the eager module.
     """
 
@@ -151,95 +152,10 @@ class LearnedFrontEnd(FrontEnd):
                 f"backend={self.backend!r})")
 
 
-LOOP_CALIBRATION = catalog.LOOP_FILE
-"""Deviation-ratio statistics of the in-loop frames and the links' chosen k (``uno-gym calibrate loop``)."""
-
-
-@dataclass(frozen=True, init=False)
-class LoopCalibration:
-    """What ``calibration_loop.json`` holds: the in-loop statistics, and by key every artefact of the catalogue's link
-    types found in it (their k, their statistics)."""
-
-    stats: CalibrationStats
-    values: Mapping[str, Any]
-    """Artefact key (``catalog.LINK_TYPES``: ``link_power``, ``relative_link_power``, ``consistency``, ...) -> its
-    value (a float k, or ``CalibrationStats``); absent keys were not written yet."""
-
-    def __init__(self, stats: CalibrationStats, link_power: float | None = None,
-                 relative_link_power: float | None = None, consistency: CalibrationStats | None = None,
-                 consistency_link_power: float | None = None, values: Mapping[str, Any] | None = None) -> None:
-        merged = {"link_power": link_power, "relative_link_power": relative_link_power, "consistency": consistency,
-                  "consistency_link_power": consistency_link_power, **(values or {})}
-        object.__setattr__(self, "stats", stats)
-        object.__setattr__(self, "values", MappingProxyType({k: v for k, v in merged.items() if v is not None}))
-
-    def get(self, key: str) -> Any:
-        """The artefact ``key`` (None if absent)."""
-        return self.values.get(key)
-
-    def power(self, kind: catalog.LinkType) -> float | None:
-        """The stored k of link type ``kind`` (None if absent)."""
-        return self.get(kind.power.key)
-
-    def statistics(self, kind: catalog.LinkType) -> CalibrationStats | None:
-        """The further statistics link type ``kind`` reads (None if it reads none or they are absent)."""
-        return None if kind.statistics is None else self.get(kind.statistics.key)
-
-    def has(self, artefact: Artefact) -> bool:
-        """Whether it holds ``artefact`` (of ``calibration_loop.json``)."""
-        return artefact.file == LOOP_CALIBRATION and (artefact.key is None or artefact.key in self.values)
-
-    @property
-    def link_power(self) -> float | None:
-        """k of the ``-cl`` front-ends' link δ^k (chosen on the validation degradations by mIoU)."""
-        return self.get("link_power")
-
-    @property
-    def relative_link_power(self) -> float | None:
-        """k of the ``-gd`` front-ends' link (None until ``uno-gym calibrate link`` has written it)."""
-        return self.get("relative_link_power")
-
-    @property
-    def consistency(self) -> CalibrationStats | None:
-        """In-loop statistics of the experts' disagreement (the ``-gdc`` link), None until written."""
-        return self.get("consistency")
-
-    @property
-    def consistency_link_power(self) -> float | None:
-        """k of the ``-gdc`` front-end's link, None until chosen."""
-        return self.get("consistency_link_power")
-
-
-def loop_artefacts() -> tuple[Artefact, ...]:
-    """Every keyed artefact of ``calibration_loop.json`` the catalogue's link types read."""
-    out: dict[str, Artefact] = {}
-    for kind in catalog.LINK_TYPES.values():
-        for a in (kind.power, kind.statistics):
-            if a is not None and a.file == LOOP_CALIBRATION and a.key:
-                out.setdefault(a.key, a)
-    return tuple(out.values())
-
-
 def load_loop_calibration(path: Path, num_classes: int, required: bool) -> LoopCalibration | None:
-    """``path/calibration_loop.json`` (None if absent and not ``required``; ValueError if damaged)."""
-    file = path / LOOP_CALIBRATION
-    if not file.is_file():
-        if required:
-            raise ValueError(f"{file} is missing: the -cl front-ends need it (`uno-gym calibrate loop ENV --out {path}`)")
-        return None
-    try:
-        data = json.loads(file.read_text())
-        stats = CalibrationStats.from_dict(data)
-        values = {}
-        for a in loop_artefacts():
-            if data.get(a.key) is not None:
-                values[a.key] = float(data[a.key]) if a.value == "power" else CalibrationStats.from_dict(data[a.key])
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"corrupted loop calibration {file}: {err!r}") from err
-    if stats.num_classes != num_classes or any(e not in stats.mean for e in EXPERT_INPUTS):
-        raise ValueError(f"loop calibration {file} does not fit these weights ({num_classes} classes, experts "
-                         f"{list(EXPERT_INPUTS)})")
-    return LoopCalibration(stats, values=values)
+    """``path/calibration_loop.json`` for these experts (None if absent and not ``required``; ValueError if damaged):
+    ``loop_calibration.load``, the file's owner."""
+    return loop_calibration.load(path, num_classes, required, experts=EXPERT_INPUTS)
 
 
 def missing_artefacts(front_end: str | FrontEndEntry, loop: LoopCalibration | None,
