@@ -12,6 +12,9 @@ import json
 from pathlib import Path
 
 ENVS = ("Drive-v0", "Navigate-v0")
+LATER_JOBS = ("rest", "references")
+"""Suffixes of agreement files from later jobs merged into an env's table (``references``: protocol v1's reference
+front-ends, added after the first runs)."""
 
 
 def _load(path: Path) -> dict | None:
@@ -75,15 +78,21 @@ def render(folder: Path) -> str:
         after = _load(folder / f"{env}.json")
         if after is None:
             continue
-        before, miou, layers, rest = (_load(folder / f"{env}-{k}.json") for k in ("before", "miou", "layers", "rest"))
-        if rest and rest["paths"] == after["paths"]:  # the same paths run for more front-ends in a second job
-            after = {**after, "results": {**after["results"], **rest["results"]}}
+        before, miou, layers = (_load(folder / f"{env}-{k}.json") for k in ("before", "miou", "layers"))
+        later = []
+        for job in LATER_JOBS:  # the same paths run for more front-ends in a later job
+            extra = _load(folder / f"{env}-{job}.json")
+            if extra and extra["paths"] == after["paths"]:
+                after = {**after, "results": {**after["results"], **extra["results"]}}
+                later.append(f"{', '.join(extra['results'])} (`{env}-{job}.json`)")
         md += [f"## {env}", "",
                f"Agreement over {after['frames']} rendered frames (fog {', '.join(f'{f:g}' for f in after['fogs'])}), "
                f"worst pair of {len(after['paths'])} paths ({', '.join(after['paths'])}); target >= 99.99 % of "
                f"pixels and max |Δp| <= 1e-3. Before: the plain argmax on "
                f"{len(before['paths']) if before else 0} paths ({', '.join(before['paths']) if before else '-'}).",
                "", *agreement_table(before, after), ""]
+        if later:
+            md += ["Measured in a later job on the same frames and paths: " + "; ".join(later) + ".", ""]
         if layers:
             md += [f"Where the paths part ({layers['frames']} rendered frames, eager, batch 64 against batch 1, every "
                    "convolution's output; a flip is an unpooling weight that moved by more than 0.5; "
@@ -97,8 +106,8 @@ def render(folder: Path) -> str:
 
 def main(argv: list[str] | None = None) -> str:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folder", help="folder with <env>.json (and <env>-rest.json), <env>-before.json, <env>-miou.json, "
-                   "<env>-layers.json")
+    p.add_argument("folder", help="folder with <env>.json (and <env>-rest.json, <env>-references.json), "
+                   "<env>-before.json, <env>-miou.json, <env>-layers.json")
     args = p.parse_args(argv)
     text = render(Path(args.folder))
     (Path(args.folder) / "README.md").write_text(text)

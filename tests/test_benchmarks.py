@@ -88,5 +88,8 @@ def test_switches_miou_and_layer_diagnosis_and_page(tiny_study, tmp_path):
                                                    "--batches", "1", "--threads", "1", "--weights", str(root / "weights"),
                                                    "--out", str(folder / "Navigate-v0.json")])
     assert agreement["results"]["depth"]["paths"] == 3
+    later = {**agreement, "results": {"rgb-later": agreement["results"]["depth"]}}  # a later job on the same paths
+    (folder / "Navigate-v0-references.json").write_text(json.dumps(later))
     text = _module("determinism_report").main([str(folder)])
     assert "## Navigate-v0" in text and "| depth |" in text and json.loads((folder / "Navigate-v0.json").read_text())
+    assert "| rgb-later |" in text and "later job on the same frames and paths: rgb-later" in text
