@@ -103,7 +103,8 @@ class Artefact:
     key: str | None = None
     """Key inside that JSON file (None: the file itself)."""
     value: str = "statistics"
-    """What it holds: ``"statistics"`` (``CalibrationStats``), ``"power"`` (a link power k) or ``"temperatures"``."""
+    """What it holds: ``"statistics"`` (``CalibrationStats``), ``"power"`` (a link power k), ``"temperatures"`` or
+    ``"local"`` (the per-patch statistics of ``uno_gym.local_uncertainty``, at the chosen patch size)."""
     writer: str = "uno-gym perception train"
     """The command that writes it, named when it is missing."""
 
@@ -140,6 +141,10 @@ CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
     Calibration("loop", True, Artefact(LOOP_FILE, writer="uno-gym calibrate loop ENV --data DATA --out WEIGHTS"),
                 "deviation ratios against the in-loop statistics, the frames the shipped policy sees (the -cl, -gd and "
                 "-gdc front-ends, and the switches compared with them: delta-switch, max-confidence)"),
+    Calibration("local", True, Artefact(LOOP_FILE, "local", "local",
+                                        "uno-gym calibrate local ENV --data DATA --out WEIGHTS"),
+                "a δ map per expert: deviation ratios per patch against in-loop statistics of each patch position "
+                "(the region front-ends, uno_gym.region_front_ends)"),
 )})
 """The calibrations a fusion front-end can use, by name."""
 

@@ -4,7 +4,11 @@ code it runs. Only the command you run is imported."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import io
+import os
+import shlex
 import sys
 from typing import NamedTuple
 
@@ -53,6 +57,8 @@ COMMANDS: tuple[Command, ...] = (
             "in-loop statistics of the experts' disagreement (uno++-gdc)", "calibrate-consistency"),
     Command("calibrate", "link", "uno_gym.agents.calibrate.choose_link",
             "the -gd / -gdc link power, by closed-loop validation episodes", "choose-link"),
+    Command("calibrate", "local", "uno_gym.agents.calibrate.local",
+            "per-patch statistics and patch size of the region front-ends", None),
     Command("inspect", "show", "uno_gym.show",
             "clean vs degraded RGB, depth and segmentation (a PNG)", "show"),
     Command("inspect", "diagnose", "uno_gym.agents.inspect.diagnose",
@@ -67,8 +73,8 @@ GROUPS: dict[str, str] = {
     "calibrate": "fit the in-loop statistics and link powers of the -cl / -gd / -gdc front-ends",
     "inspect": "look at frames, fusion maps and uncertainty profiles",
 }
-__all__ = ["COMMANDS", "FORMER_NAMES", "GROUPS", "PLUGIN_HELP", "Command", "build_parser", "full_name", "load_command",
-           "main"]
+__all__ = ["COMMANDS", "FORMER_NAMES", "GROUPS", "PLUGIN_HELP", "Command", "build_parser", "check_recorded_command",
+           "full_name", "load_command", "main"]
 
 
 def full_name(cmd: Command) -> str:
@@ -168,3 +174,39 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def _load_plugins(argv: list[str]) -> None:
+    """Import the ``--plugins`` the command names, as ``uno-gym`` does before parsing, so plugin names are valid."""
+    plugins = _plugins_in(argv)
+    if plugins:
+        from uno_gym.plugins import load_plugins
+
+        load_plugins(plugins)
+
+
+def check_recorded_command(command: str) -> None:
+    """Raise ValueError unless ``command`` is recorded as a user types it today: ``uno-gym`` with no interpreter or
+    absolute path before it, no former flat command name, and arguments that today's parser accepts (parsed only,
+    never run)."""
+    from uno_gym.recorded_commands import PROG, split_command
+
+    prefix, argv = split_command(command)
+    absolute = [t for t in prefix if os.path.isabs(t) or t.startswith("~")]
+    if absolute:
+        raise ValueError(f"recorded command {command!r} names the interpreter path {absolute[0]!r}: record it as "
+                         f"typed, '{PROG} {shlex.join(argv)}'")
+    if prefix != [PROG]:
+        raise ValueError(f"recorded command {command!r} runs {PROG} as {shlex.join(prefix)!r}: record it as "
+                         f"typed, '{PROG} {shlex.join(argv)}'")
+    if argv and argv[0] in FORMER_NAMES:
+        raise ValueError(f"recorded command {command!r} uses the former name '{PROG} {argv[0]}', now "
+                         f"'{PROG} {FORMER_NAMES[argv[0]]}'")
+    _load_plugins(argv)
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            build_parser().parse_args(argv)
+    except SystemExit as exc:
+        message = err.getvalue().strip().splitlines()[-1:] or [f"it exits (status {exc.code}) without running"]
+        raise ValueError(f"recorded command {command!r} does not parse today: {message[0]}") from None

@@ -157,9 +157,10 @@ def combine_average(ps: Sequence[torch.Tensor]) -> torch.Tensor:
     return total.div_(len(ps))
 
 
-def first_max(score: torch.Tensor) -> torch.Tensor:
-    """Bool mask along dim 0 of the first maximum of ``score`` (ties go to the first entry); no host sync."""
-    top = score == score.amax(dim=0, keepdim=True)
+def first_max(score: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """Bool mask along dim 0 of the first maximum of ``score`` (ties, within ``margin`` of the maximum, go to the
+    first entry); no host sync."""
+    top = score >= score.amax(dim=0, keepdim=True) - margin if margin else score == score.amax(dim=0, keepdim=True)
     return top & (top.to(torch.int32).cumsum(dim=0) == 1)
 
 
@@ -171,14 +172,18 @@ def combine_max_confidence(ps: Sequence[torch.Tensor]) -> torch.Tensor:
     return (stacked * first_max(stacked.amax(dim=2, keepdim=True))).sum(dim=0)
 
 
-def combine_delta_switch(ps: Sequence[torch.Tensor], delta: torch.Tensor) -> torch.Tensor:
-    """Per image, the distribution of the expert with the highest deviation ratio ``delta`` ``(E, B)`` (ties: the
-    first expert), alone."""
+def combine_delta_switch(ps: Sequence[torch.Tensor], delta: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """The distribution of the expert with the highest deviation ratio ``delta`` (ties, within ``margin``: the first
+    expert), alone: per image for ``delta`` ``(E, B)``, per pixel for a δ map ``(E, B, H, W)`` (the region switch)."""
     if not ps:
         raise ValueError("fusion needs at least one expert; got none")
     stacked = torch.stack(list(ps))
-    pick = first_max(delta.to(stacked.dtype))
-    return (stacked * pick.reshape(*pick.shape, *([1] * (stacked.ndim - 2)))).sum(dim=0)
+    pick = first_max(delta.to(stacked.dtype), margin)
+    if pick.ndim == 2:
+        return (stacked * pick.reshape(*pick.shape, *([1] * (stacked.ndim - 2)))).sum(dim=0)
+    if pick.ndim == stacked.ndim - 1:
+        return (stacked * pick.unsqueeze(2)).sum(dim=0)
+    raise ValueError(f"delta must be (E, B) or (E, B, H, W) for experts {tuple(stacked.shape)}, got {tuple(delta.shape)}")
 
 
 def max_confidence(experts: Mapping[str, torch.Tensor], leak: torch.Tensor | None = None,

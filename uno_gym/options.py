@@ -54,6 +54,7 @@ FLAGS: dict[str, str] = {
     "--class-weighting": "segmentation loss class weights",
     "--max-train-frames": "cap on training frames",
     "--max-frames": "cap on frames per condition",
+    "--patches": "patch sizes of the region front-ends' local statistics",
     "--frames": "frames in a dataset split",
     "--chunk-frames": "frames per HDF5 chunk",
     "--scene-frames": "frames per scene",

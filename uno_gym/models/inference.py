@@ -212,11 +212,13 @@ class FusionGraph(nn.Module):
     of all that, one network (``(modality or "rgbd", module)``) whose logits are the output.
 
     Outputs (a tuple): single -> ``(logits,)``; otherwise the experts' stacked logits ``(E, B, C, H, W)``,
-    then the TempNets' per-image mean temperatures ``(E, B)`` if any, then the leak's logits if any.
+    then the TempNets' per-image mean temperatures ``(E, B)`` if any (their maps ``(E, B, H, W)`` with
+    ``tempnet_maps``, for the region front-ends), then the leak's logits if any.
     """
 
     def __init__(self, experts: list[tuple[str, nn.Module]] | None = None, tempnets: list[nn.Module] | None = None,
-                 leak: nn.Module | None = None, single: tuple[str, nn.Module] | None = None) -> None:
+                 leak: nn.Module | None = None, single: tuple[str, nn.Module] | None = None,
+                 tempnet_maps: bool = False) -> None:
         super().__init__()
         experts = list(experts or [])
         if (single is None) == (not experts and leak is None):
@@ -229,6 +231,7 @@ class FusionGraph(nn.Module):
         self.experts = nn.ModuleList(e for _, e in experts)
         self.tempnets = None if tempnets is None else nn.ModuleList(tempnets)
         self.leak = leak
+        self.tempnet_maps = bool(tempnet_maps)
 
     def check_inputs(self, rgb: torch.Tensor, depth: torch.Tensor) -> None:
         """The eager models' input checks, once for the whole graph (ValueError on a bad shape)."""
@@ -249,7 +252,9 @@ class FusionGraph(nn.Module):
         out = []
         if len(self.experts):
             out.append(torch.stack([e(x[m]) for m, e in zip(self.modalities, self.experts)]))
-            if self.tempnets is not None:
+            if self.tempnets is not None and self.tempnet_maps:
+                out.append(torch.stack([t(x[m])[:, 0] for m, t in zip(self.modalities, self.tempnets)]))
+            elif self.tempnets is not None:
                 out.append(torch.stack([t.image_mean(x[m]) for m, t in zip(self.modalities, self.tempnets)]))
         if self.leak is not None:
             out.append(self.leak(rgb, depth))

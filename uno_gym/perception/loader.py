@@ -197,6 +197,8 @@ def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats
     if missing:
         raise ValueError(f"front-end {name!r} needs {missing[0]} (`{missing[0].writer}` writes it)")
     rule = get_fusion_rule(entry.fusion)  # ValueError naming the known rules
+    if entry.calibration == "local":
+        return _region(entry, models, loop)
     kind = entry.link_type
     if kind is not None and not rule.links:
         raise ValueError(f"front-end {name!r}: a link needs a fusion rule with link probabilities "
@@ -218,6 +220,19 @@ def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats
         link_power=k,
         **({} if kind is None else {"link": kind.name, "link_statistics": loop.statistics(kind) if k else None}),
     ).eval()  # the link type's maths is uno_gym.links'; k = 0: no link, so no statistics read
+
+
+def _region(entry: FrontEndEntry, models: dict[str, torch.nn.Module], loop: LoopCalibration) -> torch.nn.Module:
+    """A region front-end (``calibration="local"``): δ maps from the local statistics, Noisy-Or or the switch per
+    pixel (``uno_gym.region``)."""
+    from uno_gym.region import REGION_RULES, RegionFusion
+
+    if entry.fusion not in REGION_RULES or entry.link is not None:
+        raise ValueError(f"front-end {entry.name!r}: local calibration takes a fusion rule of {list(REGION_RULES)} "
+                         f"and no link; got fusion {entry.fusion!r}, link {entry.link}")
+    return RegionFusion({e: models[e] for e in EXPERT_INPUTS}, EXPERT_INPUTS,
+                        {e: models[f"tempnet_{e}"] for e in EXPERT_INPUTS}, loop.get("local"), rule=entry.fusion,
+                        leak=models["ssma"] if entry.leak else None).eval()
 
 
 def _rules() -> dict:

@@ -81,13 +81,24 @@ class LoopCalibration:
 
 
 def loop_artefacts() -> tuple[Artefact, ...]:
-    """Every keyed artefact of ``calibration_loop.json`` the catalogue's link types read."""
+    """Every keyed artefact of ``calibration_loop.json`` the catalogue's link types and calibrations read."""
     out: dict[str, Artefact] = {}
-    for kind in catalog.LINK_TYPES.values():
-        for a in (kind.power, kind.statistics):
-            if a is not None and a.file == FILE and a.key:
-                out.setdefault(a.key, a)
+    readers = [a for kind in catalog.LINK_TYPES.values() for a in (kind.power, kind.statistics)]
+    for a in [*readers, *(c.reads for c in catalog.CALIBRATIONS.values())]:
+        if a is not None and a.file == FILE and a.key:
+            out.setdefault(a.key, a)
     return tuple(out.values())
+
+
+def _parse(artefact: Artefact, value: Any) -> Any:
+    """An artefact's stored JSON -> its value: k, ``CalibrationStats``, or the chosen patch's ``LocalStats``."""
+    if artefact.value == "power":
+        return float(value)
+    if artefact.value == "local":
+        from uno_gym.local_uncertainty import LocalStats
+
+        return LocalStats.from_dict(value["candidates"][str(int(value["patch"]))])
+    return CalibrationStats.from_dict(value)
 
 
 def path_of(weights: str | Path) -> Path:
@@ -115,7 +126,7 @@ def load(weights: str | Path, num_classes: int, required: bool, experts: Iterabl
         values = {}
         for a in loop_artefacts():
             if data.get(a.key) is not None:
-                values[a.key] = float(data[a.key]) if a.value == "power" else CalibrationStats.from_dict(data[a.key])
+                values[a.key] = _parse(a, data[a.key])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise ValueError(f"corrupted loop calibration {file}: {err!r}") from err
     if stats.num_classes != num_classes or any(e not in stats.mean for e in experts):

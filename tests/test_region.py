@@ -1,0 +1,213 @@
+"""Fusion by region: local deviation ratios, per-pixel Noisy-Or and the region switch, and their front-ends."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+import uno_gym
+from uno_gym import catalog
+from uno_gym.fusion import combine_delta_switch, combine_noisy_or
+from uno_gym.local_uncertainty import LOCAL_METRICS, LocalDelta, LocalStats, entropy_map, patch_means
+from uno_gym.region import RegionFusion, region_fuse
+from uno_gym.uncertainty import DELTA_FLOOR
+
+
+def _stats(mean: float = 1.0, std: float = 0.1, patch: int = 4, grid: tuple[int, int] = (2, 2)) -> LocalStats:
+    shape = (2, len(LOCAL_METRICS), *grid)
+    return LocalStats(patch, ("rgb", "depth"), LOCAL_METRICS, np.full(shape, mean), np.full(shape, std), 10)
+
+
+def test_patch_means_average_whole_squares_and_name_the_valid_sizes():
+    x = torch.arange(16.0).reshape(1, 4, 4)
+    assert torch.equal(patch_means(x, 2), torch.tensor([[[2.5, 4.5], [10.5, 12.5]]]))
+    with pytest.raises(ValueError, match="does not divide into 3x3 patches"):
+        patch_means(x, 3)
+
+
+def test_local_stats_fit_per_position_and_round_trip():
+    rng = np.random.default_rng(0)
+    maps = {e: {m: rng.random((5, 8, 8)) for m in LOCAL_METRICS} for e in ("rgb", "depth")}
+    stats = LocalStats.fit(maps, 4)
+    grid = maps["depth"]["entropy"].reshape(5, 2, 4, 2, 4).mean(axis=(2, 4))
+    assert stats.grid == (2, 2) and stats.frames == 5
+    np.testing.assert_allclose(stats.mean[1, 1], grid.mean(axis=0))
+    np.testing.assert_allclose(stats.std[1, 1], grid.std(axis=0))
+    again = LocalStats.from_dict(json.loads(json.dumps(stats.to_dict())))
+    np.testing.assert_array_equal(again.mean, stats.mean)
+    assert again.experts == stats.experts and again.patch == 4
+    assert again.subset(["depth"]).experts == ("depth",)
+    with pytest.raises(ValueError, match="no local statistics for expert"):
+        stats.subset(["lidar"])
+    with pytest.raises(ValueError, match="no 'entropy' maps"):
+        LocalStats.fit({"rgb": {"temperature": maps["rgb"]["temperature"]}}, 4)
+
+
+def test_local_delta_falls_only_around_the_uncertain_patch():
+    stats = _stats(mean=1.0, std=0.1, patch=4, grid=(2, 2))
+    maps = torch.ones(2, 2, 1, 8, 8)  # (E, M, B, H, W) at the in-distribution mean: δ = 1
+    maps[0, 1, 0, :4, :4] = 5.0  # rgb entropy high in the top-left patch only
+    delta = LocalDelta(stats, ["rgb", "depth"])
+    grid = delta.grid(maps)
+    assert torch.allclose(grid[1], torch.ones(1, 2, 2))  # depth healthy everywhere
+    assert grid[0, 0, 0, 0] < 0.3 and torch.allclose(grid[0, 0, 1, 1], torch.tensor(1.0))
+    smooth = delta(maps)
+    assert smooth.shape == (2, 1, 8, 8) and float(smooth.min()) >= DELTA_FLOOR and float(smooth.max()) <= 1.0
+    assert smooth[0, 0, 0, 0] < smooth[0, 0, 7, 7] and torch.allclose(smooth[0, 0, 7, 7], torch.tensor(1.0))
+    with pytest.raises(ValueError, match="patch grid"):
+        delta(torch.ones(2, 2, 1, 16, 16))
+
+
+def test_temperature_falls_count_as_uncertain():
+    stats = _stats(mean=1.0, std=0.1, patch=4, grid=(1, 1))
+    maps = torch.ones(2, 2, 1, 4, 4)
+    maps[1, 0] = 0.2  # depth TempNet temperature far below its in-distribution mean
+    grid = LocalDelta(stats, ["rgb", "depth"]).grid(maps)
+    assert float(grid[0]) == 1.0 and float(grid[1]) < 0.5
+
+
+def test_region_noisy_or_at_delta_one_is_the_papers_noisy_or():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 3, 5, 4, 4)
+    ones = torch.ones(2, 3, 4, 4)
+    expected = combine_noisy_or(list(torch.softmax(logits, dim=2).unbind(0)))
+    assert torch.allclose(region_fuse(logits, ones), expected, atol=1e-6)
+
+
+def test_region_fusion_follows_the_healthy_expert_region_by_region():
+    c = 4
+    rgb = torch.zeros(1, c, 2, 2)
+    depth = torch.zeros(1, c, 2, 2)
+    rgb[0, 0] = 6.0  # rgb says class 0 everywhere
+    depth[0, 1] = 4.0  # depth says class 1 everywhere, less sharply
+    logits = torch.stack([rgb, depth])
+    delta = torch.ones(2, 1, 2, 2)
+    delta[0, 0, :, 0] = DELTA_FLOOR  # rgb degraded in the left column
+    delta[1, 0, :, 1] = DELTA_FLOOR  # depth degraded in the right column
+    fused = region_fuse(logits, delta).argmax(1)[0]
+    assert fused[:, 0].tolist() == [1, 1] and fused[:, 1].tolist() == [0, 0]
+    switched = region_fuse(logits, delta, rule="delta_switch")
+    assert torch.allclose(switched[0, :, :, 0], torch.softmax(depth, 1)[0, :, :, 0])
+    assert torch.allclose(switched[0, :, :, 1], torch.softmax(rgb, 1)[0, :, :, 1])
+    with pytest.raises(ValueError, match="no leak"):
+        region_fuse(logits, delta, leak_logits=rgb, rule="delta_switch")
+    with pytest.raises(ValueError, match="valid: \\['noisy_or', 'delta_switch'\\]"):
+        region_fuse(logits, delta, rule="soft_mult")
+
+
+def test_delta_switch_takes_per_image_and_per_pixel_deltas():
+    ps = [torch.full((1, 2, 1, 2), 0.5), torch.tensor([[[[0.9, 0.2]], [[0.1, 0.8]]]])]
+    per_image = combine_delta_switch(ps, torch.tensor([[0.2], [0.9]]))
+    assert torch.equal(per_image, ps[1])
+    per_pixel = combine_delta_switch(ps, torch.tensor([[[[1.0, 0.1]]], [[[0.5, 0.6]]]]))
+    assert per_pixel[0, :, 0, 0].tolist() == [0.5, 0.5] and torch.allclose(per_pixel[0, :, 0, 1], ps[1][0, :, 0, 1])
+    with pytest.raises(ValueError, match="delta must be"):
+        combine_delta_switch(ps, torch.ones(2, 1, 2))
+
+
+def test_the_region_switch_keeps_the_first_expert_where_both_are_healthy_up_to_rounding():
+    logits = torch.stack([torch.tensor([[[[3.0]], [[0.0]]]]), torch.tensor([[[[0.0]], [[3.0]]]])])  # (2, 1, 2, 1, 1)
+    rounding = torch.tensor([[[[0.99999994]]], [[[1.0]]]])
+    assert region_fuse(logits, rounding, rule="delta_switch").argmax(1).item() == 0
+    clearly = torch.tensor([[[[0.5]]], [[[1.0]]]])
+    assert region_fuse(logits, clearly, rule="delta_switch").argmax(1).item() == 1
+
+
+def _tiny_region(rule: str = "noisy_or", leak: bool = True) -> RegionFusion:
+    from uno_gym.models.config import ModelConfig
+    from uno_gym.models.segnet import SegNet
+    from uno_gym.models.ssma import SSMA
+    from uno_gym.models.tempnet import TempNet
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(width=4, tempnet_width=2, ssma_width=4)
+    experts = {"rgb": SegNet(3, 5, width=cfg.width, depth=cfg.depth), "depth": SegNet(1, 5, width=cfg.width,
+                                                                                         depth=cfg.depth)}
+    tempnets = {"rgb": TempNet(3, width=2), "depth": TempNet(1, width=2)}
+    ssma = SSMA(5, width=4) if leak else None
+    return RegionFusion(experts, {"rgb": "rgb", "depth": "depth"}, tempnets, _stats(1.5, 0.2, 8, (2, 2)),
+                        rule=rule, leak=ssma).eval()
+
+
+@pytest.mark.parametrize("rule,leak", [("noisy_or", True), ("delta_switch", False)])
+def test_region_module_fast_path_matches_eager(rule, leak):
+    from uno_gym.perception.loader import LearnedFrontEnd
+
+    module = _tiny_region(rule, leak)
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 256, (3, 16, 16, 3), dtype=np.uint8)
+    depth = rng.uniform(0.5, 40.0, (3, 16, 16, 1)).astype(np.float32)
+    eager = LearnedFrontEnd("r", module, 5, 50.0, tuple("abcde"), frame_size=(16, 16), backend="eager")
+    fast = LearnedFrontEnd("r", module, 5, 50.0, tuple("abcde"), frame_size=(16, 16), backend="torch")
+    (pe, de), (pf, df) = eager.predict(rgb, depth), fast.predict(rgb, depth)
+    assert pe.shape == (3, 5, 16, 16) and np.allclose(pe.sum(1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(pf, pe, atol=1e-4)
+    assert set(de) == {"rgb", "depth"} and all(np.all((v >= 0) & (v <= 1)) for v in de.values())
+    np.testing.assert_allclose(df["rgb"], de["rgb"], atol=1e-5)
+
+
+def test_region_module_refuses_what_it_cannot_use():
+    module = _tiny_region()
+    with pytest.raises(ValueError, match="needs a TempNet"):
+        RegionFusion(dict(module.experts), module.inputs, {"rgb": module.tempnets["rgb"]}, module.stats)
+    with pytest.raises(ValueError, match="unknown region rule"):
+        RegionFusion(dict(module.experts), module.inputs, dict(module.tempnets), module.stats, rule="soft_mult")
+    with pytest.raises(ValueError, match="no leak"):
+        RegionFusion(dict(module.experts), module.inputs, dict(module.tempnets), module.stats, rule="delta_switch",
+                     leak=module.leak)
+
+
+def test_region_front_ends_are_variants_that_read_the_local_key():
+    with uno_gym.registry_scope():
+        from uno_gym import region_front_ends
+
+        region_front_ends.register()
+        for name, base in region_front_ends.REGION_FRONT_ENDS.items():
+            entry = catalog.front_end(name)
+            assert entry.calibration == "local" and entry.fusion == catalog.front_end(base).fusion
+            assert catalog.loop_calibrated(name) and entry.study_rank is None
+            assert [a.key for a in entry.artefacts()] == ["local"]
+    assert "uno++-region" not in catalog.front_ends()
+
+
+@pytest.mark.slow
+def test_region_front_ends_load_from_weights_with_local_statistics(tiny_study, tmp_path):
+    from uno_gym.agents.calibrate.local import choose_patch, local_maps
+    from uno_gym.perception import load_front_end, loop_calibration
+    from uno_gym.perception.dataset import load_split
+
+    root, _, _ = tiny_study
+    weights = tmp_path / "w"
+    shutil.copytree(root / "weights", weights)
+    with uno_gym.registry_scope():
+        from uno_gym import region_front_ends
+
+        region_front_ends.register()
+        with pytest.raises(ValueError, match="calibrate local"):
+            load_front_end("uno++-region", env="Navigate", weights=weights)
+        val, _ = load_split(root / "data", "val")
+        maps = local_maps(weights, val["rgb"], val["depth"])
+        assert maps["rgb"]["entropy"].shape == val["segmentation"].shape
+        candidates = {p: LocalStats.fit(maps, p) for p in (4, 8)}
+        chosen, selection = choose_patch(weights, root / "data", candidates, progress=False)
+        assert chosen in (4, 8) and set(selection["miou"]["4"]) >= set(catalog.protocol_grid("v1", validation=True))
+        value = {"patch": chosen, "candidates": {str(p): s.to_dict() for p, s in candidates.items()},
+                 "selection": selection}
+        loop_calibration.update(weights, {"local": value}, command="test")
+        env = gymnasium.make("uno_gym/Navigate-v0", width=32, height=32)
+        for name in region_front_ends.REGION_FRONT_ENDS:
+            fe = load_front_end(name, env="Navigate", weights=weights)
+            assert fe.module.stats.patch == chosen and fe.backend != "eager"
+            uno_gym.check_front_end(fe, env)
+            probs, deltas = fe.predict(val["rgb"][:4], val["depth"][:4])
+            eager = load_front_end(name, env="Navigate", weights=weights, backend="eager")
+            eager_probs = eager.predict(val["rgb"][:4], val["depth"][:4])[0]
+            np.testing.assert_allclose(probs, eager_probs, atol=1e-4)
+            assert set(deltas) == {"rgb", "depth"}
+        env.close()
+    assert float(entropy_map(torch.zeros(1, 4, 2, 2)).max()) == pytest.approx(np.log(4))

@@ -1,0 +1,120 @@
+"""Fusion by region: UNO with a δ map per expert (``uno_gym.local_uncertainty``) instead of one δ per frame.
+
+``region_fuse`` is the maths: each expert's logits are scaled pixel by pixel by its δ map, ``softmax(z · δ)``, the
+leak expert by the pixel-wise minimum of the experts' maps, then Noisy-Or per pixel (the paper's rule, localised);
+with the ``delta_switch`` rule each pixel takes the softmax of the expert with the higher δ there instead (the
+region switch, the comparator that picks where the method combines). ``RegionFusion`` runs the networks (eager, or
+as one fast-path graph with TempNet maps) and reports each expert's frame-mean δ as its ``deltas``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import nn
+
+from .fusion import combine_delta_switch, get_fusion_rule
+from .local_uncertainty import LOCAL_METRICS, LocalDelta, LocalStats, entropy_map
+from .models.inference import FusionGraph, inference_copy
+
+REGION_RULES: tuple[str, ...] = ("noisy_or", "delta_switch")
+"""Rules a region front-end takes: Noisy-Or per pixel with local δ, or the per-pixel switch by local δ."""
+SWITCH_MARGIN = 1e-3
+"""The region switch leaves the first expert only where another's δ is higher by more than this: where both are
+healthy their upsampled maps equal 1 up to rounding (0.99999994 against 1), and a bare argmax would flip pixels
+between arithmetic paths."""
+
+
+def local_maps(logits: torch.Tensor, temperature: torch.Tensor, metrics: Sequence[str]) -> torch.Tensor:
+    """Stacked per-pixel metric maps ``(E, M, B, H, W)`` from logits ``(E, B, C, H, W)`` and TempNet maps
+    ``(E, B, H, W)``, metrics in ``metrics`` order."""
+    by_name = {"temperature": temperature, "entropy": entropy_map(logits)}
+    return torch.stack([by_name[m] for m in metrics], dim=1)
+
+
+def region_fuse(logits: torch.Tensor, delta: torch.Tensor, leak_logits: torch.Tensor | None = None,
+                rule: str = "noisy_or") -> torch.Tensor:
+    """Fused probabilities ``(B, C, H, W)`` from expert logits ``(E, B, C, H, W)`` and δ maps ``(E, B, H, W)``.
+
+    ``noisy_or``: Noisy-Or over ``softmax(z_e · δ_e)`` per pixel (and the leak's ``softmax(z · min_e δ_e)``);
+    ``delta_switch``: per pixel, the softmax of the expert with the highest δ (within ``SWITCH_MARGIN``: the
+    first), no leak."""
+    if rule not in REGION_RULES:
+        raise ValueError(f"unknown region rule {rule!r}; valid: {list(REGION_RULES)}")
+    fusion = get_fusion_rule(rule)
+    if fusion.by_delta:
+        if leak_logits is not None:
+            raise ValueError("the region switch picks one modality expert per pixel; it takes no leak expert")
+        return combine_delta_switch(list(torch.softmax(logits, dim=2).unbind(0)), delta, SWITCH_MARGIN)
+    inputs = list(torch.softmax(logits * delta.unsqueeze(2), dim=2).unbind(0))
+    if leak_logits is not None:
+        inputs.append(torch.softmax(leak_logits * delta.amin(dim=0).unsqueeze(1), dim=1))
+    return fusion.combine(inputs)
+
+
+class RegionFusion(nn.Module):
+    """Modality experts with TempNets, local statistics and an optional leak: ``(rgb, depth) -> (probs, deltas)``.
+
+    ``experts``: name -> segmentation model; ``inputs``: name -> ``"rgb"`` / ``"depth"``; ``tempnets``: name ->
+    TempNet; ``stats``: the local statistics (``LocalStats``, one patch size); ``rule``: one of ``REGION_RULES``;
+    ``leak``: an RGB-D model (Noisy-Or only). ``deltas`` are each expert's frame-mean δ ``(B,)``, in [0, 1].
+    """
+
+    def __init__(self, experts: Mapping[str, nn.Module], inputs: Mapping[str, str], tempnets: Mapping[str, nn.Module],
+                 stats: LocalStats, rule: str = "noisy_or", leak: nn.Module | None = None) -> None:
+        super().__init__()
+        if rule not in REGION_RULES:
+            raise ValueError(f"unknown region rule {rule!r}; valid: {list(REGION_RULES)}")
+        if not experts:
+            raise ValueError("RegionFusion needs at least one modality expert")
+        missing = [n for n in experts if n not in tempnets]
+        if missing:
+            raise ValueError(f"the local temperature needs a TempNet for expert(s) {missing}")
+        if tuple(stats.metrics) != LOCAL_METRICS:
+            raise ValueError(f"local statistics of metrics {list(stats.metrics)}; a region front-end reads "
+                             f"{list(LOCAL_METRICS)}")
+        if rule == "delta_switch" and leak is not None:
+            raise ValueError("the region switch picks one modality expert per pixel; it takes no leak expert")
+        self.experts = nn.ModuleDict(dict(experts))
+        self.inputs = {n: inputs[n] for n in experts}
+        self.tempnets = nn.ModuleDict({n: tempnets[n] for n in experts})
+        self.leak, self.rule, self.stats = leak, rule, stats
+        self._delta = LocalDelta(stats, list(experts))  # ValueError naming an expert without statistics
+
+    @property
+    def delta_names(self) -> list[str]:
+        """Names of ``forward``'s δ, in order: the modality experts."""
+        return list(self.experts)
+
+    def delta_maps(self, logits: torch.Tensor, temperature: torch.Tensor) -> torch.Tensor:
+        """δ maps ``(E, B, H, W)`` from stacked logits ``(E, B, C, H, W)`` and TempNet maps ``(E, B, H, W)``."""
+        return self._delta(local_maps(logits, temperature, self.stats.metrics))
+
+    def _finish(self, logits: torch.Tensor, temperature: torch.Tensor,
+                leak: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        delta = self.delta_maps(logits, temperature)
+        return region_fuse(logits, delta, leak, self.rule), delta.mean(dim=(-2, -1))
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Fused probabilities ``(B, C, H, W)`` and each expert's frame-mean δ ``(B,)``."""
+        x = {"rgb": rgb, "depth": depth}
+        logits = torch.stack([self.experts[n](x[m]) for n, m in self.inputs.items()])
+        temperature = torch.stack([self.tempnets[n](x[m])[:, 0] for n, m in self.inputs.items()])
+        leak = self.leak(rgb, depth) if self.leak is not None else None
+        fused, delta = self._finish(logits, temperature, leak)
+        return fused, dict(zip(self.delta_names, delta.unbind(0)))
+
+    def inference_graph(self) -> FusionGraph:
+        """The networks as one graph of folded copies, the TempNets giving their maps (``finish_graph`` fuses)."""
+        experts = [(self.inputs[n], inference_copy(e)) for n, e in self.experts.items()]
+        tempnets = [inference_copy(self.tempnets[n]) for n in self.experts]
+        leak = None if self.leak is None else inference_copy(self.leak)
+        return FusionGraph(experts, tempnets, leak, tempnet_maps=True)
+
+    def finish_graph(self, outputs: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``inference_graph()``'s outputs -> fused probabilities and frame-mean δ ``(E, B)``: ``forward``'s maths."""
+        it = iter(outputs)
+        logits, temperature = next(it), next(it)
+        leak = next(it) if self.leak is not None else None
+        return self._finish(logits, temperature, leak)
