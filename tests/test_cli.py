@@ -255,7 +255,7 @@ def test_family_names_parse_to_the_full_id(leaves):
     args = cli.build_parser().parse_args(["inspect", "show", "navigate", "--frame-width", "96"])
     assert args.env_id == "uno_gym/Navigate-v0" and (args.width, args.height) == (96, 128)
     with_env = [p for p in leaves.values() if any(a.dest == "env_id" for a in p._actions)]
-    assert len(with_env) == 14
+    assert len(with_env) == 15
     for p in with_env:
         env = next(a for a in p._actions if a.dest == "env_id")
         assert env.type("Drive") == "uno_gym/Drive-v0" and env.type("uno_gym/Navigate-v0") == "uno_gym/Navigate-v0"

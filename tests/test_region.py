@@ -211,3 +211,52 @@ def test_region_front_ends_load_from_weights_with_local_statistics(tiny_study, t
             assert set(deltas) == {"rgb", "depth"}
         env.close()
     assert float(entropy_map(torch.zeros(1, 4, 2, 2)).max()) == pytest.approx(np.log(4))
+
+
+def test_condition_masks_follow_the_frames_regions():
+    from uno_gym import conditions as cond_lib
+    from uno_gym.perception.frames import condition_frames, condition_frames_and_masks
+
+    rng = np.random.default_rng(0)
+    n, h, w = 3, 16, 16
+    test = {"rgb": rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8),
+            "depth": rng.uniform(1, 40, (n, h, w, 1)).astype(np.float32),
+            "segmentation": np.zeros((n, h, w), np.int64), "fog": np.zeros(n, np.float32)}
+    name = catalog.VALIDATION_GRIDS["v1"]["complementary"][0]
+    rgb, depth, seg, masks = condition_frames_and_masks(test, cond_lib.resolve(name), 50.0, seed=0)
+    same = condition_frames(test, cond_lib.resolve(name), 50.0, seed=0)
+    assert np.array_equal(rgb, same[0]) and np.array_equal(depth, same[1])
+    assert masks["rgb"].shape == (n, h, w) and masks["rgb"].any() and masks["depth"].any()
+    assert not (masks["rgb"] & masks["depth"]).any()  # complementary: each sensor dead in a different region
+    changed = (rgb != test["rgb"]).any(axis=-1)
+    assert not changed[~masks["rgb"]].any()  # RGB changes only where its mask says
+
+
+def test_region_scores_split_pixels_by_degraded_sensor():
+    from uno_gym.agents.inspect.regions import REGIONS, pooled, region_of, region_scores
+
+    masks = {"rgb": np.array([[[True, False], [True, False]]]), "depth": np.array([[[False, False], [True, True]]])}
+    region = region_of(masks)
+    assert [REGIONS[i] for i in region.ravel()] == ["rgb only", "neither", "both", "depth only"]
+    seg = np.zeros((1, 2, 2), np.int64)
+    pred = np.array([[[1, 0], [0, 0]]])
+    rows = region_scores(pred, seg, region, 2)
+    assert rows["rgb only"]["accuracy"] == 0.0 and rows["neither"]["accuracy"] == 100.0
+    both = pooled({"a": rows, "b": rows}, ["a", "b"])
+    assert both["rgb only"]["pixels"] == 2 and both["depth only"]["accuracy"] == 100.0
+
+
+@pytest.mark.slow
+def test_inspect_regions_writes_its_table_and_figure(tiny_study, tmp_path):
+    from uno_gym.cli import main
+
+    root, _, _ = tiny_study
+    out = tmp_path / "regions"
+    conds = ",".join(catalog.VALIDATION_GRIDS["v1"]["complementary"])
+    assert main(["inspect", "regions", "uno_gym/Navigate-v0", "--data", str(root / "data"), "--weights",
+                 str(root / "weights"), "--front-ends", "rgb,depth,uno++,uno++-region", "--conditions", conds,
+                 "--out", str(out)]) == 0
+    result = json.loads((out / "regions.json").read_text())
+    assert result["front_ends"] == ["rgb", "depth", "uno++"] and "uno++-region" in result["skipped"]
+    assert set(result["pooled_joint_complementary"]["uno++"]) == {"neither", "rgb only", "depth only", "both"}
+    assert (out / "regions.png").stat().st_size > 0 and "| uno++ |" in (out / "regions.md").read_text()

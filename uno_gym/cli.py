@@ -61,6 +61,8 @@ COMMANDS: tuple[Command, ...] = (
             "per-patch statistics and patch size of the region front-ends", None),
     Command("inspect", "show", "uno_gym.show",
             "clean vs degraded RGB, depth and segmentation (a PNG)", "show"),
+    Command("inspect", "regions", "uno_gym.agents.inspect.regions",
+            "accuracy by which sensor is degraded at each pixel, on validation frames", None),
     Command("inspect", "diagnose", "uno_gym.agents.inspect.diagnose",
             "per-step fused maps, deviation ratios and misread classes along failing episodes", "diagnose"),
     Command("inspect", "delta-profile", "uno_gym.agents.inspect.delta_profile",
