@@ -1,0 +1,75 @@
+"""The retraining plan (benchmarks/retrain.py): every step is a command today's CLI accepts, in a valid order."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from uno_gym.cli import check_recorded_command
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("retrain", ROOT / "benchmarks" / "retrain.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("family", ["Drive", "Navigate"])
+def test_every_step_parses_and_comes_after_what_it_needs(family, tmp_path):
+    retrain = _module()
+    steps = retrain.plan(family, Path("runs/retrain"))
+    names = [s.name for s in steps]
+    assert len(set(names)) == len(names)
+    for i, step in enumerate(steps):
+        assert all(a in names[:i] for a in step.after), f"{step.name} runs before {step.after}"
+        if step.argv:
+            check_recorded_command(step.command)
+    trains = [s for s in steps if ":train-seed" in s.name]
+    assert [s.argv[s.argv.index("--seed") + 1] for s in trains] == ["0", "1", "2"]
+    install = names.index(f"{family.lower()}:install-weights")
+    assert steps[install].after == (f"{family.lower()}:train-seed0",)  # seed 0 ships
+    assert names.index(f"{family.lower()}:accept") < names.index(f"{family.lower()}:calibrate-loop")
+
+
+def test_acceptance_needs_95_of_100_clean_validation_episodes(tmp_path):
+    retrain = _module()
+    eps = [{"front_end": "oracle", "success": i >= 6} for i in range(100)]
+    (tmp_path / "results.json").write_text(json.dumps({"pairs": {"fog_0|oracle": {"episodes": eps}}}))
+    with pytest.raises(SystemExit, match="94/100"):
+        retrain._accept(tmp_path, tmp_path / "accepted.json")()
+    assert json.loads((tmp_path / "accepted.json").read_text())["accepted"] is False
+    eps[0]["success"] = True
+    (tmp_path / "results.json").write_text(json.dumps({"pairs": {"fog_0|oracle": {"episodes": eps}}}))
+    retrain._accept(tmp_path, tmp_path / "accepted.json")()
+    assert json.loads((tmp_path / "accepted.json").read_text())["oracle_successes"] == 95
+
+
+def test_training_waits_for_the_tie_tolerance_the_rule_picked(tmp_path, monkeypatch):
+    from uno_gym.models import switches
+
+    retrain = _module()
+    sweep = tmp_path / "sweep.json"
+    assert "has not finished" in retrain.check_tie_tolerance(sweep)
+    sweep.write_text(json.dumps({"choice": {"tolerance": [1e-6, 0.0025]}}))
+    monkeypatch.setattr(switches, "TIE_TOLERANCE", (1e-6, 0.01))
+    assert "set it before training" in retrain.check_tie_tolerance(sweep)
+    monkeypatch.setattr(switches, "TIE_TOLERANCE", (1e-6, 0.0025))
+    assert retrain.check_tie_tolerance(sweep) is None
+
+
+def test_dry_run_prints_the_plan():
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "retrain.py"), "--dry-run", "--envs", "Drive"],
+                         capture_output=True, text=True, check=True, timeout=120, cwd=ROOT).stdout
+    assert "drive:train-seed2: uno-gym perception train uno_gym/Drive-v0" in out and "navigate" not in out
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "retrain.py"), "--dry-run", "--envs", "Moon"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad.returncode != 0 and "valid: ['Drive', 'Navigate']" in bad.stderr
