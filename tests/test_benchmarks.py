@@ -93,3 +93,26 @@ def test_switches_miou_and_layer_diagnosis_and_page(tiny_study, tmp_path):
     text = _module("determinism_report").main([str(folder)])
     assert "## Navigate-v0" in text and "| depth |" in text and json.loads((folder / "Navigate-v0.json").read_text())
     assert "| rgb-later |" in text and "later job on the same frames and paths: rgb-later" in text
+
+
+def test_episode_agreement_compares_every_field_of_every_episode(tmp_path):
+    agreement = _module("episode_agreement")
+    a = {("fog_0", "ssma", 1): {"success": True, "steps": 10, "return": 1.5},
+         ("fog_0", "ssma", 2): {"success": False, "steps": 7, "return": -1.0}}
+    b = {**a, ("fog_0", "ssma", 2): {"success": False, "steps": 8, "return": -1.0}}
+    row = agreement.compare(a, b)
+    assert row["identical"] == 1 and row["differ"][0]["steps"] == [7, 8]
+    rounding = {**a, ("fog_0", "ssma", 1): {"success": True, "steps": 10, "return": 1.5 + 1e-8}}
+    assert agreement.compare(a, rounding)["identical"] == 2 and agreement.compare(a, rounding)["max_return_gap"] > 0
+    with pytest.raises(ValueError, match="different episodes"):
+        agreement.compare(a, {k: v for k, v in a.items() if k[2] == 1})
+    with pytest.raises(ValueError, match="valid: \\['w1-fast'"):
+        agreement.main(["uno_gym/Drive-v0", "--configs", "w3", "--out", str(tmp_path / "x.json")])
+
+
+@pytest.mark.slow
+def test_episode_agreement_runs_each_configuration(tmp_path):
+    result = _module("episode_agreement").main(
+        ["uno_gym/Navigate-v0", "--conditions", "fog_0", "--front-ends", "oracle", "--seeds", "1000-1000",
+         "--configs", "w1-fast,w1-eager-no-onednn", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "a.json")])
+    assert result["configs"]["w1-eager-no-onednn"]["identical"] == 1
