@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -16,6 +18,8 @@ from uno_gym.fusion import combine_delta_switch, combine_noisy_or
 from uno_gym.local_uncertainty import LOCAL_METRICS, LocalDelta, LocalStats, entropy_map, patch_means
 from uno_gym.region import RegionFusion, region_fuse
 from uno_gym.uncertainty import DELTA_FLOOR
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _stats(mean: float = 1.0, std: float = 0.1, patch: int = 4, grid: tuple[int, int] = (2, 2)) -> LocalStats:
@@ -210,6 +214,11 @@ def test_region_front_ends_load_from_weights_with_local_statistics(tiny_study, t
             np.testing.assert_allclose(probs, eager_probs, atol=1e-4)
             assert set(deltas) == {"rgb", "depth"}
         env.close()
+        spec = importlib.util.spec_from_file_location("region_cost", ROOT / "benchmarks" / "region_cost.py")
+        cost = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(cost)
+        timed = cost.main(["uno_gym/Navigate-v0", "--weights", str(weights), "--reps", "2"])
+        assert set(timed["ratio_to_uno++"]) == set(cost.NAMES) and timed["ratio_to_uno++"]["uno++"] == 1.0
     assert float(entropy_map(torch.zeros(1, 4, 2, 2)).max()) == pytest.approx(np.log(4))
 
 
