@@ -284,7 +284,45 @@ def render(folder: Path) -> str:
           ""]
     for env, d in data.items():
         md += env_section(env, d)
+    md += tolerance_section(_load(folder / SWEEP_FILE))
     return "\n".join(md) + "\n"
+
+
+SWEEP_FILE = "tie_tolerance_sweep.json"
+"""The tie-tolerance sweep (``benchmarks/tie_tolerance_sweep.py``), on validation data."""
+
+
+def tolerance_section(sweep: dict | None) -> list[str]:
+    """How the tie tolerance was chosen: the declared rule, every candidate's figures, and the pick (or how far the
+    sweep has got)."""
+    if not sweep:
+        return []
+    from uno_gym.perception.agreement import AGREEMENT_TARGET
+    from uno_gym.perception.tie_rule import MIOU_TIE_POINTS, TIE_CANDIDATES, summarise_candidate
+
+    md = ["## How the tie tolerance is chosen", "",
+          f"By the rule declared before the sweep ({sweep['rule']}), on validation data only: a candidate is eligible "
+          f"when its worst pair of the paths {sweep['paths']} agrees on at least {100 * AGREEMENT_TARGET:g} % "
+          f"of argmax pixels for every network of both environments ({sweep['frames_per_fog']} frames per fog level "
+          f"rendered from seed {sweep['frame_seed']} of the perception_val block); among the eligible the best mean "
+          f"validation-split mIoU of the two experts wins, a tie within {MIOU_TIE_POINTS:g} point going to the smaller "
+          "tolerance. "
+          "Written by `python benchmarks/tie_tolerance_sweep.py --data data --out "
+          f"docs/results/determinism/{SWEEP_FILE}`.", "",
+          "| relative tolerance | worst agreement | where | mean expert mIoU | eligible |", "|---|---|---|---|---|"]
+    envs = sorted({e for cells in sweep["cells"].values() for e in cells})
+    for rel in TIE_CANDIDATES:
+        cells = sweep["cells"].get(f"{rel:g}", {})
+        if sorted(cells) != envs or not envs:
+            md.append(f"| {100 * rel:g} % | not measured yet | | | |")
+            continue
+        row = summarise_candidate(cells)
+        md.append(f"| {100 * rel:g} % | {100 * row['worst_agreement']:.4f} % | {row['worst_at']} | "
+                  f"{row['expert_miou_mean']:.2f} | {'yes' if row['eligible'] else 'no'} |")
+    choice = sweep.get("choice")
+    md += ["", f"Pick: {100 * choice['pick']:g} % ({choice['reason']})." if choice else
+           "The sweep has not finished: no pick yet.", ""]
+    return md
 
 
 def main(argv: list[str] | None = None) -> str:

@@ -94,3 +94,20 @@ def test_prose_follows_a_changed_worst_agreement(folder: Path):
         prose = _prose(_report().main([str(folder)]))
         assert expected in prose and "12.50" not in prose
     assert (folder / "README.md").read_text() == _report().render(folder)
+
+
+def test_the_tolerance_section_shows_every_candidate_and_the_pick():
+    from uno_gym.perception.tie_rule import SWEEP_EXPERTS, SWEEP_NETWORKS, TIE_CANDIDATES, choose_tie_tolerance
+
+    def cell(agree: float, miou: float) -> dict:
+        return {"agreement": dict.fromkeys(SWEEP_NETWORKS, agree), "miou": dict.fromkeys(SWEEP_EXPERTS, miou)}
+
+    cells = {f"{r:g}": {"Drive": cell(0.999 if r == 0 else 1.0, 70 + 10 * r)} for r in TIE_CANDIDATES}
+    sweep = {"rule": "declared", "paths": "eager/1,auto/1", "frames_per_fog": 70, "frame_seed": 1, "cells": cells}
+    report = _report()
+    partial = report.tolerance_section({**sweep, "cells": {k: v for k, v in cells.items() if k == "0"}})
+    assert "| 0.1 % | not measured yet |" in "\n".join(partial) and "no pick yet" in "\n".join(partial)
+    sweep["choice"] = choose_tie_tolerance({float(k): v for k, v in cells.items()})
+    text = "\n".join(report.tolerance_section(sweep))
+    assert "| 0 % | 99.9000 % | Drive rgb | 70.00 | no |" in text  # the first network at the worst share
+    assert f"Pick: {100 * sweep['choice']['pick']:g} %" in text
