@@ -20,13 +20,14 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-2)
-"""(absolute, relative) distance from a window's maximum within which a value counts as tied with it.
-Every arithmetic path rounds within ~1e-5 (relative) of the others, far inside it, and the unpooling's
-sensitivity to rounding falls as the band widens. The depth experts rely on the small gradients of smooth
-surfaces, which wide bands erase: validation-split mIoU of the shipped depth experts at 0 / 0.1 / 1 / 2 / 5 %
-is 70.8 / 71.0 / 71.0 / 70.4 / 68.3 (Drive) and 83.8 / 83.7 / 83.4 / 83.0 / 82.5 (Navigate). 1 % was first
-picked on the test split; on validation it is Drive's best and costs Navigate 0.4 points."""
+TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-3)
+"""(absolute, relative) distance from a window's maximum within which a value counts as tied with it. Chosen by the
+rule declared before the sweep (``docs/protocols/declarations.md``, retraining rule 1;
+``uno_gym.perception.tie_rule``), on validation data only: among the candidates 0-5 % whose worst pair of arithmetic
+paths agrees on >= 99.99 % of argmax pixels for every shipped network of both environments (all but 0 %), the best
+mean validation-split mIoU of the experts, a tie within 0.1 point going to the smaller: 0.1 % (79.19, against 79.16
+at the 1 % used before, which was first picked on the test split). Worst agreement at 0.1 %: 99.9990 % (Navigate's
+depth expert). ``docs/results/determinism/tie_tolerance_sweep.json``; the page there renders the table."""
 TIE_BAND = 0.5
 """Share of the tolerance over which a value passes from tied (gap <= (1 - band)·tol) to not tied (gap >= tol)."""
 
