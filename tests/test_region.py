@@ -263,9 +263,14 @@ def test_inspect_regions_writes_its_table_and_figure(tiny_study, tmp_path):
     out = tmp_path / "regions"
     conds = ",".join(catalog.VALIDATION_GRIDS["v1"]["complementary"])
     assert main(["inspect", "regions", "uno_gym/Navigate-v0", "--data", str(root / "data"), "--weights",
-                 str(root / "weights"), "--front-ends", "rgb,depth,uno++,uno++-region", "--conditions", conds,
+                 str(root / "weights"), "--front-ends", "rgb,depth,uno++,privileged-switch,uno++-region",
+                 "--conditions", conds,
                  "--out", str(out)]) == 0
     result = json.loads((out / "regions.json").read_text())
-    assert result["front_ends"] == ["rgb", "depth", "uno++"] and "uno++-region" in result["skipped"]
+    assert result["front_ends"] == ["rgb", "depth", "uno++", "privileged-switch"] and "uno++-region" in result["skipped"]
+    told = result["pooled_joint_complementary"]["privileged-switch"]  # told where each sensor is degraded
+    alone = {m: result["pooled_joint_complementary"][m] for m in ("rgb", "depth")}
+    assert told["rgb only"]["accuracy"] == alone["depth"]["rgb only"]["accuracy"]
+    assert told["depth only"]["accuracy"] == alone["rgb"]["depth only"]["accuracy"]
     assert set(result["pooled_joint_complementary"]["uno++"]) == {"neither", "rgb only", "depth only", "both"}
     assert (out / "regions.png").stat().st_size > 0 and "| uno++ |" in (out / "regions.md").read_text()

@@ -75,6 +75,14 @@ def delta_maps(front_end, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | No
     return np.concatenate(out, axis=1)
 
 
+def _predict(fe, rgb: np.ndarray, depth: np.ndarray, masks: dict[str, np.ndarray], i: int) -> np.ndarray:
+    """Probabilities of frames ``i .. i+50``; a privileged reference is told the degraded pixels, as in the loop."""
+    sl = slice(i, i + 50)
+    if getattr(fe, "reads_degraded", False):
+        return fe.predict(rgb[sl], depth[sl], degraded={m: v[sl] for m, v in masks.items()})[0]
+    return fe.predict(rgb[sl], depth[sl])[0]
+
+
 def pooled(rows: dict[str, dict[str, dict]], conditions: list[str]) -> dict[str, dict]:
     """Pixel-weighted accuracy per region over ``conditions`` (``rows[condition][region]``)."""
     out = {}
@@ -153,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         rgb, depth, seg, masks = condition_frames_and_masks(val, cond_lib.resolve(cname), meta.max_depth, seed=0)
         region = region_of(masks)
         for name, fe in front_ends.items():
-            probs = np.concatenate([fe.predict(rgb[i : i + 50], depth[i : i + 50])[0] for i in range(0, len(rgb), 50)])
+            probs = np.concatenate([_predict(fe, rgb, depth, masks, i) for i in range(0, len(rgb), 50)])
             pred = probs.argmax(1)
             rows[name][cname] = region_scores(pred, seg, region, c)
             maps = delta_maps(fe, rgb, depth)
