@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from uno_gym.models import switches
 from uno_gym.models.segnet import SegNet
 from uno_gym.models.switches import pool_switches, unpool_switches
 from uno_gym.perception.agreement import (
@@ -65,7 +66,7 @@ def test_switches_do_not_move_with_rounding():
 
 def test_switches_blend_continuously_and_sum_to_one():
     """A value passing from tied to not tied moves the feature gradually; the weights of a window sum to one."""
-    gaps = torch.linspace(0.0, 0.03, 61)
+    gaps = torch.linspace(0.0, 3 * switches.TIE_TOLERANCE[1], 61)  # the shipped tolerance's blend, finely sampled
     x = torch.ones(61, 1, 2, 2)
     x[:, 0, 0, 0] = 1 - gaps  # the first position, ever further below the maximum at (0, 1)
     s = pool_switches(x)[1]

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from uno_gym import catalog
-from uno_gym.models import ModelConfig, build
+from uno_gym.models import ModelConfig, build, switches
 from uno_gym.models.inference import (
     CompiledGraph,
     FrontEndGraph,
@@ -84,7 +84,10 @@ def test_inference_copy_equals_the_eval_model(tiny, kind):
         ref = model(*args)
         out = fast(*args)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
-    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    # folding batch norm rounds each activation by ~1e-6 (relative); where a pooled value sits in the switches'
+    # blend band that moves its weight by up to 1e-6 / (band * rel. tolerance), so the bound follows the shipped rule
+    bound = max(1e-5, 0.05 * 1e-6 / (switches.TIE_BAND * switches.TIE_TOLERANCE[1]))
+    torch.testing.assert_close(out, ref, atol=bound, rtol=1e-5)
     assert (out - ref).abs().max() > 0 or kind.startswith("tempnet")  # folded for real (rounding differs)
 
 
