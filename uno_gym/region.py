@@ -96,13 +96,18 @@ class RegionFusion(nn.Module):
         delta = self.delta_maps(logits, temperature)
         return region_fuse(logits, delta, leak, self.rule), delta.mean(dim=(-2, -1))
 
-    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Fused probabilities ``(B, C, H, W)`` and each expert's frame-mean δ ``(B,)``."""
+    def run_networks(self, rgb: torch.Tensor, depth: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Stacked expert logits ``(E, B, C, H, W)``, TempNet maps ``(E, B, H, W)`` and the leak's logits (or None):
+        what ``finish_graph`` fuses, for ``forward`` and the jobs that fuse one pass several ways."""
         x = {"rgb": rgb, "depth": depth}
         logits = torch.stack([self.experts[n](x[m]) for n, m in self.inputs.items()])
         temperature = torch.stack([self.tempnets[n](x[m])[:, 0] for n, m in self.inputs.items()])
-        leak = self.leak(rgb, depth) if self.leak is not None else None
-        fused, delta = self._finish(logits, temperature, leak)
+        return logits, temperature, self.leak(rgb, depth) if self.leak is not None else None
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Fused probabilities ``(B, C, H, W)`` and each expert's frame-mean δ ``(B,)``."""
+        fused, delta = self._finish(*self.run_networks(rgb, depth))
         return fused, dict(zip(self.delta_names, delta.unbind(0)))
 
     def inference_graph(self) -> FusionGraph:

@@ -84,13 +84,9 @@ def choose_patch(weights: Path, data: Path, candidates: dict[int, LocalStats], s
             for i in range(0, len(seg), 50):
                 r, d = to_tensors(rgb[i : i + 50], depth[i : i + 50], meta.max_depth)
                 s = torch.from_numpy(seg[i : i + 50])
-                first = next(iter(modules.values()))  # the networks run once; each patch size only re-fuses
-                x = {"rgb": r, "depth": d}
-                logits = torch.stack([first.experts[n](x[m]) for n, m in first.inputs.items()])
-                temp = torch.stack([first.tempnets[n](x[m])[:, 0] for n, m in first.inputs.items()])
-                leak = first.leak(r, d)
+                outputs = next(iter(modules.values())).run_networks(r, d)  # once; each patch size only re-fuses
                 for p, module in modules.items():
-                    confs[p] = confs[p] + confusion(module.finish_graph((logits, temp, leak))[0].argmax(1), s, c)
+                    confs[p] = confs[p] + confusion(module.finish_graph(outputs)[0].argmax(1), s, c)
         for p, conf in confs.items():
             table[str(p)][cname] = float(mean_iou(conf))
 

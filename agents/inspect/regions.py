@@ -68,9 +68,7 @@ def delta_maps(front_end, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | No
     with torch.no_grad():
         for i in range(0, len(rgb), 50):
             r, d = to_tensors(rgb[i : i + 50], depth[i : i + 50], front_end.max_depth)
-            x = {"rgb": r, "depth": d}
-            logits = torch.stack([module.experts[n](x[m]) for n, m in module.inputs.items()])
-            temp = torch.stack([module.tempnets[n](x[m])[:, 0] for n, m in module.inputs.items()])
+            logits, temp, _ = module.run_networks(r, d)
             out.append(module.delta_maps(logits, temp).numpy())
     return np.concatenate(out, axis=1)
 
