@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 from tqdm import tqdm
@@ -36,15 +37,26 @@ def main(argv: list[str] | None = None) -> dict:
     if args.frames < 1:
         raise ValueError(f"--frames must be positive, got {args.frames}")
 
+    from uno_gym.models import switches
+    from uno_gym.perception.weights import read_manifest, recorded_tie_tolerance, shipped_dir
+
+    with ExitStack() as stack:
+        if args.tie_tolerance is not None:
+            tolerance = switches.check_tolerance(args.tie_tolerance.split(","))
+            stack.enter_context(switches.tolerance_override(tolerance))
+        else:
+            tolerance = recorded_tie_tolerance(read_manifest(args.weights or shipped_dir(args.env_id)))
+        return _measure(args, tolerance)
+
+
+def _measure(args: argparse.Namespace, tolerance: tuple[float, float]) -> dict:
+    """Every front-end's outputs over every path, compared; ``tolerance`` is the one the networks pool with."""
     from uno_gym import catalog
     from uno_gym.models import switches
     from uno_gym.perception.agreement import compare_paths, default_paths, parse_paths, path_outputs, rendered_frames
     from uno_gym.perception.loader import load_front_end
     from uno_gym.provenance import environment, write_json_atomic
 
-    if args.tie_tolerance is not None:
-        atol, rtol = (float(v) for v in args.tie_tolerance.split(","))
-        switches.TIE_TOLERANCE = (atol, rtol)
     family = catalog.env_family(args.env_id)
     learned = [n for n in catalog.front_ends() if n != catalog.ORACLE]
     names = learned if args.front_ends == "all" else [n.strip() for n in args.front_ends.split(",") if n.strip()]
@@ -57,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
     print("| front-end | argmax agree (worst pair) | max abs dp (worst pair) | meets target |")
     print("|---|---|---|---|")
     result = {"env_id": args.env_id, "frames": int(len(rgb)), "fogs": sorted(set(fog.tolist())), "seed": args.seed,
-              "paths": [q.name for q in paths], "tie_tolerance": list(switches.TIE_TOLERANCE),
+              "paths": [q.name for q in paths], "tie_tolerance": list(tolerance),
               "tie_band": switches.TIE_BAND, "results": report, "environment": environment()}
     for name in tqdm(names, desc="front-ends", leave=False):
         outputs = path_outputs(lambda backend, n=name: load_front_end(n, family, weights=args.weights, backend=backend),

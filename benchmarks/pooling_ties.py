@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
     from uno_gym import catalog
     from uno_gym.models import switches
     from uno_gym.perception.agreement import rendered_frames
-    from uno_gym.perception.weights import load_models, shipped_dir
+    from uno_gym.perception.weights import load_models, recorded_tie_tolerance, shipped_dir
     from uno_gym.plots import plt
     from uno_gym.preprocess import to_tensors
     from uno_gym.provenance import environment, write_json_atomic
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     models, manifest = load_models(shipped_dir(catalog.env_family(args.env_id)))
     rgb, depth = to_tensors(*rendered_frames(args.env_id, args.frames)[:2], manifest["max_depth"])
-    shipped = switches.TIE_TOLERANCE
+    shipped = recorded_tie_tolerance(manifest)
     report: dict = {"env_id": args.env_id, "frames": int(len(rgb)), "tie_tolerance": list(shipped),
                     "clipped_depth_share": float((depth == 1).float().mean()), "networks": {},
                     "environment": environment("eager", threads=1)}
@@ -87,9 +87,8 @@ def main(argv: list[str] | None = None) -> dict:
         inputs = (rgb, depth) if kind in ("fusenet", "ssma") else ((rgb,) if kind.endswith("rgb") else (depth,))
         row = {}
         for label, tol in (("plain argmax", (0.0, 0.0)), ("switches", shipped)):
-            switches.TIE_TOLERANCE = tol
-            row[label] = layer_divergence(model, inputs)
-        switches.TIE_TOLERANCE = shipped
+            with switches.tolerance_override(tol):
+                row[label] = layer_divergence(model, inputs)
         report["networks"][kind] = row
         print(f"{kind}: first divergent layer (plain argmax) {row['plain argmax']['first_divergent_layer']}, "
               f"worst relative diff {max(row['plain argmax']['relative_max_diff']):.3g} -> "

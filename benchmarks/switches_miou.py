@@ -30,26 +30,27 @@ def main(argv: list[str] | None = None) -> dict:
     from uno_gym.perception.frames import condition_frames
     from uno_gym.perception.loader import load_front_end
     from uno_gym.perception.metrics import confusion, mean_iou
+    from uno_gym.perception.weights import read_manifest, recorded_tie_tolerance, shipped_dir
     from uno_gym.provenance import environment, write_json_atomic
 
     torch.set_num_threads(1)
     test, meta = load_split(args.data, "test")
-    shipped = switches.TIE_TOLERANCE
+    shipped = recorded_tie_tolerance(read_manifest(args.weights or shipped_dir(args.env_id)))
     frames = {c.name: condition_frames(test, c, meta.max_depth, seed=0) for c in cond_lib.PAPER_GRID}
     out: dict = {}
     for name in [n.strip() for n in args.front_ends.split(",") if n.strip()]:
         out[name] = {}
         for label, tol in (("plain argmax", (0.0, 0.0)), ("switches", shipped)):
-            switches.TIE_TOLERANCE = tol
-            fe = load_front_end(name, args.env_id, weights=args.weights, backend="eager")
             row = {}
-            for cond, (rgb, depth, seg) in frames.items():
-                probs = np.concatenate([fe.predict(rgb[i:i + 50], depth[i:i + 50])[0] for i in range(0, len(rgb), 50)])
-                row[cond] = mean_iou(confusion(probs.argmax(1), seg, len(meta.class_names)))
+            with switches.tolerance_override(tol):
+                fe = load_front_end(name, args.env_id, weights=args.weights, backend="eager")
+                for cond, (rgb, depth, seg) in frames.items():
+                    probs = np.concatenate([fe.predict(rgb[i:i + 50], depth[i:i + 50])[0]
+                                            for i in range(0, len(rgb), 50)])
+                    row[cond] = mean_iou(confusion(probs.argmax(1), seg, len(meta.class_names)))
             ind = [row[c.name] for c in cond_lib.PAPER_GRID if c.in_distribution]
             ood = [row[c.name] for c in cond_lib.PAPER_GRID if not c.in_distribution]
             out[name][label] = {"conditions": row, "in_distribution": float(np.mean(ind)), "ood_mean": float(np.mean(ood))}
-        switches.TIE_TOLERANCE = shipped
         a, b = out[name]["plain argmax"], out[name]["switches"]
         print(f"{name}: in distribution {a['in_distribution']:.2f} -> {b['in_distribution']:.2f}; "
               f"OOD mean {a['ood_mean']:.2f} -> {b['ood_mean']:.2f}", flush=True)

@@ -69,19 +69,17 @@ def main(argv: list[str] | None = None) -> dict:
                    + FRAME_SEED_OFFSET, "tie_band": switches.TIE_BAND, "environment": environment()})
     cells = result.setdefault("cells", {})
     paths = parse_paths(SPANNING_PATHS)
-    shipped = switches.TIE_TOLERANCE
     start = time.perf_counter()
-    try:
-        for env_id in envs:
-            family = catalog.env_family(env_id)
-            weights = str(Path(args.weights_root) / family.lower()) if args.weights_root else None
-            val, meta = load_split(Path(args.data) / family.lower(), "val")
-            rgb, depth, _ = rendered_frames(env_id, args.frames, seed=result["frame_seed"])
-            for rel in tqdm(TIE_CANDIDATES, desc=f"{family} tolerances"):
-                key = f"{rel:g}"
-                if family in cells.get(key, {}):
-                    continue
-                switches.TIE_TOLERANCE = candidate_tolerance(rel)
+    for env_id in envs:
+        family = catalog.env_family(env_id)
+        weights = str(Path(args.weights_root) / family.lower()) if args.weights_root else None
+        val, meta = load_split(Path(args.data) / family.lower(), "val")
+        rgb, depth, _ = rendered_frames(env_id, args.frames, seed=result["frame_seed"])
+        for rel in tqdm(TIE_CANDIDATES, desc=f"{family} tolerances"):
+            key = f"{rel:g}"
+            if family in cells.get(key, {}):
+                continue
+            with switches.tolerance_override(candidate_tolerance(rel)):
                 agreement = {}
                 for name in SWEEP_NETWORKS:
                     def load(backend: str, n: str = name, f: str = family, w: str | None = weights):
@@ -90,15 +88,13 @@ def main(argv: list[str] | None = None) -> dict:
                     outputs = path_outputs(load, rgb, depth, paths)
                     agreement[name] = compare_paths(outputs)["argmax_agree_worst"]
                 miou = {e: expert_miou(e, env_id, weights, val, len(meta.class_names)) for e in SWEEP_EXPERTS}
-                cells.setdefault(key, {})[family] = {"agreement": agreement, "miou": miou}
-                tqdm.write(f"{family} rel {key}: worst agreement {100 * min(agreement.values()):.4f} %, "
-                           f"expert mIoU {', '.join(f'{k} {v:.2f}' for k, v in miou.items())}")
-                result["seconds"] = round(result.get("seconds", 0) + time.perf_counter() - start, 1)
-                start = time.perf_counter()
-                out.parent.mkdir(parents=True, exist_ok=True)
-                write_json_atomic(out, result)
-    finally:
-        switches.TIE_TOLERANCE = shipped
+            cells.setdefault(key, {})[family] = {"agreement": agreement, "miou": miou}
+            tqdm.write(f"{family} rel {key}: worst agreement {100 * min(agreement.values()):.4f} %, "
+                       f"expert mIoU {', '.join(f'{k} {v:.2f}' for k, v in miou.items())}")
+            result["seconds"] = round(result.get("seconds", 0) + time.perf_counter() - start, 1)
+            start = time.perf_counter()
+            out.parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(out, result)
     families = sorted(catalog.env_family(e) for e in envs)
     done = {float(k): v for k, v in cells.items() if sorted(v) == families}
     if len(done) == len(TIE_CANDIDATES):

@@ -78,10 +78,12 @@ class EncoderBlock(nn.Module):
     def __init__(self, in_channels: int, out_channels: int, n_convs: int = 2) -> None:
         super().__init__()
         self.convs = conv_stack(in_channels, out_channels, n_convs)
+        self.tie_tolerance: tuple[float, float] | None = None
+        """This network's pooling tie tolerance (``switches.set_tie_tolerance``); None: the default at call time."""
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         f = self.convs(x)
-        pooled, switches = pool_switches(f)
+        pooled, switches = pool_switches(f, self.tie_tolerance)
         return f, pooled, switches
 
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 from torch import nn
 
+from . import switches
 from .fusenet import FuseNet
 from .segnet import SegNet
 from .ssma import SSMA
@@ -45,6 +46,12 @@ class ModelConfig:
     """SSMA: gate bottleneck reduction η (hidden channels max(ssma_min_gate, 2C // η)); 16 as in the original."""
     ssma_min_gate: int = 8
     """SSMA: narrowest gate bottleneck; at small widths 2C // η would be 1-3 channels (rank-1 gates)."""
+    tie_tolerance: tuple[float, float] = field(default_factory=lambda: switches.TIE_TOLERANCE)
+    """Pooling switches: (absolute, relative) tie tolerance the networks train and run with (``models/switches.py``);
+    today's ``TIE_TOLERANCE`` when built, recorded with the weights, ``LEGACY_TIE_TOLERANCE`` for older weights."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tie_tolerance", switches.check_tolerance(self.tie_tolerance))
 
     def to_dict(self) -> dict:
         """The config as a plain dict (for JSON next to saved weights)."""
@@ -60,6 +67,10 @@ def build(kind: str, cfg: ModelConfig | None = None, num_classes: int = 0) -> nn
     cfg = cfg or ModelConfig()
     if kind not in KINDS:
         raise ValueError(f"unknown model kind {kind!r}; known: {list(KINDS)}")
+    return switches.set_tie_tolerance(_construct(kind, cfg, num_classes), cfg.tie_tolerance)
+
+
+def _construct(kind: str, cfg: ModelConfig, num_classes: int) -> nn.Module:
     if kind.startswith("tempnet_"):
         ch = RGB_CHANNELS if kind == "tempnet_rgb" else DEPTH_CHANNELS
         return TempNet(ch, width=cfg.tempnet_width, floor=cfg.tempnet_floor)

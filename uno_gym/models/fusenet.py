@@ -35,6 +35,8 @@ class FuseNet(nn.Module):
         self.decoders = nn.ModuleList(DecoderBlock(chans[i], chans[max(i - 1, 0)]) for i in reversed(range(depth)))
         self.dropout = nn.Dropout2d(dropout)
         self.classifier = nn.Conv2d(chans[0], num_classes, 1)
+        self.tie_tolerance: tuple[float, float] | None = None
+        """Its pooling tie tolerance (``switches.set_tie_tolerance``); None: the default at call time."""
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         """Class logits ``(B, C, H, W)`` from RGB ``(B, 3, H, W)`` and depth ``(B, 1, H, W)``."""
@@ -48,7 +50,7 @@ class FuseNet(nn.Module):
         for i, (enc_rgb, enc_d) in enumerate(zip(self.rgb_enc, self.depth_enc)):
             fd = enc_d(d)
             f = enc_rgb(x) + fd
-            x, switches = pool_switches(f)
+            x, switches = pool_switches(f, self.tie_tolerance)
             stack.append(switches)
             x = self.dropout(x)
             if i < self.depth - 1:

@@ -56,9 +56,10 @@ def _relu_stack(convs: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def pool2x2(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """2x2 max-pooling with the training models' switches (``switches.pool_switches``), for ``unpool2x2``."""
-    return pool_switches(x)
+def pool2x2(x: torch.Tensor, tolerance: tuple[float, float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """2x2 max-pooling with the training models' switches (``switches.pool_switches``, the network's own
+    tolerance), for ``unpool2x2``."""
+    return pool_switches(x, tolerance)
 
 
 def unpool2x2(x: torch.Tensor, switches: torch.Tensor) -> torch.Tensor:
@@ -70,9 +71,10 @@ class _Encoder(nn.Module):
     def __init__(self, block: EncoderBlock) -> None:
         super().__init__()
         self.convs = _convs(block.convs)
+        self.tie_tolerance = block.tie_tolerance
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return pool2x2(_relu_stack(self.convs, x))
+        return pool2x2(_relu_stack(self.convs, x), self.tie_tolerance)
 
 
 class _Decoder(nn.Module):
@@ -135,13 +137,14 @@ class FuseNetInference(nn.Module):
         self.depth_enc = nn.ModuleList(_convs(s) for s in model.depth_enc)
         self.decoders = nn.ModuleList(_Decoder(d) for d in model.decoders)
         self.classifier = fold_conv_bn(model.classifier)
+        self.tie_tolerance = model.tie_tolerance
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         x, d = rgb, depth
         stack = []
         for i, (enc_rgb, enc_d) in enumerate(zip(self.rgb_enc, self.depth_enc)):
             fd = _relu_stack(enc_d, d)
-            x, idx = pool2x2(_relu_stack(enc_rgb, x) + fd)
+            x, idx = pool2x2(_relu_stack(enc_rgb, x) + fd, self.tie_tolerance)
             stack.append(idx)
             if i < self.depth - 1:
                 d = F.max_pool2d(fd, 2, 2)

@@ -17,19 +17,64 @@ always tied). Pure tensor ops: training, the eager modules and the ONNX export c
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-3)
-"""(absolute, relative) distance from a window's maximum within which a value counts as tied with it. Chosen by the
+"""The tolerance a network built today gets (``ModelConfig.tie_tolerance`` records it with the weights).
+(absolute, relative) distance from a window's maximum within which a value counts as tied with it. Chosen by the
 rule declared before the sweep (``docs/protocols/declarations.md``, retraining rule 1;
 ``uno_gym.perception.tie_rule``), on validation data only: among the candidates 0-5 % whose worst pair of arithmetic
 paths agrees on >= 99.99 % of argmax pixels for every shipped network of both environments (all but 0 %), the best
 mean validation-split mIoU of the experts, a tie within 0.1 point going to the smaller: 0.1 % (79.19, against 79.16
 at the 1 % used before, which was first picked on the test split). Worst agreement at 0.1 %: 99.9990 % (Navigate's
 depth expert). ``docs/results/determinism/tie_tolerance_sweep.json``; the page there renders the table."""
+LEGACY_TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-2)
+"""What a network saved before its tolerance was recorded with it runs with: the 1 % every committed result up to
+and including protocol v1's run was computed with, so those weights still compute what those results measured."""
 TIE_BAND = 0.5
 """Share of the tolerance over which a value passes from tied (gap <= (1 - band)·tol) to not tied (gap >= tol)."""
+
+
+_OVERRIDE: tuple[float, float] | None = None
+"""Set by ``tolerance_override`` only: a tolerance that wins over every network's own (for sweeps)."""
+
+
+def check_tolerance(tolerance) -> tuple[float, float]:
+    """``tolerance`` as an (absolute, relative) pair of non-negative floats, or ValueError saying what it got."""
+    try:
+        atol, rtol = (float(v) for v in tolerance)
+    except (TypeError, ValueError):
+        raise ValueError(f"a tie tolerance is a pair (absolute, relative) of floats >= 0, got {tolerance!r}") from None
+    if not (atol >= 0 and rtol >= 0):
+        raise ValueError(f"a tie tolerance is a pair (absolute, relative) of floats >= 0, got {tolerance!r}")
+    return atol, rtol
+
+
+@contextmanager
+def tolerance_override(tolerance: tuple[float, float]) -> Iterator[None]:
+    """Within the block every pooling uses ``tolerance``, whatever its network records (sweeps over tolerances);
+    graphs exported inside the block keep it."""
+    global _OVERRIDE
+    before, _OVERRIDE = _OVERRIDE, check_tolerance(tolerance)
+    try:
+        yield
+    finally:
+        _OVERRIDE = before
+
+
+def set_tie_tolerance(model: nn.Module, tolerance: tuple[float, float] | None) -> nn.Module:
+    """Give every pooling layer of ``model`` (anything with a ``tie_tolerance`` attribute) ``tolerance``;
+    ``None`` means ``TIE_TOLERANCE`` at call time. Returns ``model``."""
+    value = None if tolerance is None else check_tolerance(tolerance)
+    for m in model.modules():
+        if hasattr(m, "tie_tolerance"):
+            m.tie_tolerance = value
+    return model
 
 
 def pool_switches(x: torch.Tensor, tolerance: tuple[float, float] | None = None,
@@ -37,10 +82,12 @@ def pool_switches(x: torch.Tensor, tolerance: tuple[float, float] | None = None,
     """2x2 max-pooling of ``x`` (B, C, H, W) -> ``(pooled (B, C, H/2, W/2), switches (B, C, H, W))``.
 
     ``pooled`` is ``max_pool2d``'s (gradients as usual); ``switches`` are the unpooling weights described in the
-    module docstring, without gradient (as SegNet's indices). ``tolerance`` and ``band`` default to
-    ``TIE_TOLERANCE`` and ``TIE_BAND``, read at call time; ``(0, 0)`` with any band is a plain first-maximum
-    argmax (the rule before this one).
+    module docstring, without gradient (as SegNet's indices). ``tolerance`` (a network passes its own) and
+    ``band`` default to ``TIE_TOLERANCE`` and ``TIE_BAND``, read at call time; inside ``tolerance_override`` its
+    value wins; ``(0, 0)`` with any band is a plain first-maximum argmax (the rule before this one).
     """
+    if _OVERRIDE is not None:
+        tolerance = _OVERRIDE
     atol, rtol = TIE_TOLERANCE if tolerance is None else tolerance
     band = TIE_BAND if band is None else band
     pooled = F.max_pool2d(x, 2, 2)

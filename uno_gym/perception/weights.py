@@ -22,6 +22,7 @@ import torch
 
 from uno_gym.catalog import env_entry, shipped_weights_root
 from uno_gym.models.config import KINDS, ModelConfig, build
+from uno_gym.models.switches import LEGACY_TIE_TOLERANCE
 from uno_gym.provenance import sha256_file, write_json_atomic
 
 SHIPPED = shipped_weights_root()
@@ -110,6 +111,12 @@ def read_manifest(path: str | Path) -> dict:
     return manifest
 
 
+def recorded_tie_tolerance(manifest: dict) -> tuple[float, float]:
+    """The pooling tie tolerance a weights manifest's networks run with: the one recorded in its model config, or
+    ``LEGACY_TIE_TOLERANCE`` (1 %) for weights saved before it was recorded (every result up to protocol v1)."""
+    return tuple(manifest["model_config"].get("tie_tolerance", LEGACY_TIE_TOLERANCE))
+
+
 def load_models(path: str | Path, kinds: tuple[str, ...] = KINDS) -> tuple[dict[str, torch.nn.Module], dict]:
     """Build and load the networks ``kinds`` from a weights directory (eval mode); returns (models, manifest).
 
@@ -125,6 +132,7 @@ def load_models(path: str | Path, kinds: tuple[str, ...] = KINDS) -> tuple[dict[
     known = {f.name for f in fields(ModelConfig)}
     saved = {k: v for k, v in manifest["model_config"].items() if k in known}
     saved.setdefault("ssma_min_gate", 1)  # weights saved before the gate floor existed had none
+    saved["tie_tolerance"] = recorded_tie_tolerance(manifest)
     cfg = ModelConfig(**saved)
     num_classes = len(manifest["class_names"])
     models = {}
