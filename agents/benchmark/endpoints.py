@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from uno_gym.agents.benchmark import noninferiority
-from uno_gym.agents.benchmark.protocol import BEST_LEARNED, Endpoint, Protocol, load_protocol
+from uno_gym.agents.benchmark.protocol import BEST_LEARNED, BEST_SWITCH, RESOLVED, Endpoint, Protocol, load_protocol
 from uno_gym.agents.report import stats
 from uno_gym.project_files import docs_path, recorded_path
 from uno_gym.provenance import sha256_file, write_json_atomic
@@ -116,6 +116,20 @@ def best_learned(results: dict, proto: Protocol) -> str:
     return best
 
 
+def resolve_opponents(results: dict, proto: Protocol) -> dict[str, str]:
+    """Each resolved opponent the protocol declares -> the front-end it is in this run: ``best_learned`` always,
+    ``best_switch`` when declared, both by the one rule (the highest pooled OOD success; a tie goes to the first
+    listed)."""
+    out = {BEST_LEARNED: best_learned(results, proto)}
+    if proto.best_switch_candidates:
+        best = stats.best_learned(results, proto.best_switch_candidates, proto.scope_conditions("ood"))
+        if best is None:
+            raise ValueError(f"none of the best-switch candidates {list(proto.best_switch_candidates)} is in the "
+                             "results")
+        out[BEST_SWITCH] = best
+    return out
+
+
 def check_results(results: dict, proto: Protocol, front_ends: tuple[str, ...] | None = None) -> str:
     """ValueError unless ``results`` are a run of ``proto``: its environment, seeds, episodes and every declared
     condition for ``front_ends`` (default: every front-end an endpoint names). Returns the env id."""
@@ -130,7 +144,7 @@ def check_results(results: dict, proto: Protocol, front_ends: tuple[str, ...] | 
     if dict(cfg.get("env_kwargs") or {}) != proto.env_kwargs:
         raise ValueError(f"the results ran env_kwargs {cfg.get('env_kwargs')}; the protocol declares {proto.env_kwargs}")
     _, fes, grid = stats.study_grid(results)
-    wanted = front_ends or tuple(dict.fromkeys(x for e in proto.endpoints for x in (e.a, e.b) if x != BEST_LEARNED))
+    wanted = front_ends or tuple(dict.fromkeys(x for e in proto.endpoints for x in (e.a, e.b) if x not in RESOLVED))
     missing = [f"{c}|{fe}" for fe in wanted for c in proto.conditions if (c, fe) not in grid]
     if missing:
         raise ValueError(f"the results lack pairs the protocol declares: {missing[:8]}"
@@ -151,10 +165,10 @@ def evaluate_endpoints(results: dict, proto: Protocol, protocol_file: str | Path
     (``check_protocol_record``); without one, a protocol the results record must still agree with ``proto``."""
     check_protocol_record(results, proto, protocol_file)
     env = check_results(results, proto)
-    bl = best_learned(results, proto)
+    resolved = resolve_opponents(results, proto)
     rows = []
     for e in proto.endpoints:
-        b = bl if e.b == BEST_LEARNED else e.b
+        b = resolved.get(e.b, e.b)
         conds = proto.scope_conditions(e.scope)
         r = analyse(results, e, b, conds, proto.n_boot, proto.n_perm, proto.bootstrap_seed)
         rows.append({"id": e.id, "primary": e.primary, "type": e.type, "a": e.a, "b": e.b, "b_front_end": b,
@@ -165,7 +179,9 @@ def evaluate_endpoints(results: dict, proto: Protocol, protocol_file: str | Path
     return {"protocol": proto.version, "status": proto.status, "frozen_commit": proto.frozen_commit, "env_id": env,
             "alpha": proto.alpha, "multiplicity": f"{proto.multiplicity} over the {len(rows)} declared endpoints of "
                                                   f"{env} (scope {proto.multiplicity_scope})",
-            "best_learned": bl, "best_learned_rule": proto.best_learned_rule, "unit": "seed",
+            "best_learned": resolved[BEST_LEARNED], "best_learned_rule": proto.best_learned_rule,
+            **({"best_switch": resolved[BEST_SWITCH], "best_switch_rule": proto.best_switch_rule}
+               if BEST_SWITCH in resolved else {}), "unit": "seed",
             "n_boot": proto.n_boot, "bootstrap_seed": proto.bootstrap_seed, "endpoints": rows}
 
 
@@ -183,11 +199,12 @@ def render_markdown(ev: dict) -> str:
              f"Protocol status {ev['status']}, frozen commit `{ev['frozen_commit']}`. Unit: the seed; paired by seed. "
              f"Multiplicity: {ev['multiplicity']}, familywise alpha = {ev['alpha']:g}; met = Holm-adjusted one-sided "
              f"p <= alpha. Best learned fusion by the declared rule ({ev['best_learned_rule']}): "
-             f"`{ev['best_learned']}`.", "",
+             f"`{ev['best_learned']}`." + (f" Best switch by the declared rule ({ev['best_switch_rule']}): "
+                                           f"`{ev['best_switch']}`." if ev.get("best_switch") else ""), "",
              "| endpoint | | hypothesis | scope | seeds | success a / b | a / b [95% CI] | lower bound | p (one-sided) "
              "| Holm p | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in ev["endpoints"]:
-        b = f"{r['b']} ({r['b_front_end']})" if r["b"] == BEST_LEARNED else r["b"]
+        b = f"{r['b']} ({r['b_front_end']})" if r["b"] in RESOLVED else r["b"]
         hyp = (f"{r['a']} > {b}" if r["type"] == "superiority" else f"{r['a']} >= {r['margin']:g} x {b}")
         lb = _f(r.get("ratio_lower95")) if r["type"] == "non_inferiority" else ""
         lines.append(f"| {r['id']} | {'primary' if r['primary'] else 'secondary'} | {hyp} | {r['scope']} | "

@@ -39,6 +39,10 @@ PLACEHOLDER = "PLACEHOLDER"
 TBD = "TBD"
 """The frozen commit before the freeze."""
 BEST_LEARNED = "best_learned"
+BEST_SWITCH = "best_switch"
+"""Endpoint opponents resolved in the run by a declared rule: the best learned fusion, and (optional) the best
+switch among declared ones."""
+RESOLVED = (BEST_LEARNED, BEST_SWITCH)
 ENDPOINT_TYPES = ("superiority", "non_inferiority")
 STATUSES = ("draft", "frozen", "test")
 """``draft``: not run yet; ``frozen``: its code is frozen and it may run once; ``test``: a tiny protocol for tests and
@@ -108,6 +112,19 @@ class Protocol:
     n_perm: int
     bootstrap_seed: int
     data: dict = field(repr=False, compare=False, default_factory=dict)
+    best_switch_candidates: tuple[str, ...] = ()
+    """Optional: the switches ``best_switch`` is resolved among (by ``best_learned``'s rule)."""
+    best_switch_rule: str = ""
+    plugins: tuple[str, ...] = ()
+    """Plugin modules the protocol's front-ends need (``uno_gym.plugins.load_plugins``), loaded before any check."""
+
+    def candidates(self, opponent: str) -> tuple[str, ...]:
+        """The candidates a resolved opponent (``BEST_LEARNED`` or ``BEST_SWITCH``) is chosen among."""
+        if opponent == BEST_LEARNED:
+            return self.best_learned_candidates
+        if opponent == BEST_SWITCH:
+            return self.best_switch_candidates
+        raise ValueError(f"{opponent!r} is not a resolved opponent; valid: {list(RESOLVED)}")
 
     @property
     def seeds(self) -> range:
@@ -216,6 +233,17 @@ def parse_protocol(data: dict) -> Protocol:
     if not set(cands) <= set(listed):
         raise ValueError(f"protocol: best_learned.candidates {list(cands)} must all be in front_ends.all")
     rule = _need(bl, "rule", str, "best_learned")
+    switch_cands, switch_rule = (), ""
+    if "best_switch" in data:
+        bs = _need(data, "best_switch", dict, "the protocol")
+        switch_cands = _names(_need(bs, "candidates", list, "best_switch"), "best_switch.candidates")
+        if not switch_cands or not set(switch_cands) <= set(listed) or subject in switch_cands:
+            raise ValueError(f"protocol: best_switch.candidates {list(switch_cands)} must be non-empty, all in "
+                             "front_ends.all, and not the subject")
+        switch_rule = _need(bs, "rule", str, "best_switch")
+    plugins = data.get("plugins", [])
+    if not isinstance(plugins, list) or not all(isinstance(m, str) and m.strip() for m in plugins):
+        raise ValueError(f"protocol: plugins must be a list of module names, got {plugins!r}")
     fams = []
     for name, f in _need(data, "families", dict, "the protocol").items():
         if not isinstance(f, dict):
@@ -238,7 +266,7 @@ def parse_protocol(data: dict) -> Protocol:
     n_boot, n_perm, boot_seed = (int(an.get(k, d)) for k, d in (("n_boot", 10_000), ("n_perm", 100_000), ("seed", 0)))
     proto = Protocol(version, status, commit, envs, dict(refs), block.name, start, episodes, dict(env_kwargs), subject,
                      listed, privileged, cands, rule, tuple(fams), (), alpha, method, mult_scope, n_boot, n_perm, boot_seed,
-                     data)
+                     data, switch_cands, switch_rule, tuple(plugins))
     eps = []
     ends = _need(data, "endpoints", dict, "the protocol")
     for group in ("primary", "secondary"):
@@ -251,8 +279,11 @@ def parse_protocol(data: dict) -> Protocol:
                 raise ValueError(f"protocol: {where}.type must be one of {list(ENDPOINT_TYPES)}, got {kind!r}")
             a, b, scope = (_need(e, k, str, where) for k in ("a", "b", "scope"))
             for who in (a, b):
-                if who != BEST_LEARNED and who not in listed:
+                if who not in RESOLVED and who not in listed:
                     raise ValueError(f"protocol: {where} compares {who!r}, which is not in front_ends.all")
+            if b == BEST_SWITCH and not switch_cands:
+                raise ValueError(f"protocol: {where} compares with {BEST_SWITCH!r}, but the protocol declares no "
+                                 "best_switch candidates")
             try:
                 proto.scope_conditions(scope)
             except ValueError as err:
@@ -308,6 +339,13 @@ def check_runnable(proto: Protocol, source: str = "protocol") -> None:
     from uno_gym.agents.report.stats import condition_kind
 
     problems = []
+    if proto.plugins:
+        from uno_gym.plugins import load_plugins
+
+        try:
+            load_plugins(",".join(proto.plugins))
+        except (ImportError, ValueError) as err:
+            problems.append(f"its plugins {list(proto.plugins)} do not load ({err})")
     holes = [c for c in proto.conditions if c.startswith(PLACEHOLDER)]
     if holes:
         problems.append(f"placeholder conditions {holes} (the grid is not decided yet)")
@@ -403,7 +441,8 @@ def _scope_text(proto: Protocol, scope: str) -> str:
 
 def endpoint_text(proto: Protocol, e: Endpoint) -> str:
     """One endpoint in words."""
-    b = f"the best learned fusion ({' or '.join(proto.best_learned_candidates)})" if e.b == BEST_LEARNED else f"`{e.b}`"
+    groups = {BEST_LEARNED: "the best learned fusion", BEST_SWITCH: "the best switch"}
+    b = f"{groups[e.b]} ({' or '.join(proto.candidates(e.b))})" if e.b in RESOLVED else f"`{e.b}`"
     if e.type == "superiority":
         return (f"**{e.id}**: success of `{e.a}` > {b}, {_scope_text(proto, e.scope)}; one-sided paired seed "
                 "sign-flip permutation test, paired bootstrap interval over seeds")
@@ -434,7 +473,12 @@ def render_markdown(proto: Protocol) -> str:
              + (f" The subject's history: {proto.data['front_ends']['subject_history']}"
                 if proto.data.get("front_ends", {}).get("subject_history") else ""),
              f"- **Best learned fusion**: {', '.join(f'`{c}`' for c in proto.best_learned_candidates)}; rule: "
-             f"{proto.best_learned_rule}.", "", "## Conditions by family", ""]
+             f"{proto.best_learned_rule}.",
+             *([f"- **Best switch**: {', '.join(f'`{c}`' for c in proto.best_switch_candidates)}; rule: "
+                f"{proto.best_switch_rule}."] if proto.best_switch_candidates else []),
+             *([f"- **Plugins** (loaded before anything runs): {', '.join(f'`{m}`' for m in proto.plugins)}."]
+               if proto.plugins else []),
+             "", "## Conditions by family", ""]
     for f in proto.families:
         holes = any(c.startswith(PLACEHOLDER) for c in f.conditions)
         lines.append(f"- `{f.name}` ({'OOD' if f.ood else 'in distribution'}){': ' + f.doc if f.doc else ''}: "
@@ -512,6 +556,8 @@ def endpoints_for(subject: str, families: dict[str, dict], privileged: tuple[str
                                   "scope": f"family:{name}"})
     conds = tuple(c for f in families.values() for c in f["conditions"])
     for c, healthy in single_sensor_conditions(conds).items():
+        if healthy == subject:  # a single expert as subject is not compared with itself
+            continue
         secondary.append({"id": f"NI-{c}", "type": "non_inferiority", "a": subject, "b": healthy,
                           "scope": f"condition:{c}", "margin": margin})
     secondary.append({"id": "CLEAN-oracle", "type": "non_inferiority", "a": subject, "b": oracle,
@@ -543,8 +589,74 @@ def v1_data() -> dict:
     }
 
 
+V2_SEED = 600_000
+"""v2's seeds, 600000-600029 of the confirmatory block (declared with the subject rule)."""
+V2_REGION_FRONT_ENDS = ("uno-region", "uno++-region", "region-switch")
+"""Front-ends v2 adds to v1's (``uno_gym.region_front_ends``, loaded as the protocol's plugin)."""
+V2_SWITCHES = ("delta-switch", "max-confidence", "region-switch")
+"""The switches v2's subject is compared with: ``best_switch`` is the best of them in the run."""
+
+
+def v2_data(choice: dict, choice_file: str, choice_sha256: str) -> dict:
+    """The v2 draft from the subject rule's pick (``select_subject``'s ``choice.json``): v1's families, references and
+    endpoint forms, the pick as subject, compared with the best learned fusion and with the best of the switches
+    (``V2_SWITCHES``), on seeds 600000-600029; the region front-ends come from their plugin."""
+    from uno_gym.conditions import condition_kind
+
+    subject = choice.get("pick")
+    if not isinstance(subject, str) or not subject:
+        raise ValueError(f"{choice_file}: a subject rule's choice names its 'pick', got {subject!r}")
+    privileged = ("oracle", "privileged-switch")
+    if subject in privileged:
+        raise ValueError(f"{choice_file}: the pick {subject!r} is a privileged reference; the rule never picks one")
+    families = {name: {"conditions": list(conds), "ood": all(condition_kind(c) == "ood" for c in conds)}
+                for name, conds in catalog.PROTOCOL_GRIDS["v1"].items()}
+    front_ends = list(dict.fromkeys([*V1_FRONT_ENDS, *V2_REGION_FRONT_ENDS, subject]))
+    learned = [c for c in catalog.best_learned_candidates() if c != subject]
+    switches = [c for c in V2_SWITCHES if c != subject]
+    row = (choice.get("table") or {}).get(subject, {})
+    history = (f"`{subject}` is the pick of the rule declared before its selection run (docs/protocols/declarations.md, "
+               "\"Protocol v2's subject\"), on validation episodes only: the v1 validation grid, seeds 600-629, every "
+               f"candidate and comparator in one run ({choice_file}, sha256 {choice_sha256[:12]}); pooled validation "
+               f"success {row.get('pooled', float('nan')):.3f}. Its free parameters were chosen on validation "
+               "degradations; nothing of it was designed or chosen on a confirmatory seed."
+               + (f" {choice['note']}." if choice.get("note") else ""))
+    rule = "the candidate with the higher pooled OOD success in this run; a tie goes to the first listed"
+    return {
+        "format": FORMAT, "version": "v2", "status": "draft", "frozen_commit": TBD,
+        "envs": list(catalog.ENV_IDS),
+        "reference_runs": {e: f"docs/results/protocol/v2/{e.split('/')[-1]}" for e in catalog.ENV_IDS},
+        "seeds": {"block": "confirmatory_study", "start": V2_SEED}, "episodes_per_pair": 30, "env_kwargs": {},
+        "plugins": ["uno_gym.region_front_ends"],
+        "front_ends": {"subject": subject, "all": front_ends, "privileged": list(privileged),
+                       "subject_history": history},
+        "best_learned": {"candidates": learned, "rule": rule},
+        "best_switch": {"candidates": switches, "rule": rule},
+        "selection": {"file": choice_file, "sha256": choice_sha256, "pick": subject},
+        "families": families,
+        "endpoints": endpoints_for(subject, families, privileged, switch=BEST_SWITCH),
+        "multiplicity": {"method": "holm", "alpha": 0.05, "scope": "env"},
+        "analysis": {"unit": "seed", "n_boot": 10_000, "n_perm": 100_000, "seed": 0},
+    }
+
+
+def write_v2(choice_file: str | Path, path: str | Path = PROTOCOLS_DIR / "v2.md") -> Protocol:
+    """Write the v2 draft from a committed subject choice; refuses to overwrite a v2 that is no longer a draft."""
+    from uno_gym.provenance import sha256_file
+
+    choice_file, path = Path(choice_file), Path(path)
+    if not choice_file.is_file():
+        raise ValueError(f"no subject choice at {choice_file} (write it with `python -m "
+                         "uno_gym.agents.benchmark.select_subject`)")
+    if path.exists() and read_block(path.read_text(), str(path)).get("status") != "draft":
+        raise ValueError(f"{path} is no longer a draft; a new subject is a new protocol version")
+    choice = json.loads(choice_file.read_text())
+    return write_protocol(v2_data(choice, choice_file.as_posix(), sha256_file(choice_file)), path)
+
+
 def _main(argv: list[str] | None = None) -> int:
     """``python -m uno_gym.agents.benchmark.protocol write-v1 [PATH]``: (re)write the v1 draft from the data;
+    ``write-v2 CHOICE_JSON [PATH]``: the v2 draft with the subject rule's pick;
     ``check PATH``: load it and say whether it is runnable; ``freeze PATH COMMIT``: set its status to frozen at the
     code commit ``COMMIT`` (the commit that only changes the protocol file comes after it) and check it is runnable."""
     import sys
@@ -555,6 +667,11 @@ def _main(argv: list[str] | None = None) -> int:
         proto = write_protocol(v1_data(), path)
         check_fresh_seeds(proto)
         print(f"wrote {path}")
+        return 0
+    if args[:1] == ["write-v2"] and len(args) in (2, 3):
+        proto = write_v2(args[1], *args[2:3])
+        check_fresh_seeds(proto)
+        print(f"wrote {args[2] if len(args) == 3 else PROTOCOLS_DIR / 'v2.md'} (subject {proto.subject})")
         return 0
     if args[:1] == ["freeze"] and len(args) == 3:
         data = read_block(Path(args[1]).read_text(), args[1])
