@@ -26,14 +26,14 @@ def _choice(tmp_path, pick: str, note: str | None = None):
 def test_v2_draft_takes_the_pick_as_subject_against_the_best_switch(tmp_path):
     proto = protocol.write_v2(_choice(tmp_path, "uno++-region"), tmp_path / "v2.md")
     assert proto.version == "v2" and proto.status == "draft" and proto.subject == "uno++-region"
-    assert proto.seeds == range(600_000, 600_030) and proto.plugins == ("uno_gym.region_front_ends",)
+    assert proto.seeds == range(600_000, 600_030) and proto.plugins == ("uno_gym.region_front_ends:register",)
     assert proto.best_switch_candidates == protocol.V2_SWITCHES
     assert proto.best_learned_candidates == tuple(catalog.best_learned_candidates())
     by = {e.id: e for e in proto.endpoints}
     assert by["P1"].b == protocol.BEST_LEARNED and by["P2"].b == BEST_SWITCH
     assert {f.name for f in proto.families} == set(catalog.PROTOCOL_GRIDS["v1"])
     text = (tmp_path / "v2.md").read_text()
-    assert "**Best switch**" in text and "`uno_gym.region_front_ends`" in text and "the best switch (" in text
+    assert "**Best switch**" in text and "`uno_gym.region_front_ends:register`" in text and "the best switch (" in text
     assert proto.data["selection"]["sha256"] == sha256_file(tmp_path / "choice.json")
     with pytest.raises(ValueError, match="frozen_commit is TBD") as err:
         check_runnable(proto)  # its plugin loads: the region front-ends are known, only the freeze is missing

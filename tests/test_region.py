@@ -15,16 +15,26 @@ import torch
 import uno_gym
 from uno_gym import catalog
 from uno_gym.fusion import combine_delta_switch, combine_noisy_or
-from uno_gym.local_uncertainty import LOCAL_METRICS, LocalDelta, LocalStats, entropy_map, patch_means
+from uno_gym.local_uncertainty import (
+    CONTRAST_FLOOR,
+    FITTED_METRICS,
+    LOCAL_METRICS,
+    LocalDelta,
+    LocalStats,
+    entropy_map,
+    input_contrast_map,
+    patch_means,
+)
 from uno_gym.region import RegionFusion, region_fuse
 from uno_gym.uncertainty import DELTA_FLOOR
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _stats(mean: float = 1.0, std: float = 0.1, patch: int = 4, grid: tuple[int, int] = (2, 2)) -> LocalStats:
-    shape = (2, len(LOCAL_METRICS), *grid)
-    return LocalStats(patch, ("rgb", "depth"), LOCAL_METRICS, np.full(shape, mean), np.full(shape, std), 10)
+def _stats(mean: float = 1.0, std: float = 0.1, patch: int = 4, grid: tuple[int, int] = (2, 2),
+           metrics: tuple[str, ...] = LOCAL_METRICS) -> LocalStats:
+    shape = (2, len(metrics), *grid)
+    return LocalStats(patch, ("rgb", "depth"), metrics, np.full(shape, mean), np.full(shape, std), 10)
 
 
 def test_patch_means_average_whole_squares_and_name_the_valid_sizes():
@@ -46,7 +56,7 @@ def test_local_stats_fit_per_position_and_round_trip():
     np.testing.assert_array_equal(again.mean, stats.mean)
     assert again.experts == stats.experts and again.patch == 4
     assert again.subset(["depth"]).experts == ("depth",)
-    with pytest.raises(ValueError, match="no local statistics for expert"):
+    with pytest.raises(ValueError, match=r"no local statistics for \[.lidar.\]"):
         stats.subset(["lidar"])
     with pytest.raises(ValueError, match="no 'entropy' maps"):
         LocalStats.fit({"rgb": {"temperature": maps["rgb"]["temperature"]}}, 4)
@@ -73,6 +83,39 @@ def test_temperature_falls_count_as_uncertain():
     maps[1, 0] = 0.2  # depth TempNet temperature far below its in-distribution mean
     grid = LocalDelta(stats, ["rgb", "depth"]).grid(maps)
     assert float(grid[0]) == 1.0 and float(grid[1]) < 0.5
+
+
+def test_input_contrast_is_zero_where_the_image_stops_changing():
+    ramp = torch.linspace(0, 1, 8).repeat(1, 1, 8, 1)  # (1, 1, 8, 8): rises along each row
+    c = input_contrast_map(ramp)
+    assert c.shape == (1, 8, 8) and torch.allclose(c, torch.full((1, 8, 8), 1 / 7 + CONTRAST_FLOOR))
+    stuck = ramp.clone()
+    stuck[..., 4:, :] = 0.5  # the lower half flat-lined (a stuck sensor)
+    c = input_contrast_map(stuck)
+    assert torch.allclose(c[0, 5:, :], torch.tensor(CONTRAST_FLOOR)) and float(c[0, :3].min()) > 0.1
+    rgb = torch.rand(2, 3, 8, 8)
+    assert input_contrast_map(rgb).shape == (2, 8, 8)
+
+
+def test_the_input_contrast_takes_weight_from_a_stuck_sensor_where_the_expert_stays_confident():
+    """A flat-lined depth patch: its expert's entropy and temperature look in distribution (δ = 1 by them), but its
+    contrast falls from the position's usual 0.1 to 0, so the -ic δ drops there and only there."""
+    stats = _stats(mean=1.0, std=0.1, patch=4, grid=(2, 2), metrics=FITTED_METRICS)
+    stats.mean[:, 2] = 0.1
+    stats.std[:, 2] = 0.01
+    maps = torch.ones(2, 3, 1, 8, 8)
+    maps[:, 2] = 0.1  # contrast as in distribution
+    maps[1, 2, 0, 4:, :] = CONTRAST_FLOOR  # depth stuck in the lower half: only the floor
+    plain = LocalDelta(stats, ["rgb", "depth"], LOCAL_METRICS).grid(maps[:, :2])
+    ic = LocalDelta(stats, ["rgb", "depth"], FITTED_METRICS).grid(maps)
+    assert torch.allclose(plain, torch.ones_like(plain))
+    assert torch.allclose(ic[0], torch.ones(1, 2, 2)) and torch.allclose(ic[1, 0, 0], torch.ones(2))
+    assert float(ic[1, 0, 1].max()) == pytest.approx(0.11, abs=1e-6)  # (v + sigma) / mu = (0.001 + 0.01) / 0.1
+    sky = _stats(mean=1.0, std=0.1, patch=4, grid=(2, 2), metrics=FITTED_METRICS)
+    sky.mean[:, 2] = CONTRAST_FLOOR  # a position that is flat in distribution (the sky): no contrast is no evidence
+    sky.std[:, 2] = 0.0
+    maps[1, 2, 0, 4:, :] = CONTRAST_FLOOR
+    assert torch.allclose(LocalDelta(sky, ["rgb", "depth"], FITTED_METRICS).grid(maps), torch.ones(2, 1, 2, 2))
 
 
 def test_region_noisy_or_at_delta_one_is_the_papers_noisy_or():
@@ -122,7 +165,7 @@ def test_the_region_switch_keeps_the_first_expert_where_both_are_healthy_up_to_r
     assert region_fuse(logits, clearly, rule="delta_switch").argmax(1).item() == 1
 
 
-def _tiny_region(rule: str = "noisy_or", leak: bool = True) -> RegionFusion:
+def _tiny_region(rule: str = "noisy_or", leak: bool = True, metrics: tuple[str, ...] = LOCAL_METRICS) -> RegionFusion:
     from uno_gym.models.config import ModelConfig
     from uno_gym.models.segnet import SegNet
     from uno_gym.models.ssma import SSMA
@@ -134,15 +177,21 @@ def _tiny_region(rule: str = "noisy_or", leak: bool = True) -> RegionFusion:
                                                                                          depth=cfg.depth)}
     tempnets = {"rgb": TempNet(3, width=2), "depth": TempNet(1, width=2)}
     ssma = SSMA(5, width=4) if leak else None
-    return RegionFusion(experts, {"rgb": "rgb", "depth": "depth"}, tempnets, _stats(1.5, 0.2, 8, (2, 2)),
-                        rule=rule, leak=ssma).eval()
+    return RegionFusion(experts, {"rgb": "rgb", "depth": "depth"}, tempnets,
+                        _stats(1.5, 0.2, 8, (2, 2), metrics=FITTED_METRICS), rule=rule, leak=ssma,
+                        metrics=metrics).eval()
 
 
-@pytest.mark.parametrize("rule,leak", [("noisy_or", True), ("delta_switch", False)])
-def test_region_module_fast_path_matches_eager(rule, leak):
+@pytest.mark.parametrize("rule,leak,metrics", [("noisy_or", True, LOCAL_METRICS), ("delta_switch", False, LOCAL_METRICS),
+                                               ("noisy_or", True, FITTED_METRICS),
+                                               ("delta_switch", False, FITTED_METRICS)])
+def test_region_module_fast_path_matches_eager(rule, leak, metrics):
     from uno_gym.perception.loader import LearnedFrontEnd
 
-    module = _tiny_region(rule, leak)
+    module = _tiny_region(rule, leak, metrics)
+    assert module.stats.metrics == metrics and len(module.inference_graph()(torch.zeros(1, 3, 16, 16),
+                                                                             torch.zeros(1, 1, 16, 16))) == (
+        2 + (metrics == FITTED_METRICS) + leak)
     rng = np.random.default_rng(1)
     rgb = rng.integers(0, 256, (3, 16, 16, 3), dtype=np.uint8)
     depth = rng.uniform(0.5, 40.0, (3, 16, 16, 1)).astype(np.float32)
@@ -171,9 +220,10 @@ def test_region_front_ends_are_variants_that_read_the_local_key():
         from uno_gym import region_front_ends
 
         region_front_ends.register()
-        for name, base in region_front_ends.REGION_FRONT_ENDS.items():
+        for name, (base, calibration) in region_front_ends.REGION_FRONT_ENDS.items():
             entry = catalog.front_end(name)
-            assert entry.calibration == "local" and entry.fusion == catalog.front_end(base).fusion
+            assert entry.calibration == calibration and entry.fusion == catalog.front_end(base).fusion
+            assert catalog.CALIBRATIONS[calibration].local_metrics[:2] == LOCAL_METRICS
             assert catalog.loop_calibrated(name) and entry.study_rank is None
             assert [a.key for a in entry.artefacts()] == ["local"]
     assert "uno++-region" not in catalog.front_ends()
@@ -197,7 +247,8 @@ def test_region_front_ends_load_from_weights_with_local_statistics(tiny_study, t
         val, _ = load_split(root / "data", "val")
         maps = local_maps(weights, val["rgb"], val["depth"])
         assert maps["rgb"]["entropy"].shape == val["segmentation"].shape
-        candidates = {p: LocalStats.fit(maps, p) for p in (4, 8)}
+        assert maps["depth"]["input_contrast"].shape == val["segmentation"].shape
+        candidates = {p: LocalStats.fit(maps, p, FITTED_METRICS) for p in (4, 8)}
         chosen, selection = choose_patch(weights, root / "data", candidates, progress=False)
         assert chosen in (4, 8) and set(selection["miou"]["4"]) >= set(catalog.protocol_grid("v1", validation=True))
         value = {"patch": chosen, "candidates": {str(p): s.to_dict() for p, s in candidates.items()},

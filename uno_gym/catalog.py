@@ -130,6 +130,8 @@ class Calibration:
     reads: Artefact | None
     """What it reads (its statistics, or the classic temperatures); None: nothing."""
     doc: str
+    local_metrics: tuple[str, ...] = ()
+    """A local calibration (``reads.value == "local"``): the per-pixel metrics its δ maps min-combine."""
 
 
 CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
@@ -144,7 +146,12 @@ CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
     Calibration("local", True, Artefact(LOOP_FILE, "local", "local",
                                         "uno-gym calibrate local ENV --data DATA --out WEIGHTS"),
                 "a δ map per expert: deviation ratios per patch against in-loop statistics of each patch position "
-                "(the region front-ends, uno_gym.region_front_ends)"),
+                "(the region front-ends, uno_gym.region_front_ends)", ("temperature", "entropy")),
+    Calibration("local-ic", True, Artefact(LOOP_FILE, "local", "local",
+                                           "uno-gym calibrate local ENV --data DATA --out WEIGHTS"),
+                "the local δ maps with each sensor image's own contrast as a third metric, so a stuck or dead "
+                "sensor's region loses weight though its expert stays confident (the -ic region front-ends)",
+                ("temperature", "entropy", "input_contrast")),
 )})
 """The calibrations a fusion front-end can use, by name."""
 

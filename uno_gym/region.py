@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from .fusion import combine_delta_switch, get_fusion_rule
-from .local_uncertainty import LOCAL_METRICS, LocalDelta, LocalStats, entropy_map
+from .local_uncertainty import INPUT_METRICS, LOCAL_METRICS, LocalDelta, LocalStats, entropy_map, input_contrast_map
 from .models.inference import FusionGraph, inference_copy
 
 REGION_RULES: tuple[str, ...] = ("noisy_or", "delta_switch")
@@ -26,11 +26,17 @@ healthy their upsampled maps equal 1 up to rounding (0.99999994 against 1), and 
 between arithmetic paths."""
 
 
-def local_maps(logits: torch.Tensor, temperature: torch.Tensor, metrics: Sequence[str]) -> torch.Tensor:
-    """Stacked per-pixel metric maps ``(E, M, B, H, W)`` from logits ``(E, B, C, H, W)`` and TempNet maps
-    ``(E, B, H, W)``, metrics in ``metrics`` order."""
-    by_name = {"temperature": temperature, "entropy": entropy_map(logits)}
-    return torch.stack([by_name[m] for m in metrics], dim=1)
+def local_maps(logits: torch.Tensor, temperature: torch.Tensor, metrics: Sequence[str],
+               contrast: torch.Tensor | None = None) -> torch.Tensor:
+    """Stacked per-pixel metric maps ``(E, M, B, H, W)`` from logits ``(E, B, C, H, W)``, TempNet maps
+    ``(E, B, H, W)`` and (for ``input_contrast``) each expert's input contrast ``(E, B, H, W)``, in ``metrics``
+    order."""
+    by_name = {"temperature": lambda: temperature, "entropy": lambda: entropy_map(logits), "input_contrast":
+               lambda: contrast}
+    maps = [by_name[m]() for m in metrics]
+    if any(m is None for m in maps):
+        raise ValueError(f"local metrics {list(metrics)} need the experts' input contrast maps")
+    return torch.stack(maps, dim=1)
 
 
 def region_fuse(logits: torch.Tensor, delta: torch.Tensor, leak_logits: torch.Tensor | None = None,
@@ -58,11 +64,17 @@ class RegionFusion(nn.Module):
 
     ``experts``: name -> segmentation model; ``inputs``: name -> ``"rgb"`` / ``"depth"``; ``tempnets``: name ->
     TempNet; ``stats``: the local statistics (``LocalStats``, one patch size); ``rule``: one of ``REGION_RULES``;
-    ``leak``: an RGB-D model (Noisy-Or only). ``deltas`` are each expert's frame-mean δ ``(B,)``, in [0, 1].
+    ``leak``: an RGB-D model (Noisy-Or only); ``metrics``: the local metrics δ min-combines (the paper's two, and
+    optionally ``input_contrast``). ``deltas`` are each expert's frame-mean δ ``(B,)``, in [0, 1].
+
+    The networks' outputs (``run_networks``, or the fast path's ``inference_graph``) are one tuple: the experts'
+    stacked logits, their TempNet maps, their input contrast maps (with ``input_contrast``), the leak's logits (with
+    a leak); ``finish_graph`` and ``delta_maps`` read that tuple.
     """
 
     def __init__(self, experts: Mapping[str, nn.Module], inputs: Mapping[str, str], tempnets: Mapping[str, nn.Module],
-                 stats: LocalStats, rule: str = "noisy_or", leak: nn.Module | None = None) -> None:
+                 stats: LocalStats, rule: str = "noisy_or", leak: nn.Module | None = None,
+                 metrics: Sequence[str] = LOCAL_METRICS) -> None:
         super().__init__()
         if rule not in REGION_RULES:
             raise ValueError(f"unknown region rule {rule!r}; valid: {list(REGION_RULES)}")
@@ -71,43 +83,52 @@ class RegionFusion(nn.Module):
         missing = [n for n in experts if n not in tempnets]
         if missing:
             raise ValueError(f"the local temperature needs a TempNet for expert(s) {missing}")
-        if tuple(stats.metrics) != LOCAL_METRICS:
-            raise ValueError(f"local statistics of metrics {list(stats.metrics)}; a region front-end reads "
-                             f"{list(LOCAL_METRICS)}")
+        metrics = tuple(metrics)
+        if metrics not in (LOCAL_METRICS, LOCAL_METRICS + INPUT_METRICS):
+            raise ValueError(f"a region front-end reads the local metrics {list(LOCAL_METRICS)}, optionally with "
+                             f"{list(INPUT_METRICS)}; got {list(metrics)}")
         if rule == "delta_switch" and leak is not None:
             raise ValueError("the region switch picks one modality expert per pixel; it takes no leak expert")
         self.experts = nn.ModuleDict(dict(experts))
         self.inputs = {n: inputs[n] for n in experts}
         self.tempnets = nn.ModuleDict({n: tempnets[n] for n in experts})
-        self.leak, self.rule, self.stats = leak, rule, stats
-        self._delta = LocalDelta(stats, list(experts))  # ValueError naming an expert without statistics
+        self.leak, self.rule, self.metrics = leak, rule, metrics
+        self.uses_input = "input_contrast" in metrics
+        self._delta = LocalDelta(stats, list(experts), metrics)  # ValueError naming what has no statistics
+        self.stats = self._delta.stats
 
     @property
     def delta_names(self) -> list[str]:
         """Names of ``forward``'s δ, in order: the modality experts."""
         return list(self.experts)
 
-    def delta_maps(self, logits: torch.Tensor, temperature: torch.Tensor) -> torch.Tensor:
-        """δ maps ``(E, B, H, W)`` from stacked logits ``(E, B, C, H, W)`` and TempNet maps ``(E, B, H, W)``."""
-        return self._delta(local_maps(logits, temperature, self.stats.metrics))
+    def _split(self, outputs: Sequence[torch.Tensor | None]) -> tuple:
+        it = iter(outputs)
+        logits, temperature = next(it), next(it)
+        contrast = next(it) if self.uses_input else None
+        leak = next(it) if self.leak is not None else None
+        return logits, temperature, contrast, leak
 
-    def _finish(self, logits: torch.Tensor, temperature: torch.Tensor,
-                leak: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        delta = self.delta_maps(logits, temperature)
-        return region_fuse(logits, delta, leak, self.rule), delta.mean(dim=(-2, -1))
+    def delta_maps(self, outputs: Sequence[torch.Tensor]) -> torch.Tensor:
+        """δ maps ``(E, B, H, W)`` from the networks' outputs (``run_networks`` or the fast path's graph)."""
+        logits, temperature, contrast, _ = self._split(outputs)
+        return self._delta(local_maps(logits, temperature, self.metrics, contrast))
 
-    def run_networks(self, rgb: torch.Tensor, depth: torch.Tensor
-                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Stacked expert logits ``(E, B, C, H, W)``, TempNet maps ``(E, B, H, W)`` and the leak's logits (or None):
-        what ``finish_graph`` fuses, for ``forward`` and the jobs that fuse one pass several ways."""
+    def run_networks(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The networks' outputs, laid out as the fast path's graph gives them (the class docstring), for ``forward``
+        and the jobs that fuse one pass several ways."""
         x = {"rgb": rgb, "depth": depth}
-        logits = torch.stack([self.experts[n](x[m]) for n, m in self.inputs.items()])
-        temperature = torch.stack([self.tempnets[n](x[m])[:, 0] for n, m in self.inputs.items()])
-        return logits, temperature, self.leak(rgb, depth) if self.leak is not None else None
+        out = [torch.stack([self.experts[n](x[m]) for n, m in self.inputs.items()]),
+               torch.stack([self.tempnets[n](x[m])[:, 0] for n, m in self.inputs.items()])]
+        if self.uses_input:
+            out.append(torch.stack([input_contrast_map(x[m]) for m in self.inputs.values()]))
+        if self.leak is not None:
+            out.append(self.leak(rgb, depth))
+        return tuple(out)
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Fused probabilities ``(B, C, H, W)`` and each expert's frame-mean δ ``(B,)``."""
-        fused, delta = self._finish(*self.run_networks(rgb, depth))
+        fused, delta = self.finish_graph(self.run_networks(rgb, depth))
         return fused, dict(zip(self.delta_names, delta.unbind(0)))
 
     def inference_graph(self) -> FusionGraph:
@@ -115,11 +136,11 @@ class RegionFusion(nn.Module):
         experts = [(self.inputs[n], inference_copy(e)) for n, e in self.experts.items()]
         tempnets = [inference_copy(self.tempnets[n]) for n in self.experts]
         leak = None if self.leak is None else inference_copy(self.leak)
-        return FusionGraph(experts, tempnets, leak, tempnet_maps=True)
+        return FusionGraph(experts, tempnets, leak, tempnet_maps=True,
+                           input_maps=input_contrast_map if self.uses_input else None)
 
     def finish_graph(self, outputs: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """``inference_graph()``'s outputs -> fused probabilities and frame-mean δ ``(E, B)``: ``forward``'s maths."""
-        it = iter(outputs)
-        logits, temperature = next(it), next(it)
-        leak = next(it) if self.leak is not None else None
-        return self._finish(logits, temperature, leak)
+        """The networks' outputs -> fused probabilities and frame-mean δ ``(E, B)``: ``forward``'s maths."""
+        logits, _, _, leak = self._split(outputs)
+        delta = self.delta_maps(outputs)
+        return region_fuse(logits, delta, leak, self.rule), delta.mean(dim=(-2, -1))

@@ -9,20 +9,24 @@ from __future__ import annotations
 
 from uno_gym.plugins import register_variant
 
-REGION_FRONT_ENDS: dict[str, str] = {
-    "uno-region": "uno",
-    "uno++-region": "uno++",
-    "region-switch": "delta-switch",
+REGION_FRONT_ENDS: dict[str, tuple[str, str]] = {
+    "uno-region": ("uno", "local"),
+    "uno++-region": ("uno++", "local"),
+    "region-switch": ("delta-switch", "local"),
+    "uno++-region-ic": ("uno++", "local-ic"),
+    "region-switch-ic": ("delta-switch", "local-ic"),
 }
-"""Name -> base: Noisy-Or per pixel with local δ (without and with the SSMA leak), and the per-pixel switch by the
-same local δ (the comparator that picks one expert per region where the others fuse)."""
+"""Name -> (base, calibration): Noisy-Or per pixel with local δ (without and with the SSMA leak), and the per-pixel
+switch by the same local δ (the comparator that picks one expert per region where the others fuse); the ``-ic`` pair
+adds each sensor image's contrast to the local metrics (``catalog.CALIBRATIONS["local-ic"]``), which sees a stuck
+sensor that the expert's own uncertainty does not."""
 
 
 
 def register() -> None:
     """Register every region front-end (again: a registry scope may have dropped them)."""
-    for name, base in REGION_FRONT_ENDS.items():
-        register_variant(name, base=base, calibration="local")
+    for name, (base, calibration) in REGION_FRONT_ENDS.items():
+        register_variant(name, base=base, calibration=calibration)
 
 
 register()

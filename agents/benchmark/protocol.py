@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from uno_gym import catalog
+from uno_gym.agents.benchmark import subject_rule
 from uno_gym.project_files import docs_path
 
 FORMAT = "uno-gym protocol"
@@ -591,9 +592,9 @@ def v1_data() -> dict:
 
 V2_SEED = 600_000
 """v2's seeds, 600000-600029 of the confirmatory block (declared with the subject rule)."""
-V2_REGION_FRONT_ENDS = ("uno-region", "uno++-region", "region-switch")
+V2_REGION_FRONT_ENDS = tuple(n for n in (*subject_rule.CANDIDATES, *subject_rule.SWITCHES) if "region" in n)
 """Front-ends v2 adds to v1's (``uno_gym.region_front_ends``, loaded as the protocol's plugin)."""
-V2_SWITCHES = ("delta-switch", "max-confidence", "region-switch")
+V2_SWITCHES = subject_rule.SWITCHES
 """The switches v2's subject is compared with: ``best_switch`` is the best of them in the run."""
 
 
@@ -627,7 +628,7 @@ def v2_data(choice: dict, choice_file: str, choice_sha256: str) -> dict:
         "envs": list(catalog.ENV_IDS),
         "reference_runs": {e: f"docs/results/protocol/v2/{e.split('/')[-1]}" for e in catalog.ENV_IDS},
         "seeds": {"block": "confirmatory_study", "start": V2_SEED}, "episodes_per_pair": 30, "env_kwargs": {},
-        "plugins": ["uno_gym.region_front_ends"],
+        "plugins": ["uno_gym.region_front_ends:register"],
         "front_ends": {"subject": subject, "all": front_ends, "privileged": list(privileged),
                        "subject_history": history},
         "best_learned": {"candidates": learned, "rule": rule},

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import subprocess
 from pathlib import Path
 
 from uno_gym import catalog
@@ -74,8 +76,6 @@ def render(choice: dict) -> str:
 
 def select(out: str | Path, envs: tuple[str, ...] = catalog.ENV_IDS, workers: int = 0, run: bool = True) -> dict:
     """Run (resume) the selection per environment into ``out/<Env>``, apply the rule, write ``out/choice.json``."""
-    from uno_gym.cli import main as cli_main
-
     out = Path(out)
     names = (*rule.CANDIDATES, *rule.COMPARATORS, rule.REFERENCE)
     conds = tuple(c for fam in rule.validation_families().values() for c in fam)
@@ -84,7 +84,8 @@ def select(out: str | Path, envs: tuple[str, ...] = catalog.ENV_IDS, workers: in
         folder = out / env_id.split("/")[-1]
         if run:
             argv = rule.selection_argv(env_id, str(folder)) + (["--workers", str(workers)] if workers else [])
-            if cli_main(argv) != 0:
+            exe = shutil.which("uno-gym") or "uno-gym"  # the command as a user runs it (resumes a killed run)
+            if subprocess.run([exe, *argv]).returncode != 0:
                 raise ValueError(f"the selection run of {env_id} failed: uno-gym {' '.join(argv)}")
         results_file = folder / "results.json"
         if not results_file.is_file():

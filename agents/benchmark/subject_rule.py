@@ -17,10 +17,10 @@ import numpy as np
 
 from uno_gym import catalog
 
-CANDIDATES: tuple[str, ...] = ("uno-region", "uno++-region")
+CANDIDATES: tuple[str, ...] = ("uno-region", "uno++-region", "uno++-region-ic")
 """The front-ends that fuse by region (``uno_gym.region_front_ends``)."""
-COMPARATORS: tuple[str, ...] = ("uno++-gdc", "delta-switch", "max-confidence", "region-switch", "ssma", "fusenet",
-                                "rgb", "depth")
+COMPARATORS: tuple[str, ...] = ("uno++-gdc", "delta-switch", "max-confidence", "region-switch", "region-switch-ic",
+                                "ssma", "fusenet", "rgb", "depth")
 REFERENCE = "privileged-switch"
 SEEDS = range(600, 630)
 """Policy-validation seeds of the selection run, 30 paired episodes per pair."""
@@ -33,12 +33,12 @@ COMPLEXITY: Mapping[str, tuple[int, str]] = {
     "rgb": (0, "per-frame"), "depth": (0, "per-frame"), "delta-switch": (0, "per-frame"),
     "ssma": (0, "per-pixel"), "fusenet": (0, "per-pixel"), "max-confidence": (0, "per-pixel"),
     "uno++-gdc": (1, "per-frame"), "region-switch": (1, "per-region"), "uno-region": (1, "per-region"),
-    "uno++-region": (1, "per-region"),
+    "uno++-region": (1, "per-region"), "uno++-region-ic": (1, "per-region"), "region-switch-ic": (1, "per-region"),
 }
 """Name -> (free parameters chosen on validation, granularity of its choice): the ties' order. The learned fusions'
 weights are fitted on the training split, not chosen on validation; ``uno++-gdc`` has its link power k, the region
-front-ends their patch size."""
-SWITCHES: tuple[str, ...] = ("delta-switch", "max-confidence", "region-switch")
+front-ends their patch size (the input contrast adds no parameter: the same patch, the same fitted frames)."""
+SWITCHES: tuple[str, ...] = ("delta-switch", "max-confidence", "region-switch", "region-switch-ic")
 """The switches the pick must beat by 1.1x where both sensors carry evidence (issue 34, target 1)."""
 
 Outcomes = Mapping[str, Mapping[str, Mapping[str, Sequence[bool]]]]

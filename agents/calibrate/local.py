@@ -22,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uno_gym import catalog
-from uno_gym.local_uncertainty import LOCAL_METRICS, PATCH_CANDIDATES, LocalStats
+from uno_gym.local_uncertainty import FITTED_METRICS, PATCH_CANDIDATES, LocalStats
 from uno_gym.options import add_env, add_out, add_weights, comma_list, new_weights_folder
 from uno_gym.provenance import command_line
 
@@ -34,8 +34,9 @@ TIE_POINTS = 0.1
 
 
 def local_maps(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 50) -> dict[str, dict[str, np.ndarray]]:
-    """Expert -> metric -> per-pixel maps ``(N, H, W)``: the entropy of its softmax and its TempNet's temperature."""
-    from uno_gym.local_uncertainty import entropy_map
+    """Expert -> metric -> per-pixel maps ``(N, H, W)``: the entropy of its softmax, its TempNet's temperature and
+    its input's contrast (``FITTED_METRICS``)."""
+    from uno_gym.local_uncertainty import entropy_map, input_contrast_map
     from uno_gym.perception.expert_pass import ExpertBatch, expert_pass
     from uno_gym.perception.weights import load_models
 
@@ -46,6 +47,7 @@ def local_maps(weights: Path, rgb: np.ndarray, depth: np.ndarray, batch: int = 5
         for expert, x in b.inputs.items():
             out[(expert, "temperature")] = models[f"tempnet_{expert}"](x)[:, 0].numpy()
             out[(expert, "entropy")] = entropy_map(b.logits[expert]).numpy()
+            out[(expert, "input_contrast")] = input_contrast_map(x).numpy()
         return out
 
     maps: dict[str, dict[str, np.ndarray]] = {}
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     fes = tuple(source["front_ends"])
     rgb, depth, episodes = collect_loop_frames(entry.id, seeds, fes, int(source["stride"]))
     maps = local_maps(out, rgb, depth)
-    candidates = {p: LocalStats.fit(maps, p, LOCAL_METRICS) for p in patches}  # ValueError if p does not divide
+    candidates = {p: LocalStats.fit(maps, p, FITTED_METRICS) for p in patches}  # ValueError if p does not divide
     chosen, selection = choose_patch(out, Path(args.data), candidates)
     value = {"patch": chosen, "candidates": {str(p): s.to_dict() for p, s in candidates.items()},
              "selection": selection,

@@ -68,8 +68,7 @@ def delta_maps(front_end, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | No
     with torch.no_grad():
         for i in range(0, len(rgb), 50):
             r, d = to_tensors(rgb[i : i + 50], depth[i : i + 50], front_end.max_depth)
-            logits, temp, _ = module.run_networks(r, d)
-            out.append(module.delta_maps(logits, temp).numpy())
+            out.append(module.delta_maps(module.run_networks(r, d)).numpy())
     return np.concatenate(out, axis=1)
 
 

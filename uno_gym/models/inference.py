@@ -216,12 +216,13 @@ class FusionGraph(nn.Module):
 
     Outputs (a tuple): single -> ``(logits,)``; otherwise the experts' stacked logits ``(E, B, C, H, W)``,
     then the TempNets' per-image mean temperatures ``(E, B)`` if any (their maps ``(E, B, H, W)`` with
-    ``tempnet_maps``, for the region front-ends), then the leak's logits if any.
+    ``tempnet_maps``, for the region front-ends), then ``input_maps`` (a pure tensor function, ``(B, C, H, W) ->
+    (B, H, W)``) of each expert's input stacked ``(E, B, H, W)`` if given, then the leak's logits if any.
     """
 
     def __init__(self, experts: list[tuple[str, nn.Module]] | None = None, tempnets: list[nn.Module] | None = None,
                  leak: nn.Module | None = None, single: tuple[str, nn.Module] | None = None,
-                 tempnet_maps: bool = False) -> None:
+                 tempnet_maps: bool = False, input_maps=None) -> None:
         super().__init__()
         experts = list(experts or [])
         if (single is None) == (not experts and leak is None):
@@ -235,6 +236,7 @@ class FusionGraph(nn.Module):
         self.tempnets = None if tempnets is None else nn.ModuleList(tempnets)
         self.leak = leak
         self.tempnet_maps = bool(tempnet_maps)
+        self.input_maps = input_maps
 
     def check_inputs(self, rgb: torch.Tensor, depth: torch.Tensor) -> None:
         """The eager models' input checks, once for the whole graph (ValueError on a bad shape)."""
@@ -259,6 +261,8 @@ class FusionGraph(nn.Module):
                 out.append(torch.stack([t(x[m])[:, 0] for m, t in zip(self.modalities, self.tempnets)]))
             elif self.tempnets is not None:
                 out.append(torch.stack([t.image_mean(x[m]) for m, t in zip(self.modalities, self.tempnets)]))
+            if self.input_maps is not None:
+                out.append(torch.stack([self.input_maps(x[m]) for m in self.modalities]))
         if self.leak is not None:
             out.append(self.leak(rgb, depth))
         return tuple(out)

@@ -197,7 +197,7 @@ def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats
     if missing:
         raise ValueError(f"front-end {name!r} needs {missing[0]} (`{missing[0].writer}` writes it)")
     rule = get_fusion_rule(entry.fusion)  # ValueError naming the known rules
-    if entry.calibration == "local":
+    if calibration.reads is not None and calibration.reads.value == "local":
         return _region(entry, models, loop)
     kind = entry.link_type
     if kind is not None and not rule.links:
@@ -223,16 +223,18 @@ def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats
 
 
 def _region(entry: FrontEndEntry, models: dict[str, torch.nn.Module], loop: LoopCalibration) -> torch.nn.Module:
-    """A region front-end (``calibration="local"``): δ maps from the local statistics, Noisy-Or or the switch per
-    pixel (``uno_gym.region``)."""
+    """A region front-end (a local calibration): δ maps from the local statistics over the calibration's metrics,
+    Noisy-Or or the switch per pixel (``uno_gym.region``)."""
     from uno_gym.region import REGION_RULES, RegionFusion
 
+    calibration = catalog.CALIBRATIONS[entry.calibration]
     if entry.fusion not in REGION_RULES or entry.link is not None:
         raise ValueError(f"front-end {entry.name!r}: local calibration takes a fusion rule of {list(REGION_RULES)} "
                          f"and no link; got fusion {entry.fusion!r}, link {entry.link}")
     return RegionFusion({e: models[e] for e in EXPERT_INPUTS}, EXPERT_INPUTS,
-                        {e: models[f"tempnet_{e}"] for e in EXPERT_INPUTS}, loop.get("local"), rule=entry.fusion,
-                        leak=models["ssma"] if entry.leak else None).eval()
+                        {e: models[f"tempnet_{e}"] for e in EXPERT_INPUTS}, loop.get(calibration.reads.key),
+                        rule=entry.fusion, leak=models["ssma"] if entry.leak else None,
+                        metrics=calibration.local_metrics).eval()
 
 
 def _rules() -> dict:
