@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-NAMES = ("uno++", "uno-region", "uno++-region", "region-switch")
+NAMES = ("uno++", "uno-region", "uno++-region", "region-switch", "uno++-region-ic", "region-switch-ic")
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -267,6 +267,14 @@ def test_results_of_another_run_are_refused():
     del bad["pairs"]["blackout|depth"]
     with pytest.raises(ValueError, match="blackout|depth"):
         endpoints.evaluate_endpoints(bad, proto)
+    short = copy.deepcopy(res)
+    short["pairs"]["blackout|rgb"]["episodes"] = short["pairs"]["blackout|rgb"]["episodes"][:26]
+    with pytest.raises(ValueError, match=r"blackout\|rgb lacks seeds \[1026, 1027, 1028, 1029\].*incomplete"):
+        endpoints.evaluate_endpoints(short, proto)
+    outside = copy.deepcopy(res)
+    outside["pairs"]["blackout|rgb"]["episodes"][0]["seed"] = 5
+    with pytest.raises(ValueError, match=r"blackout\|rgb ran seeds \[5\] outside"):
+        endpoints.evaluate_endpoints(outside, proto)
 
 
 def test_report_reads_the_protocol_and_writes_endpoints(tmp_path):

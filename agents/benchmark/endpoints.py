@@ -152,9 +152,12 @@ def check_results(results: dict, proto: Protocol, front_ends: tuple[str, ...] | 
     seeds = set(proto.seeds)
     for (c, fe), pair in grid.items():
         got = {int(ep["seed"]) for ep in stats.pair_episodes(pair)}
-        if c in proto.conditions and got != seeds:
-            raise ValueError(f"pair {c}|{fe} ran seeds {sorted(got - seeds)[:5] or sorted(seeds - got)[:5]}... "
-                             f"outside / short of the protocol's {proto.seeds.start}-{proto.seeds.stop - 1}")
+        if c in proto.conditions and got - seeds:
+            raise ValueError(f"pair {c}|{fe} ran seeds {sorted(got - seeds)[:5]} outside the protocol's "
+                             f"{proto.seeds.start}-{proto.seeds.stop - 1}")
+        if c in proto.conditions and seeds - got:
+            raise ValueError(f"pair {c}|{fe} lacks seeds {sorted(seeds - got)[:5]} of the protocol's "
+                             f"{proto.seeds.start}-{proto.seeds.stop - 1}: the run is incomplete (resume it)")
     return str(env)
 
 
