@@ -84,7 +84,8 @@ def test_a_variant_without_its_artefact_names_it_and_its_writer(variant):
      r"'relative' link requires calibration 'loop' .*got 'split'; valid calibrations: none, temperature, split, loop, "
      r"local"),
     ({"calibration": "split", "link": Link("absolute")}, r"'absolute' link requires calibration 'loop'"),
-    ({"calibration": "sometimes"}, r"unknown calibration 'sometimes'; valid: none, temperature, split, loop, local, local-ic"),
+    ({"calibration": "sometimes"},
+     r"unknown calibration 'sometimes'; valid: none, temperature, split, loop, local, local-ic"),
     ({"calibration": "none"}, r"a uno front-end needs a deviation-ratio calibration \(split, loop, local, local-ic\)"),
     ({"kind": "single", "calibration": "none"}, r"needs a network, one of rgb, depth, fusenet, ssma"),
     ({"kind": "single", "network": "rgb", "inputs": ("rgb",), "calibration": "split"}, r"calibration do not apply"),
