@@ -304,6 +304,12 @@ def test_region_scores_split_pixels_by_degraded_sensor():
     assert rows["rgb only"]["accuracy"] == 0.0 and rows["neither"]["accuracy"] == 100.0
     both = pooled({"a": rows, "b": rows}, ["a", "b"])
     assert both["rgb only"]["pixels"] == 2 and both["depth only"]["accuracy"] == 100.0
+    from uno_gym.agents.inspect.regions import frame_accuracy, render
+
+    assert frame_accuracy(rows) == 75.0  # 3 of the 4 pixels right
+    md = render({"env_id": "uno_gym/Drive-v0", "conditions": ["a", "b"], "pooled_joint_complementary": {"x": both},
+                 "by_condition": {"x": {"a": rows, "b": rows}}})
+    assert "| x | 100.0 | 0.0 | 100.0 | 100.0 |" in md and "| x | 75.0 | 75.0 |" in md
 
 
 @pytest.mark.slow

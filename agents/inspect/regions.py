@@ -129,6 +129,32 @@ def _figure(path: Path, table: dict, example: dict | None, front_ends: list[str]
     plt.close(fig)
 
 
+def frame_accuracy(cell: dict[str, dict]) -> float | None:
+    """Whole-frame pixel accuracy (%) of one condition's region scores (pixel-weighted over the regions)."""
+    n = sum(v["pixels"] for v in cell.values())
+    return sum(v["pixels"] * (v["accuracy"] or 0.0) for v in cell.values()) / n if n else None
+
+
+def render(result: dict) -> str:
+    """regions.md from regions.json: accuracy by region pooled over the joint and complementary conditions, then
+    whole-frame accuracy per condition."""
+    table = result["pooled_joint_complementary"]
+    lines = [f"# Accuracy by region: {result['env_id']}, validation grid", "",
+             "Pixel accuracy (%) pooled over the validation joint and complementary conditions, by which sensor the "
+             "condition degrades at the pixel.", "", "| front-end | " + " | ".join(REGIONS) + " |",
+             "|---|" + "---|" * len(REGIONS)]
+    for fe in table:
+        cells = [f"{table[fe][r]['accuracy']:.1f}" if table[fe][r]["accuracy"] is not None else "-" for r in REGIONS]
+        lines.append(f"| {fe} | " + " | ".join(cells) + " |")
+    conds = result["conditions"]
+    lines += ["", "Whole-frame pixel accuracy (%) per condition.", "",
+              "| front-end | " + " | ".join(f"`{c}`" for c in conds) + " |", "|---|" + "---|" * len(conds)]
+    for fe, rows in result["by_condition"].items():
+        cells = [frame_accuracy(rows[c]) if c in rows else None for c in conds]
+        lines.append(f"| {fe} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``uno-gym inspect regions``."""
     from uno_gym import conditions as cond_lib
@@ -181,16 +207,10 @@ def run(args: argparse.Namespace) -> int:
               "regions": list(REGIONS), "by_condition": rows, "pooled_joint_complementary": table, "deltas": deltas,
               "command": command_line(), "environment": environment()}
     write_json_atomic(out / "regions.json", result)
-    lines = [f"# Accuracy by region: {entry.id}, validation grid", "",
-             "Pixel accuracy (%) pooled over the validation joint and complementary conditions, by which sensor the "
-             "condition degrades at the pixel.", "", "| front-end | " + " | ".join(REGIONS) + " |",
-             "|---|" + "---|" * len(REGIONS)]
-    for fe in table:
-        cells = [f"{table[fe][r]['accuracy']:.1f}" if table[fe][r]["accuracy"] is not None else "-" for r in REGIONS]
-        lines.append(f"| {fe} | " + " | ".join(cells) + " |")
-    (out / "regions.md").write_text("\n".join(lines) + "\n")
+    text = render(result)
+    (out / "regions.md").write_text(text)
     if table:
         _figure(out / "regions.png", table, example, list(table))
-    print("\n".join(lines))
+    print(text, end="")
     print(f"wrote {out}/regions.json, regions.md" + (", regions.png" if table else ""))
     return 0
