@@ -4,8 +4,9 @@ Run it in a separate worktree of main (it installs the new seed-0 weights and po
 folders, as the products that will be committed): every step is a command a user types (``uno-gym ...``) or an
 install, done once; a step whose product exists is skipped, so rerunning the same command resumes. The rules it
 follows were declared before it ran (``docs/protocols/declarations.md``, retraining): today's recipe (read from the
-shipped manifests), training seeds 0, 1 and 2 with seed 0 shipped, the refits by their existing rules, and the
-policy's acceptance (the oracle on >= 95 of 100 clean validation episodes, seeds 500-599).
+shipped manifests), training seeds 0, 1 and 2 with seed 0 shipped, the tie-tolerance sweep repeated once on the
+installed seed-0 networks (its pick applied before any policy learns their maps), the refits by their existing
+rules, and the policy's acceptance (the oracle on >= 95 of 100 clean validation episodes, seeds 500-599).
 
     python benchmarks/retrain.py --dry-run                 # the plan, one line a step
     python benchmarks/retrain.py --envs Drive --jobs 2     # run (or resume) it; logs in runs/retrain/logs/
@@ -64,10 +65,14 @@ class Step:
     after: tuple[str, ...] = ()
     argv: tuple[str, ...] = ()
     action: Callable[[], None] | None = None
+    script: bool = False
+    """``argv`` is a script of this checkout run by Python (``python benchmarks/...``), not ``uno-gym`` arguments."""
 
     @property
     def command(self) -> str:
-        return "uno-gym " + " ".join(self.argv) if self.argv else f"(install) {self.name}"
+        if self.argv:
+            return ("python " if self.script else "uno-gym ") + " ".join(self.argv)
+        return f"(install) {self.name}"
 
 
 def _install_weights(src: Path, dst: Path, marker: Path) -> Callable[[], None]:
@@ -126,7 +131,7 @@ def plan(family: str, runs: Path) -> list[Step]:
     installed = out / "installed_weights.json"
     steps.append(Step(f"{f}:install-weights", str(installed), (f"{f}:train-seed0",),
                       action=_install_weights(out / "seed0", weights, installed)))
-    steps.append(Step(f"{f}:dagger", f"{out}/dagger/policy.zip", (f"{f}:install-weights",),
+    steps.append(Step(f"{f}:dagger", f"{out}/dagger/policy.zip", (f"{f}:install-weights", APPLY_TOLERANCE),
                       ("policy", "dagger", env, "--out", f"{out}/dagger",
                        *(("--init-policy", f"agents/weights/{f}/policy.zip") if r.warm_start else ()), *r.dagger)))
     installed_policy = out / "installed_policy.json"
@@ -149,6 +154,56 @@ def plan(family: str, runs: Path) -> list[Step]:
         steps.append(Step(f"{f}:{name}", f"{out}/done/{name}", (previous,), argv))
         previous = f"{f}:{name}"
     return steps
+
+
+SWEEP_SEED0 = "tie-sweep-seed0"
+APPLY_TOLERANCE = "apply-tie-tolerance"
+
+
+def _apply_tolerance(sweep: Path, families: list[str], marker: Path) -> Callable[[], None]:
+    """Declared rule 1's last clause: the sweep repeated on the seed-0 networks; if its pick differs from the
+    tolerance they were trained with, the installed networks run with the new pick (their manifests record it)."""
+    def apply() -> None:
+        pick = [float(v) for v in json.loads(sweep.read_text())["choice"]["tolerance"]]
+        changed = {}
+        for fam in families:
+            manifest_file = ROOT / "uno_gym" / "weights" / fam.lower() / "manifest.json"
+            manifest = json.loads(manifest_file.read_text())
+            trained = manifest["model_config"].get("tie_tolerance")
+            if trained != pick:
+                manifest["model_config"]["tie_tolerance"] = pick
+                manifest["tie_tolerance_note"] = (f"trained with {trained}; the sweep repeated on these networks "
+                                                  f"picked {pick} ({sweep.name}), which they run with")
+                manifest_file.write_text(json.dumps(manifest, indent=2) + "\n")
+                changed[fam] = {"trained": trained, "runs_with": pick}
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(json.dumps({"pick": pick, "changed": changed}))
+    return apply
+
+
+def shared_steps(families: list[str], runs: Path) -> list[Step]:
+    """The steps over every environment at once: the tie-tolerance sweep repeated on the installed seed-0 networks
+    (declared rule 1) and its pick applied, before any policy is trained on their maps."""
+    sweep = runs / "tie_tolerance_sweep_seed0.json"
+    envs = ",".join(f"uno_gym/{fam}-v0" for fam in families)
+    return [Step(SWEEP_SEED0, f"{runs}/done/{SWEEP_SEED0}", tuple(f"{fam.lower()}:install-weights" for fam in families),
+                 ("benchmarks/tie_tolerance_sweep.py", "--data", "data", "--envs", envs, "--out", str(sweep)),
+                 script=True),
+            Step(APPLY_TOLERANCE, f"{runs}/tie_tolerance_applied.json", (SWEEP_SEED0,),
+                 action=_apply_tolerance(ROOT / sweep, families, ROOT / runs / "tie_tolerance_applied.json"))]
+
+
+def ordered(families: list[str], runs: Path) -> list[Step]:
+    """Every step of the plan, each after what it needs (the shared steps after the last weights install)."""
+    per = {fam: plan(fam, runs) for fam in families}
+    head = [s for fam in families for s in per[fam] if s.name.split(":")[1] in _UP_TO_INSTALL]
+    tail = [s for fam in families for s in per[fam] if s.name.split(":")[1] not in _UP_TO_INSTALL]
+    return [*head, *shared_steps(families, runs), *tail]
+
+
+_UP_TO_INSTALL = ("collect-train", "collect-val", "collect-test",
+                  *(f"{k}-seed{s}" for s in SEEDS for k in ("train", "eval")), "install-weights")
+"""Per-environment steps listed before the shared ones (the rest need the tolerance applied, or come after it)."""
 
 
 def check_tie_tolerance(sweep: Path = ROOT / "docs" / "results" / "determinism" / "tie_tolerance_sweep.json") -> str | None:
@@ -176,8 +231,8 @@ def _run(step: Step, logs: Path) -> subprocess.Popen | None:
         return None
     logs.mkdir(parents=True, exist_ok=True)
     log = open(logs / f"{step.name.replace(':', '_')}.log", "a")
-    exe = shutil.which("uno-gym") or "uno-gym"
-    return subprocess.Popen([exe, *step.argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    exe = [sys.executable] if step.script else [shutil.which("uno-gym") or "uno-gym"]
+    return subprocess.Popen([*exe, *step.argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
 
 def _mark(step: Step) -> None:
@@ -201,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"unknown environment(s) {bad}; valid: {list(RECIPES)}")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be positive, got {args.jobs}")
-    steps = [s for fam in families for s in plan(fam, Path(args.runs))]
+    steps = ordered(families, Path(args.runs))
     tolerance_problem = check_tie_tolerance()
     if args.dry_run:
         if tolerance_problem:

@@ -26,18 +26,43 @@ def _module():
 @pytest.mark.parametrize("family", ["Drive", "Navigate"])
 def test_every_step_parses_and_comes_after_what_it_needs(family, tmp_path):
     retrain = _module()
-    steps = retrain.plan(family, Path("runs/retrain"))
+    steps = retrain.ordered([family], Path("runs/retrain"))
     names = [s.name for s in steps]
     assert len(set(names)) == len(names)
     for i, step in enumerate(steps):
         assert all(a in names[:i] for a in step.after), f"{step.name} runs before {step.after}"
-        if step.argv:
+        if step.argv and not step.script:
             check_recorded_command(step.command)
+        elif step.script:
+            assert (ROOT / step.argv[0]).is_file()
     trains = [s for s in steps if ":train-seed" in s.name]
     assert [s.argv[s.argv.index("--seed") + 1] for s in trains] == ["0", "1", "2"]
     install = names.index(f"{family.lower()}:install-weights")
     assert steps[install].after == (f"{family.lower()}:train-seed0",)  # seed 0 ships
     assert names.index(f"{family.lower()}:accept") < names.index(f"{family.lower()}:calibrate-loop")
+    dagger = next(s for s in steps if s.name.endswith(":dagger"))  # the policy learns the maps of the applied pick
+    assert retrain.APPLY_TOLERANCE in dagger.after and names.index(retrain.SWEEP_SEED0) > install
+
+
+def test_the_repeated_sweep_changes_the_installed_networks_only_if_its_pick_differs(tmp_path, monkeypatch):
+    retrain = _module()
+    root = tmp_path / "root"
+    for fam in ("drive", "navigate"):
+        (root / "uno_gym" / "weights" / fam).mkdir(parents=True)
+        (root / "uno_gym" / "weights" / fam / "manifest.json").write_text(
+            json.dumps({"model_config": {"width": 8, "tie_tolerance": [1e-6, 0.001]}}))
+    monkeypatch.setattr(retrain, "ROOT", root)
+    sweep, marker = tmp_path / "sweep.json", tmp_path / "applied.json"
+    sweep.write_text(json.dumps({"choice": {"tolerance": [1e-6, 0.001]}}))
+    retrain._apply_tolerance(sweep, ["Drive", "Navigate"], marker)()
+    assert json.loads(marker.read_text())["changed"] == {}
+    sweep.write_text(json.dumps({"choice": {"tolerance": [1e-6, 0.0025]}}))
+    retrain._apply_tolerance(sweep, ["Drive"], marker)()
+    drive = json.loads((root / "uno_gym" / "weights" / "drive" / "manifest.json").read_text())
+    navigate = json.loads((root / "uno_gym" / "weights" / "navigate" / "manifest.json").read_text())
+    assert drive["model_config"]["tie_tolerance"] == [1e-6, 0.0025] and "trained with" in drive["tie_tolerance_note"]
+    assert navigate["model_config"]["tie_tolerance"] == [1e-6, 0.001]
+    assert json.loads(marker.read_text())["changed"]["Drive"]["trained"] == [1e-6, 0.001]
 
 
 def test_acceptance_needs_95_of_100_clean_validation_episodes(tmp_path):
