@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_protocol import _results, _tiny  # tests/ is on sys.path (no package)
 
+import uno_gym
 from uno_gym import catalog
 from uno_gym.agents.benchmark import endpoints, protocol, select_subject
 from uno_gym.agents.benchmark import subject_rule as rule
@@ -35,7 +36,7 @@ def test_v2_draft_takes_the_pick_as_subject_against_the_best_switch(tmp_path):
     text = (tmp_path / "v2.md").read_text()
     assert "**Best switch**" in text and "`uno_gym.region_front_ends:register`" in text and "the best switch (" in text
     assert proto.data["selection"]["sha256"] == sha256_file(tmp_path / "choice.json")
-    with pytest.raises(ValueError, match="frozen_commit is TBD") as err:
+    with uno_gym.registry_scope(), pytest.raises(ValueError, match="frozen_commit is TBD") as err:
         check_runnable(proto)  # its plugin loads: the region front-ends are known, only the freeze is missing
     assert "unknown front-ends" not in str(err.value)
 
@@ -77,7 +78,7 @@ def test_parser_checks_the_best_switch_and_the_plugins():
         parse_protocol({**data, "best_switch": {"candidates": ["rgb"], "rule": "r"}, "plugins": "uno_gym.x"})
     proto = parse_protocol({**data, "best_switch": {"candidates": ["rgb", "depth"], "rule": "r"},
                             "plugins": ["no_such_plugin_module"]})
-    with pytest.raises(ValueError, match="do not load"):
+    with uno_gym.registry_scope(), pytest.raises(ValueError, match="do not load"):
         check_runnable(proto)
 
 
@@ -129,6 +130,14 @@ def test_selection_outcomes_are_read_per_seed_and_the_choice_is_rendered(tmp_pat
     with pytest.raises(ValueError, match="incomplete") as err:
         select_subject.outcomes_from_results(short, names, conds)
     assert "ssma is missing" in str(err.value) and "rgb ran seeds" in str(err.value)
+
+
+def test_checking_v2_leaves_the_registry_as_it_was(tmp_path):
+    proto = protocol.write_v2(_choice(tmp_path, "uno++-region"), tmp_path / "v2.md")
+    before = set(catalog.front_ends())
+    with uno_gym.registry_scope(), pytest.raises(ValueError, match="TBD"):
+        check_runnable(proto)
+    assert set(catalog.front_ends()) == before and "uno++-region" not in before
 
 
 def test_the_written_v2_reads_back_from_its_file(tmp_path):
