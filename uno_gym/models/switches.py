@@ -34,8 +34,9 @@ mean validation-split mIoU of the experts, a tie within 0.1 point going to the s
 at the 1 % used before, which was first picked on the test split). Worst agreement at 0.1 %: 99.9990 % (Navigate's
 depth expert). ``docs/results/determinism/tie_tolerance_sweep.json``; the page there renders the table."""
 LEGACY_TIE_TOLERANCE: tuple[float, float] = (1e-6, 1e-2)
-"""What a network saved before its tolerance was recorded with it runs with: the 1 % every committed result up to
-and including protocol v1's run was computed with, so those weights still compute what those results measured."""
+"""What a network saved before its tolerance was recorded with it runs with: the 1 % the shipped weights ran with
+from the continuous switches' arrival up to and including protocol v1's run, so they still compute what those results
+measured (the studies before the switches used the plain argmax, on their own frozen commits)."""
 TIE_BAND = 0.5
 """Share of the tolerance over which a value passes from tied (gap <= (1 - band)·tol) to not tied (gap >= tol)."""
 
