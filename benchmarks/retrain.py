@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's package, not an editable install of another one
 SEEDS = (0, 1, 2)
 """Training seeds; seed 0 ships, seeds 1 and 2 measure training variance (declared before training)."""
 ACCEPT_ORACLE = 95
@@ -232,7 +234,28 @@ def _run(step: Step, logs: Path) -> subprocess.Popen | None:
     logs.mkdir(parents=True, exist_ok=True)
     log = open(logs / f"{step.name.replace(':', '_')}.log", "a")
     exe = [sys.executable] if step.script else [shutil.which("uno-gym") or "uno-gym"]
-    return subprocess.Popen([*exe, *step.argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    return subprocess.Popen([*exe, *step.argv], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=checkout_env())
+
+
+def checkout_env() -> dict[str, str]:
+    """The environment of every step: this checkout first on ``PYTHONPATH``, so that a worktree's run imports the
+    worktree's code even where ``uno-gym`` is an editable install of another checkout (work there cannot leak in)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+def check_isolation() -> str | None:
+    """Why the steps would not run this checkout's code (None: they would), asked of a fresh interpreter from ``/``."""
+    exe = shutil.which("uno-gym")
+    if exe is None:
+        return "uno-gym is not installed: pip install -e . in this checkout first"
+    probe = subprocess.run([sys.executable, "-c", "import uno_gym; print(uno_gym.__file__)"], cwd="/",
+                           env=checkout_env(), capture_output=True, text=True)
+    where = Path(probe.stdout.strip() or "?").resolve()
+    if probe.returncode != 0 or ROOT not in where.parents:
+        return f"the steps would import uno_gym from {where}, not from this checkout {ROOT}"
+    return None
 
 
 def _mark(step: Step) -> None:
@@ -257,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be positive, got {args.jobs}")
     steps = ordered(families, Path(args.runs))
-    tolerance_problem = check_tie_tolerance()
+    tolerance_problem = check_tie_tolerance() or check_isolation()
     if args.dry_run:
         if tolerance_problem:
             print(f"before running: {tolerance_problem}")

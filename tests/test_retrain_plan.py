@@ -98,3 +98,22 @@ def test_dry_run_prints_the_plan():
     bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "retrain.py"), "--dry-run", "--envs", "Moon"],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode != 0 and "valid: ['Drive', 'Navigate']" in bad.stderr
+
+
+def test_steps_import_the_checkout_they_run_in(tmp_path, monkeypatch):
+    """A worktree's steps import the worktree's package, even where uno-gym is an editable install of main."""
+    retrain = _module()
+    assert retrain.check_isolation() is None  # this checkout: its own package
+    fake = tmp_path / "other"
+    (fake / "uno_gym").mkdir(parents=True)
+    (fake / "uno_gym" / "__init__.py").write_text("")
+    monkeypatch.setattr(retrain, "ROOT", fake)
+    env = retrain.checkout_env()
+    assert env["PYTHONPATH"].split(":")[0] == str(fake)
+    where = subprocess.run([sys.executable, "-c", "import uno_gym; print(uno_gym.__file__)"], cwd="/", env=env,
+                           capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(where).resolve() == (fake / "uno_gym" / "__init__.py").resolve()
+    assert retrain.check_isolation() is None
+    monkeypatch.setattr(retrain, "ROOT", tmp_path / "elsewhere")  # nothing to import there: main's would be used
+    problem = retrain.check_isolation()
+    assert problem is not None and "not from this checkout" in problem
