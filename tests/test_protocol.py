@@ -408,3 +408,45 @@ def test_evaluators_refuse_a_run_of_another_protocol_file_or_frozen_commit(tmp_p
     assert leaderboard._main([str(tmp_path / "run")]) == 2  # the recorded file, another frozen commit
     assert "frozen_commit: recorded '1111111'" in capsys.readouterr().err
     assert not (tmp_path / "run" / "leaderboard.json").exists()
+
+
+# ---------------------------------------------------------------------- README's headline from a protocol's runs
+def test_headline_block_reads_what_each_run_wrote(tmp_path):
+    from uno_gym.agents.benchmark import headline
+    from uno_gym.readme import markers
+
+    proto = _tiny_30()
+    path = tmp_path / "p.md"
+    protocol.write_protocol(copy.deepcopy(proto.data), path)
+    out = {(c, fe): [1] * 30 for c in ("fog_0", "blackout") for fe in ("ssma", "rgb", "depth")}
+    out[("blackout", "rgb")] = [0] * 30
+    res = {**_results(out, proto), "protocol": endpoints.protocol_record(path, proto)}
+    first = tmp_path / "runs" / "Drive-v0"
+    first.mkdir(parents=True)
+    endpoints.write_endpoints(res, first, path)
+    leaderboard.write_leaderboard(res, proto, first, perception_root=tmp_path, protocol_file=path)
+    second = tmp_path / "runs" / "Navigate-v0"  # the other environment's files, its P1 missed
+    second.mkdir()
+    for name in ("endpoints.json", "leaderboard.json"):
+        data = json.loads((first / name).read_text())
+        data["env_id"] = "uno_gym/Navigate-v0"
+        for r in data.get("endpoints", []):
+            if r["id"] == "P1":
+                r.update(mean_a=0.5, ratio=None, p_holm=0.2, met=False)
+        (second / name).write_text(json.dumps(data))
+    runs = [first, second]
+    start, end = markers("protocol:tiny")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{start}\n{end}\ntail\n")
+    assert headline._main([str(r) for r in runs] + ["--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert "| Drive-v0 | P1 | ssma > rgb | 1.00 / 0.00 |" in text and "| 0.2 | **missed** |" in text
+    assert "| Navigate-v0 | P1 | ssma > rgb | 0.50 / 0.00 | n/a [" in text
+    p1 = next(r for r in json.loads((first / "endpoints.json").read_text())["endpoints"] if r["id"] == "P1")
+    assert p1["met"] and f"| {p1['p_holm']:.1e} | **met** |" in text  # 30/30 against 0/30
+    assert "Drive-v0: 1. `ssma` 1.00, 2. `depth` 1.00, 3. `rgb` 0.00" in text  # the leaderboard's own order
+    assert "secondary endpoints met" in text and "[Drive-v0](runs/Drive-v0/endpoints.md)" in text
+    assert text.startswith("intro\n") and text.endswith("tail\n")
+    assert "python -m uno_gym.agents.benchmark.headline runs/Drive-v0 runs/Navigate-v0 --readme README.md" in text
+    (second / "leaderboard.json").unlink()
+    assert headline._main([str(r) for r in runs] + ["--readme", str(readme)]) == 2  # names what is missing
