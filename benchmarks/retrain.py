@@ -77,8 +77,11 @@ class Step:
         return f"(install) {self.name}"
 
 
-def _install_weights(src: Path, dst: Path, marker: Path) -> Callable[[], None]:
+def _install_folder(src: Path, dst: Path, marker: Path) -> Callable[[], None]:
+    """The files of ``src`` replace those of ``dst`` (weights into the package, tables into docs; what they replace
+    stays in git history, tied to the commit that made it)."""
     def install() -> None:
+        dst.mkdir(parents=True, exist_ok=True)
         for old in dst.iterdir():
             if old.is_file():
                 old.unlink()
@@ -132,7 +135,7 @@ def plan(family: str, runs: Path) -> list[Step]:
                            "--out", f"{out}/seed{seed}/eval")))
     installed = out / "installed_weights.json"
     steps.append(Step(f"{f}:install-weights", str(installed), (f"{f}:train-seed0",),
-                      action=_install_weights(out / "seed0", weights, installed)))
+                      action=_install_folder(out / "seed0", weights, installed)))
     steps.append(Step(f"{f}:dagger", f"{out}/dagger/policy.zip", (f"{f}:install-weights", APPLY_TOLERANCE),
                       ("policy", "dagger", env, "--out", f"{out}/dagger",
                        *(("--init-policy", f"agents/weights/{f}/policy.zip") if r.warm_start else ()), *r.dagger)))
@@ -155,6 +158,18 @@ def plan(family: str, runs: Path) -> list[Step]:
     for name, argv in refits:
         steps.append(Step(f"{f}:{name}", f"{out}/done/{name}", (previous,), argv))
         previous = f"{f}:{name}"
+    shipped_eval = f"{out}/shipped_eval"  # the installed seed-0 networks with every refit: every front-end
+    steps.append(Step(f"{f}:eval-shipped", f"{shipped_eval}/results.json", (previous,),
+                      ("perception", "eval", env, "--data", data, "--weights", str(weights.relative_to(ROOT)),
+                       "--out", shipped_eval)))
+    steps.append(Step(f"{f}:spread", f"{shipped_eval}/spread.json",
+                      (f"{f}:eval-shipped", *(f"{f}:eval-seed{s}" for s in SEEDS[1:])),
+                      ("perception", "report", shipped_eval, "--seed-runs",
+                       ",".join(f"{out}/seed{s}/eval" for s in SEEDS[1:]))))
+    tables = out / "installed_tables.json"
+    steps.append(Step(f"{f}:install-tables", str(tables), (f"{f}:spread",),
+                      action=_install_folder(ROOT / shipped_eval, ROOT / "docs" / "results" / "perception" / f,
+                                             ROOT / tables)))
     return steps
 
 

@@ -3,6 +3,7 @@ the shipped weights, and clear errors for bad names and damaged files."""
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
@@ -15,7 +16,8 @@ from uno_gym.models.config import ModelConfig
 from uno_gym.perception import load_front_end
 from uno_gym.perception.collect import collect
 from uno_gym.perception.dataset import completed_chunks, load_split
-from uno_gym.perception.evaluate import ABLATION, COMPARISON, SENSITIVITY_METRICS, condition_frames
+from uno_gym.perception.evaluate import ABLATION, COMPARISON, SENSITIVITY_METRICS
+from uno_gym.perception.frames import condition_frames_and_masks
 from uno_gym.perception.metrics import confusion, mean_iou
 from uno_gym.perception.train import TrainConfig, train_perception
 from uno_gym.perception.weights import shipped_dir
@@ -68,16 +70,20 @@ def test_tiny_study_produces_every_table(tiny_study):
     grid = conditions.names()
     assert results["conditions"] == list(grid)
     for c in grid:
-        assert set(results["miou"][c]) == set(COMPARISON) | {f"ablation:{n}" for n in ABLATION}
+        assert set(results["miou"][c]) == set(COMPARISON) | {"privileged-switch"} | {f"ablation:{n}" for n in ABLATION}
         assert set(results["sensitivity"][c]) == {f"{m}/{e}" for m in SENSITIVITY_METRICS for e in ("rgb", "depth")}
     # The figures must be the ones recomputed from the written weights and data, not any numbers in range.
     weights, test = _load_tiny(root)
     for name in ("fog_0", "blackout", "depth_shot_noise"):
-        rgb, depth, seg = condition_frames(test[0], conditions.resolve(name), test[1].max_depth, seed=0)
-        for front in ("rgb", "depth", "uno++"):
-            probs, deltas = load_front_end(front, weights=weights).predict(rgb, depth)
+        rgb, depth, seg, masks = condition_frames_and_masks(test[0], conditions.resolve(name), test[1].max_depth,
+                                                            seed=0)
+        for front in ("rgb", "depth", "uno++", "privileged-switch"):
+            extra = {"degraded": masks} if front == "privileged-switch" else {}
+            probs, deltas = load_front_end(front, weights=weights).predict(rgb, depth, **extra)
             conf = confusion(torch.from_numpy(probs.argmax(1)), torch.from_numpy(seg), probs.shape[1])
             assert results["miou"][name][front] == pytest.approx(mean_iou(conf), abs=1e-6), (name, front)
+        healthy = {"fog_0": "noisyor", "blackout": "depth", "depth_shot_noise": "rgb"}[name]
+        assert results["miou"][name]["privileged-switch"] == pytest.approx(results["miou"][name][healthy], abs=1e-9)
         uno = load_front_end("uno", weights=weights)
         _, deltas = uno.predict(rgb, depth)
         r, d = to_tensors(rgb, depth, uno.max_depth)
@@ -91,13 +97,16 @@ def test_tiny_study_produces_every_table(tiny_study):
             # UNO's delta is the per-image min of the two
             np.testing.assert_allclose(deltas[e], np.minimum(*(per_metric[m].numpy() for m in values)), atol=1e-6)
     out = root / "eval"
-    for name, rows in (("ablation", len(ABLATION)), ("comparison", len(COMPARISON)),
+    for name, rows in (("ablation", len(ABLATION)), ("comparison", len(COMPARISON) + 1),  # + the privileged switch
                        ("sensitivity", len(SENSITIVITY_METRICS))):
         lines = (out / f"{name}.csv").read_text().strip().splitlines()
         assert len(lines) == rows + 1
         assert all(c in lines[0] for c in grid)
     md = (out / "tables.md").read_text()
     assert "Table I" in md and "Table II" in md and "Table III" in md and "uno++" in md
+    assert "| privileged-switch (privileged) |" in md
+    versus = {r[0]: r[1:] for r in csv.reader((out / "versus_best.csv").open())}
+    assert "privileged-switch" not in versus["best model"]  # a reference, never the best model
     for fig in ("miou_bars.png", "qualitative.png", "temperature_maps.png"):
         assert (out / fig).stat().st_size > 1000
     assert manifest["command"] == "test" and set(manifest["validation"]) >= {"rgb", "depth", "ssma", "fusenet"}

@@ -68,3 +68,47 @@ def test_readme_block_is_generated_from_results_and_only_between_its_markers(tmp
     readme.write_text("no markers here\n")
     assert main(["perception", "report", str(out), "--readme", str(readme)]) == 2  # names the missing markers
     assert main(["perception", "report", str(tmp_path / "nowhere")]) == 2
+
+
+def test_spread_over_training_seeds_beside_the_shipped_figure(tmp_path):
+    import json
+
+    from uno_gym.cli import main
+    from uno_gym.perception.spread import training_spread
+
+    runs = []
+    for seed, uno in ((0, 50.0), (1, 40.0), (2, 45.0)):
+        res = _with_sensitivity(_results({"fog_0": {"uno++": uno + 10, "ssma": 30.0, "privileged-switch": 70.0},
+                                          "snow": {"uno++": uno, "ssma": 20.0, "fusenet": 25.0, "privileged-switch": 60.0}}))
+        res["weights"] = {"training_seed": seed}
+        res["class_iou"] = {c: {m: [50.0, None] for m in res["miou"][c] if ":" not in m} for c in res["conditions"]}
+        if seed:
+            del res["miou"]["fog_0"]["uno++-gdc"], res["miou"]["snow"]["uno++-gdc"]  # calibrated for seed 0 only
+        runs.append(res)
+    runs[0]["intervals"] = {"ood_average": {"uno++": [44.0, 56.0]}, "average": {}, "in_dist_average": {},
+                            "class_iou_ind": {}, "class_iou_ood": {}}
+    runs[0]["miou_ci95"] = {c: {} for c in runs[0]["conditions"]}
+    spread = training_spread(runs[0], runs[1:])
+    ood = spread["miou"]["uno++"]["ood_average"]
+    assert ood["shipped"] == 50.0 and ood["ci95"] == [44.0, 56.0]
+    assert ood["seeds"] == {"0": 50.0, "1": 40.0, "2": 45.0}
+    assert (ood["mean"], ood["min"], ood["max"]) == pytest.approx((45.0, 40.0, 50.0))
+    assert spread["miou"]["uno++"]["in_dist_average"]["mean"] == pytest.approx(55.0)
+    assert spread["miou"]["uno++-gdc"]["ood_average"]["seeds"] == {"0": 10.0}  # no spread where seeds lack it
+    assert spread["headline_ratio"]["seeds"] == pytest.approx({"0": 2.0, "1": 1.6, "2": 1.8})  # over fusenet 25
+    dirs = []
+    for k, res in enumerate(runs):
+        d = tmp_path / f"seed{k}"
+        d.mkdir()
+        (d / "results.json").write_text(json.dumps(res))
+        dirs.append(d)
+    assert main(["perception", "report", str(dirs[0]), "--seed-runs", f"{dirs[1]},{dirs[2]}"]) == 0
+    md = (dirs[0] / "spread.md").read_text()
+    assert ("| uno++ | 60.0; 55.0 (50.0-60.0), 3 seeds | 50.0 [44.0, 56.0]; 45.0 (40.0-50.0), 3 seeds | "
+            "55.0; 50.0 (45.0-55.0), 3 seeds |") in md
+    assert "uno++-gdc | 10.0; shipped seed only" in md and "privileged-switch (privileged)" in md
+    assert "| uno++-gdc | 10.0 (seed 0 only) | 10.0 (seed 0 only) |" in md
+    assert json.loads((dirs[0] / "spread.json").read_text())["training_seeds"] == [0, 1, 2]
+    runs[2]["weights"]["training_seed"] = 1
+    with pytest.raises(ValueError, match="share a training seed"):
+        training_spread(runs[0], runs[1:])

@@ -215,7 +215,7 @@ def test_plugins_run_through_the_study_report_and_perception_eval(plugin_file, t
                                      progress=False, figures=False)
     assert set(perception["miou"]["smear"]) >= {"near_obstacle", "uno++"}
     assert perception["plugins"] == ["near_obstacle"]
-    assert [r[0] for r in table_rows(perception)["comparison"]][-1] == "near_obstacle"
+    assert [r[0] for r in table_rows(perception)["comparison"]][-2:] == ["near_obstacle", "privileged-switch"]
 
 
 @pytest.mark.slow

@@ -27,7 +27,7 @@ from uno_gym.uno import UNOFusion
 
 from . import bootstrap as boot
 from .dataset import load_split, read_meta, scene_ids
-from .frames import condition_frames, condition_indices
+from .frames import condition_frames_and_masks, condition_indices
 from .loader import EXPERT_INPUTS, compose, load_loop_calibration
 from .loader import available as _available
 from .metrics import iou_per_class, mean_iou
@@ -81,9 +81,10 @@ class _Evaluator:
 
     @torch.no_grad()
     def batch(self, rgb: torch.Tensor, depth: torch.Tensor, raw: tuple[np.ndarray, np.ndarray] | None = None,
-              ) -> tuple[dict[str, torch.Tensor], dict]:
+              degraded: dict[str, np.ndarray] | None = None) -> tuple[dict[str, torch.Tensor], dict]:
         """Predicted class maps for every method and δ per (metric, modality); ``raw`` (uint8 RGB, metric depth)
-        feeds the registered plugins."""
+        feeds the registered plugins; ``degraded`` (per modality, bool (B, H, W): the pixels the condition degrades)
+        adds the privileged switch."""
         logits, values, probs = self.collector.collect(rgb, depth, metrics=SENSITIVITY_METRICS)
         leak = self.models["ssma"](rgb, depth)
         preds = {}
@@ -100,11 +101,26 @@ class _Evaluator:
             if raw is None:
                 raise ValueError(f"plugin front-end {name!r} needs the raw frames (batch(..., raw=(rgb, depth)))")
             preds[name] = torch.from_numpy(np.asarray(fe.predict(*raw)[0]).argmax(1))
+        if degraded is not None:
+            preds[PRIVILEGED_SWITCH] = privileged_switch(preds, degraded)
         for name, module in self.ablation.items():
             p, _ = module.fuse_logits(logits, values, None, probs)
             preds[f"ablation:{name}"] = p.argmax(1)
         ratios = {(m, e): self.stats.ratio(e, m, values[e][m]) for m in SENSITIVITY_METRICS for e in EXPERT_INPUTS}
         return preds, ratios
+
+
+PRIVILEGED_SWITCH = "privileged-switch"
+"""The reference told which sensor each condition degrades (``uno_gym.perception.reference``): tabled, marked
+privileged, never the best model."""
+
+
+def privileged_switch(preds: dict[str, torch.Tensor], degraded: dict[str, np.ndarray]) -> torch.Tensor:
+    """The privileged switch's class map from the experts' and Noisy-Or's (δ = 1): the healthy expert where exactly
+    one sensor is degraded, Noisy-Or elsewhere, as ``PrivilegedSwitch.predict`` (argmax commutes with the choice)."""
+    rgb_bad, depth_bad = (torch.from_numpy(np.asarray(degraded[m], np.bool_)) for m in ("rgb", "depth"))
+    return torch.where(depth_bad & ~rgb_bad, preds["rgb"],
+                       torch.where(rgb_bad & ~depth_bad, preds["depth"], preds["noisyor"]))
 
 
 def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str | Path,
@@ -134,7 +150,7 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
     unit_ratios: dict[str, dict[tuple[str, str], np.ndarray]] = {}
     unit_frames = None
     for cond in tqdm(conds, desc="perception-eval", unit="condition", disable=not progress):
-        rgb_np, depth_np, seg_np = condition_frames(test, cond, meta.max_depth, seed, max_frames)
+        rgb_np, depth_np, seg_np, masks = condition_frames_and_masks(test, cond, meta.max_depth, seed, max_frames)
         units = frame_units[condition_indices(test, cond, max_frames)]
         unit_frames = boot.unit_sums(np.ones(len(units)), units, num_units)
         confs: dict[str, np.ndarray] = {}
@@ -144,7 +160,8 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
             d = depth_to_tensor(depth_np[i : i + batch_size], meta.max_depth)
             s = torch.from_numpy(seg_np[i : i + batch_size])
             u = units[i : i + batch_size]
-            preds, ratios = ev.batch(r, d, raw=(rgb_np[i : i + batch_size], depth_np[i : i + batch_size]))
+            preds, ratios = ev.batch(r, d, raw=(rgb_np[i : i + batch_size], depth_np[i : i + batch_size]),
+                                     degraded={m: v[i : i + batch_size] for m, v in masks.items()})
             for name, p in preds.items():
                 confs[name] = confs.get(name, 0) + boot.unit_confusion(p, s, u, num_units, num_classes)
             for key, v in ratios.items():
@@ -157,6 +174,7 @@ def evaluate_perception(weights: str | Path, data_dir: str | Path, out_dir: str 
         results["sensitivity"][cond.name] = {f"{m}/{e}": float(ratio_sum[(m, e)].sum()) / len(seg_np)
                                              for (m, e) in ratio_sum}
     results["scenes"] = split_scenes(data_dir, test, manifest)
+    results["weights"] = {"training_seed": manifest.get("seed"), "command": manifest.get("command")}
     results["bootstrap"] = {"unit": unit_name, "units": num_units, "draws": boot.DRAWS, "seed": seed,
                             "level": boot.LEVEL}
     results.update(bootstrap_intervals(results, unit_confs, unit_ratios, unit_frames,
@@ -234,7 +252,7 @@ def bootstrap_intervals(results: dict, unit_confs: dict, unit_ratios: dict, unit
                                 } if cs else {}
     h = catalog.HEADLINE
     learned = [n for n in LEARNED_FUSIONS if n in samples[conds[0]]]
-    comparison = [n for n in names if ":" not in n]
+    comparison = [n for n in names if ":" not in n and n not in catalog.privileged_front_ends()]
     if h in samples[conds[0]] and learned:
         best_learned_per_cond = {c: np.max([samples[c][n] for n in learned], axis=0) for c in conds}
         best_model_per_cond = {c: np.max([samples[c][n] for n in comparison], axis=0) for c in conds}

@@ -41,10 +41,18 @@ LEARNED_FUSIONS: tuple[str, ...] = catalog.learned_fusions()
 
 
 def methods(results: dict) -> list[str]:
-    """Table II rows present in ``results``: the built-ins in table order, then any plugin it holds."""
+    """Table II rows present in ``results``: the built-ins in table order, then any plugin it holds, then the
+    privileged references (marked, never the best model)."""
     first = results["miou"][results["conditions"][0]]
-    composed = catalog.composed_front_ends()
-    return [*[n for n in composed if n in first], *[n for n in first if n not in composed and ":" not in n]]
+    composed, privileged = catalog.composed_front_ends(), catalog.privileged_front_ends()
+    return [*[n for n in composed if n in first],
+            *[n for n in first if n not in composed and n not in privileged and ":" not in n],
+            *[n for n in privileged if n in first]]
+
+
+def label(name: str) -> str:
+    """A method's name as the tables print it: privileged references say so."""
+    return f"{name} (privileged)" if name in catalog.privileged_front_ends() else name
 
 
 def best_learned(results: dict, conds: list[str]) -> str:
@@ -82,7 +90,8 @@ def table_rows(results: dict) -> dict[str, list[list]]:
     rows.append([f"{h} / best learned", *[results["miou"][c][h] / max(results["miou"][c][n] for n in LEARNED_FUSIONS)
                                           for c in conds],
                  _avg([results["miou"][c][h] for c in ood]) / _avg([results["miou"][c][best_ood] for c in ood])])
-    best_model = {c: max(comparison, key=lambda n, c=c: results["miou"][c][n]) for c in conds}
+    ranked = [n for n in comparison if n not in catalog.privileged_front_ends()]
+    best_model = {c: max(ranked, key=lambda n, c=c: results["miou"][c][n]) for c in conds}
     rows.append(["best model", *[best_model[c] for c in conds], ""])
     rows.append([f"{h} - best model (points)", *[results["miou"][c][h] - results["miou"][c][best_model[c]]
                                                   for c in conds], ""])
@@ -96,7 +105,7 @@ def table_rows(results: dict) -> dict[str, list[list]]:
             tables[key] = rows
     if "cost" in results:
         rows = [["method", "parameters", "ms_per_frame", "in_dist_miou", "ood_miou"]]
-        for n in comparison:
+        for n in (n for n in comparison if n in results["cost"]):  # the privileged switch is not timed
             rows.append([n, results["cost"][n]["params"], results["cost"][n]["ms_per_frame"],
                          _avg([results["miou"][c][n] for c in ind]), _avg([results["miou"][c][n] for c in ood])])
         tables["cost"] = rows
@@ -173,11 +182,11 @@ def write_tables(results: dict, out: Path) -> None:
             csv.writer(f).writerows(rows)
         cis = table_intervals(results, name, rows)
         md.append(f"\n## {titles[name]}\n")
-        md.append("| " + " | ".join(str(h) for h in rows[0]) + " |")
+        md.append("| " + " | ".join(label(str(h)) for h in rows[0]) + " |")
         md.append("|" + "---|" * len(rows[0]))
         for i, r in enumerate(rows[1:], start=1):
             md.append("| " + " | ".join((f"{v:.2f}" + _ci_text(cis[i][j] if cis else None)) if isinstance(v, float)
-                                        else str(v) for j, v in enumerate(r)) + " |")
+                                        else label(str(v)) if j == 0 else str(v) for j, v in enumerate(r)) + " |")
     (out / "tables.md").write_text("\n".join(md) + "\n")
 
 
