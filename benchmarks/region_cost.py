@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-NAMES = ("uno++", "uno-region", "uno++-region", "region-switch", "uno++-region-ic", "region-switch-ic")
+NAMES = ("uno++", "uno-region", "uno++-region", "region-switch", "uno++-region-ic", "region-switch-ic",
+         "uno++-region-link")
 
 
 def main(argv: list[str] | None = None) -> dict:

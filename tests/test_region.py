@@ -147,6 +147,42 @@ def test_region_fusion_follows_the_healthy_expert_region_by_region():
         region_fuse(logits, delta, rule="soft_mult")
 
 
+def test_the_region_link_lets_the_less_trusted_expert_leave_only_where_it_is_less_trusted():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 1, 4, 2, 2) * 3
+    leak = torch.randn(1, 4, 2, 2)
+    healthy = torch.ones(2, 1, 2, 2)
+    for leak_logits in (None, leak):  # where both experts are trusted alike, any k fuses as the paper does
+        assert torch.allclose(region_fuse(logits, healthy, leak_logits, link_power=8.0),
+                              region_fuse(logits, healthy, leak_logits), atol=1e-6)
+    delta = healthy.clone()
+    delta[1, 0, 0, 0] = 0.5  # depth half-trusted in one pixel
+    plain, linked = region_fuse(logits, delta), region_fuse(logits, delta, link_power=64.0)
+    rgb_alone = torch.softmax(logits[0], dim=1)
+    assert torch.allclose(linked[..., 0, 0], rgb_alone[..., 0, 0], atol=1e-4)  # (1/2)^64: depth left the product
+    assert not torch.allclose(plain[..., 0, 0], rgb_alone[..., 0, 0], atol=1e-2)
+    assert torch.allclose(linked[..., 1, :], plain[..., 1, :], atol=1e-6)  # elsewhere untouched
+    w = 0.5 ** 2  # a moderate k: the weighted Noisy-Or by hand
+    p = torch.softmax(logits * delta.unsqueeze(2), dim=2)
+    by_hand = combine_noisy_or([p[0][..., 0, 0], p[1][..., 0, 0] * w])
+    assert torch.allclose(region_fuse(logits, delta, link_power=2.0)[..., 0, 0], by_hand, atol=1e-6)
+    with pytest.raises(ValueError, match="a link weights a Noisy-Or"):
+        region_fuse(logits, delta, rule="delta_switch", link_power=2.0)
+    with pytest.raises(ValueError, match="link_power must be >= 0"):
+        region_fuse(logits, delta, link_power=-1.0)
+
+
+def test_the_patch_and_link_rule_prefers_the_simpler_within_a_tie():
+    from uno_gym.agents.calibrate.local import pick
+
+    ind, grid = ["fog_0"], ["a", "b"]
+    table = {"0": {"fog_0": 80.0, "a": 50.0, "b": 50.0}, "4": {"fog_0": 79.5, "a": 60.0, "b": 50.05},
+             "8": {"fog_0": 79.5, "a": 60.1, "b": 50.0}, "16": {"fog_0": 70.0, "a": 90.0, "b": 90.0}}
+    chosen, summary = pick(table, ind, grid, ["0", "4", "8", "16"])
+    assert chosen == "4"  # 16 loses too much in distribution; 8 beats 4 by 0.025 points, inside the tie
+    assert summary["8"]["validation_grid"] == pytest.approx(55.05)
+
+
 def test_delta_switch_takes_per_image_and_per_pixel_deltas():
     ps = [torch.full((1, 2, 1, 2), 0.5), torch.tensor([[[[0.9, 0.2]], [[0.1, 0.8]]]])]
     per_image = combine_delta_switch(ps, torch.tensor([[0.2], [0.9]]))
@@ -225,13 +261,14 @@ def test_region_front_ends_are_variants_that_read_the_local_key():
             assert entry.calibration == calibration and entry.fusion == catalog.front_end(base).fusion
             assert catalog.CALIBRATIONS[calibration].local_metrics[:2] == LOCAL_METRICS
             assert catalog.loop_calibrated(name) and entry.study_rank is None
-            assert [a.key for a in entry.artefacts()] == ["local"]
+            link = catalog.CALIBRATIONS[calibration].local_link
+            assert [a.key for a in entry.artefacts()] == ["local", *([link.key] if link else [])]
     assert "uno++-region" not in catalog.front_ends()
 
 
 @pytest.mark.slow
 def test_region_front_ends_load_from_weights_with_local_statistics(tiny_study, tmp_path):
-    from uno_gym.agents.calibrate.local import choose_patch, local_maps
+    from uno_gym.agents.calibrate.local import LINK_KEY, choose_link, choose_patch, local_maps
     from uno_gym.perception import load_front_end, loop_calibration
     from uno_gym.perception.dataset import load_split
 
@@ -254,10 +291,18 @@ def test_region_front_ends_load_from_weights_with_local_statistics(tiny_study, t
         value = {"patch": chosen, "candidates": {str(p): s.to_dict() for p, s in candidates.items()},
                  "selection": selection}
         loop_calibration.update(weights, {"local": value}, command="test")
+        load_front_end("uno++-region-ic", env="Navigate", weights=weights)
+        with pytest.raises(ValueError, match="local_link_power.*calibrate local"):
+            load_front_end("uno++-region-link", env="Navigate", weights=weights)
+        power, link_selection = choose_link(weights, root / "data", candidates[chosen], powers=(0.0, 4.0),
+                                            progress=False)
+        assert power in (0.0, 4.0) and set(link_selection["miou"]) == {"0", "4"}
+        loop_calibration.update(weights, {LINK_KEY: power}, command="test")
         env = gymnasium.make("uno_gym/Navigate-v0", width=32, height=32)
         for name in region_front_ends.REGION_FRONT_ENDS:
             fe = load_front_end(name, env="Navigate", weights=weights)
             assert fe.module.stats.patch == chosen and fe.backend != "eager"
+            assert fe.module.link_power == (power if name == "uno++-region-link" else 0.0)
             uno_gym.check_front_end(fe, env)
             probs, deltas = fe.predict(val["rgb"][:4], val["depth"][:4])
             eager = load_front_end(name, env="Navigate", weights=weights, backend="eager")

@@ -132,6 +132,9 @@ class Calibration:
     doc: str
     local_metrics: tuple[str, ...] = ()
     """A local calibration (``reads.value == "local"``): the per-pixel metrics its δ maps min-combine."""
+    local_link: Artefact | None = None
+    """A local calibration whose per-pixel Noisy-Or weights each expert by the relative link ``(δ_e / max_j δ_j)^k``:
+    where k is stored (chosen on validation frames with the patch size); None: no link."""
 
 
 CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
@@ -152,6 +155,13 @@ CALIBRATIONS: Mapping[str, Calibration] = MappingProxyType({c.name: c for c in (
                 "the local δ maps with each sensor image's own contrast as a third metric, so a stuck or dead "
                 "sensor's region loses weight though its expert stays confident (the -ic region front-ends)",
                 ("temperature", "entropy", "input_contrast")),
+    Calibration("local-ic-link", True, Artefact(LOOP_FILE, "local", "local",
+                                                "uno-gym calibrate local ENV --data DATA --out WEIGHTS"),
+                "the -ic local δ maps, and a relative link per pixel whose k is chosen on validation frames: where one "
+                "sensor is clearly the more trusted the other leaves the Noisy-Or product, where both are trusted "
+                "alike they fuse (the -link region front-end)",
+                ("temperature", "entropy", "input_contrast"),
+                Artefact(LOOP_FILE, "local_link_power", "power", "uno-gym calibrate local ENV --data DATA --out WEIGHTS")),
 )})
 """The calibrations a fusion front-end can use, by name."""
 
@@ -371,7 +381,8 @@ class FrontEndEntry:
     def artefacts(self, link_power: float | None = None) -> tuple[Artefact, ...]:
         """What it reads from its weights directory beyond the networks: its calibration's, its link's stored k
         (unless ``link_power`` or the spec's own power gives k) and its link's statistics (not needed with k = 0)."""
-        out = [] if self.network else [a for a in (CALIBRATIONS[self.calibration].reads,) if a is not None]
+        calibration = CALIBRATIONS[self.calibration]
+        out = [] if self.network else [a for a in (calibration.reads, calibration.local_link) if a is not None]
         kind = self.link_type
         if kind is not None:
             k = link_power if link_power is not None else self.link.power

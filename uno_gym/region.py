@@ -3,7 +3,10 @@
 ``region_fuse`` is the maths: each expert's logits are scaled pixel by pixel by its δ map, ``softmax(z · δ)``, the
 leak expert by the pixel-wise minimum of the experts' maps, then Noisy-Or per pixel (the paper's rule, localised);
 with the ``delta_switch`` rule each pixel takes the softmax of the expert with the higher δ there instead (the
-region switch, the comparator that picks where the method combines). ``RegionFusion`` runs the networks (eager, or
+region switch, the comparator that picks where the method combines). With a link power k > 0 the Noisy-Or also
+weights each expert per pixel by the relative link ``(δ_e / max_j δ_j)^k`` (``uno_gym.links``), so where one sensor
+is clearly the more trusted the other leaves the product instead of adding flattened evidence, while pixels where
+the two are trusted alike fuse as the paper does. ``RegionFusion`` runs the networks (eager, or
 as one fast-path graph with TempNet maps) and reports each expert's frame-mean δ as its ``deltas``.
 """
 
@@ -15,6 +18,7 @@ import torch
 from torch import nn
 
 from .fusion import combine_delta_switch, get_fusion_rule
+from .links import relative_weights
 from .local_uncertainty import INPUT_METRICS, LOCAL_METRICS, LocalDelta, LocalStats, entropy_map, input_contrast_map
 from .models.inference import FusionGraph, inference_copy
 
@@ -40,22 +44,33 @@ def local_maps(logits: torch.Tensor, temperature: torch.Tensor, metrics: Sequenc
 
 
 def region_fuse(logits: torch.Tensor, delta: torch.Tensor, leak_logits: torch.Tensor | None = None,
-                rule: str = "noisy_or") -> torch.Tensor:
+                rule: str = "noisy_or", link_power: float = 0.0) -> torch.Tensor:
     """Fused probabilities ``(B, C, H, W)`` from expert logits ``(E, B, C, H, W)`` and δ maps ``(E, B, H, W)``.
 
-    ``noisy_or``: Noisy-Or over ``softmax(z_e · δ_e)`` per pixel (and the leak's ``softmax(z · min_e δ_e)``);
+    ``noisy_or``: Noisy-Or over ``softmax(z_e · δ_e)`` per pixel (and the leak's ``softmax(z · min_e δ_e)``), each
+    weighted by its relative link ``(δ_e / max_j δ_j)^k`` where ``link_power`` k > 0 (the leak's δ: the min);
     ``delta_switch``: per pixel, the softmax of the expert with the highest δ (within ``SWITCH_MARGIN``: the
-    first), no leak."""
+    first), no leak, no link."""
     if rule not in REGION_RULES:
         raise ValueError(f"unknown region rule {rule!r}; valid: {list(REGION_RULES)}")
+    if not link_power >= 0:
+        raise ValueError(f"link_power must be >= 0, got {link_power}")
     fusion = get_fusion_rule(rule)
     if fusion.by_delta:
         if leak_logits is not None:
             raise ValueError("the region switch picks one modality expert per pixel; it takes no leak expert")
+        if link_power:
+            raise ValueError("the region switch picks one expert per pixel; a link weights a Noisy-Or (link_power 0)")
         return combine_delta_switch(list(torch.softmax(logits, dim=2).unbind(0)), delta, SWITCH_MARGIN)
     inputs = list(torch.softmax(logits * delta.unsqueeze(2), dim=2).unbind(0))
+    leak_delta = None
     if leak_logits is not None:
-        inputs.append(torch.softmax(leak_logits * delta.amin(dim=0).unsqueeze(1), dim=1))
+        leak_delta = delta.amin(dim=0)
+        inputs.append(torch.softmax(leak_logits * leak_delta.unsqueeze(1), dim=1))
+    if link_power:
+        power = torch.full(delta.shape[1:], float(link_power), dtype=delta.dtype)
+        weights = relative_weights(delta, leak_delta, power, None)  # (E[+1], B, H, W)
+        inputs = [p * w.unsqueeze(1) for p, w in zip(inputs, weights.unbind(0))]
     return fusion.combine(inputs)
 
 
@@ -65,7 +80,8 @@ class RegionFusion(nn.Module):
     ``experts``: name -> segmentation model; ``inputs``: name -> ``"rgb"`` / ``"depth"``; ``tempnets``: name ->
     TempNet; ``stats``: the local statistics (``LocalStats``, one patch size); ``rule``: one of ``REGION_RULES``;
     ``leak``: an RGB-D model (Noisy-Or only); ``metrics``: the local metrics δ min-combines (the paper's two, and
-    optionally ``input_contrast``). ``deltas`` are each expert's frame-mean δ ``(B,)``, in [0, 1].
+    optionally ``input_contrast``); ``link_power``: the relative link's k per pixel (Noisy-Or only; 0: none).
+    ``deltas`` are each expert's frame-mean δ ``(B,)``, in [0, 1].
 
     The networks' outputs (``run_networks``, or the fast path's ``inference_graph``) are one tuple: the experts'
     stacked logits, their TempNet maps, their input contrast maps (with ``input_contrast``), the leak's logits (with
@@ -74,7 +90,7 @@ class RegionFusion(nn.Module):
 
     def __init__(self, experts: Mapping[str, nn.Module], inputs: Mapping[str, str], tempnets: Mapping[str, nn.Module],
                  stats: LocalStats, rule: str = "noisy_or", leak: nn.Module | None = None,
-                 metrics: Sequence[str] = LOCAL_METRICS) -> None:
+                 metrics: Sequence[str] = LOCAL_METRICS, link_power: float = 0.0) -> None:
         super().__init__()
         if rule not in REGION_RULES:
             raise ValueError(f"unknown region rule {rule!r}; valid: {list(REGION_RULES)}")
@@ -89,6 +105,9 @@ class RegionFusion(nn.Module):
                              f"{list(INPUT_METRICS)}; got {list(metrics)}")
         if rule == "delta_switch" and leak is not None:
             raise ValueError("the region switch picks one modality expert per pixel; it takes no leak expert")
+        if not float(link_power) >= 0 or (rule == "delta_switch" and link_power):
+            raise ValueError(f"link_power must be >= 0, and 0 for the region switch; got {link_power} with {rule!r}")
+        self.link_power = float(link_power)
         self.experts = nn.ModuleDict(dict(experts))
         self.inputs = {n: inputs[n] for n in experts}
         self.tempnets = nn.ModuleDict({n: tempnets[n] for n in experts})
@@ -143,4 +162,4 @@ class RegionFusion(nn.Module):
         """The networks' outputs -> fused probabilities and frame-mean δ ``(E, B)``: ``forward``'s maths."""
         logits, _, _, leak = self._split(outputs)
         delta = self.delta_maps(outputs)
-        return region_fuse(logits, delta, leak, self.rule), delta.mean(dim=(-2, -1))
+        return region_fuse(logits, delta, leak, self.rule, self.link_power), delta.mean(dim=(-2, -1))

@@ -15,11 +15,14 @@ REGION_FRONT_ENDS: dict[str, tuple[str, str]] = {
     "region-switch": ("delta-switch", "local"),
     "uno++-region-ic": ("uno++", "local-ic"),
     "region-switch-ic": ("delta-switch", "local-ic"),
+    "uno++-region-link": ("uno++", "local-ic-link"),
 }
 """Name -> (base, calibration): Noisy-Or per pixel with local δ (without and with the SSMA leak), and the per-pixel
 switch by the same local δ (the comparator that picks one expert per region where the others fuse); the ``-ic`` pair
 adds each sensor image's contrast to the local metrics (``catalog.CALIBRATIONS["local-ic"]``), which sees a stuck
-sensor that the expert's own uncertainty does not."""
+sensor that the expert's own uncertainty does not; ``uno++-region-link`` is ``uno++-region-ic`` with a relative link
+per pixel, its k chosen on validation frames (``catalog.CALIBRATIONS["local-ic-link"]``): between fusing everywhere
+and switching per pixel, where the data puts it."""
 
 
 

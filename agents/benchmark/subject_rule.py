@@ -17,7 +17,7 @@ import numpy as np
 
 from uno_gym import catalog
 
-CANDIDATES: tuple[str, ...] = ("uno-region", "uno++-region", "uno++-region-ic")
+CANDIDATES: tuple[str, ...] = ("uno-region", "uno++-region", "uno++-region-ic", "uno++-region-link")
 """The front-ends that fuse by region (``uno_gym.region_front_ends``)."""
 COMPARATORS: tuple[str, ...] = ("uno++-gdc", "delta-switch", "max-confidence", "region-switch", "region-switch-ic",
                                 "ssma", "fusenet", "rgb", "depth")
@@ -34,10 +34,12 @@ COMPLEXITY: Mapping[str, tuple[int, str]] = {
     "ssma": (0, "per-pixel"), "fusenet": (0, "per-pixel"), "max-confidence": (0, "per-pixel"),
     "uno++-gdc": (1, "per-frame"), "region-switch": (1, "per-region"), "uno-region": (1, "per-region"),
     "uno++-region": (1, "per-region"), "uno++-region-ic": (1, "per-region"), "region-switch-ic": (1, "per-region"),
+    "uno++-region-link": (2, "per-region"),
 }
 """Name -> (free parameters chosen on validation, granularity of its choice): the ties' order. The learned fusions'
 weights are fitted on the training split, not chosen on validation; ``uno++-gdc`` has its link power k, the region
-front-ends their patch size (the input contrast adds no parameter: the same patch, the same fitted frames)."""
+front-ends their patch size (the input contrast adds no parameter: the same patch, the same fitted frames), and
+``uno++-region-link`` its link power k beside it."""
 SWITCHES: tuple[str, ...] = ("delta-switch", "max-confidence", "region-switch", "region-switch-ic")
 """The switches the pick must beat by 1.1x where both sensors carry evidence (issue 34, target 1)."""
 

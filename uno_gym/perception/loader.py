@@ -198,7 +198,7 @@ def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats
         raise ValueError(f"front-end {name!r} needs {missing[0]} (`{missing[0].writer}` writes it)")
     rule = get_fusion_rule(entry.fusion)  # ValueError naming the known rules
     if calibration.reads is not None and calibration.reads.value == "local":
-        return _region(entry, models, loop)
+        return _region(entry, models, loop, link_power)
     kind = entry.link_type
     if kind is not None and not rule.links:
         raise ValueError(f"front-end {name!r}: a link needs a fusion rule with link probabilities "
@@ -222,9 +222,11 @@ def compose(name: str | FrontEndEntry, models: dict[str, torch.nn.Module], stats
     ).eval()  # the link type's maths is uno_gym.links'; k = 0: no link, so no statistics read
 
 
-def _region(entry: FrontEndEntry, models: dict[str, torch.nn.Module], loop: LoopCalibration) -> torch.nn.Module:
+def _region(entry: FrontEndEntry, models: dict[str, torch.nn.Module], loop: LoopCalibration,
+            link_power: float | None = None) -> torch.nn.Module:
     """A region front-end (a local calibration): δ maps from the local statistics over the calibration's metrics,
-    Noisy-Or or the switch per pixel (``uno_gym.region``)."""
+    Noisy-Or or the switch per pixel (``uno_gym.region``), with the calibration's relative link per pixel if it has
+    one (``link_power`` overrides its stored k: choosing it on validation frames)."""
     from uno_gym.region import REGION_RULES, RegionFusion
 
     calibration = catalog.CALIBRATIONS[entry.calibration]
@@ -234,7 +236,9 @@ def _region(entry: FrontEndEntry, models: dict[str, torch.nn.Module], loop: Loop
     return RegionFusion({e: models[e] for e in EXPERT_INPUTS}, EXPERT_INPUTS,
                         {e: models[f"tempnet_{e}"] for e in EXPERT_INPUTS}, loop.get(calibration.reads.key),
                         rule=entry.fusion, leak=models["ssma"] if entry.leak else None,
-                        metrics=calibration.local_metrics).eval()
+                        metrics=calibration.local_metrics,
+                        link_power=(0.0 if calibration.local_link is None else float(
+                            link_power if link_power is not None else loop.get(calibration.local_link.key)))).eval()
 
 
 def _rules() -> dict:

@@ -84,7 +84,7 @@ def loop_artefacts() -> tuple[Artefact, ...]:
     """Every keyed artefact of ``calibration_loop.json`` the catalogue's link types and calibrations read."""
     out: dict[str, Artefact] = {}
     readers = [a for kind in catalog.LINK_TYPES.values() for a in (kind.power, kind.statistics)]
-    for a in [*readers, *(c.reads for c in catalog.CALIBRATIONS.values())]:
+    for a in [*readers, *(a for c in catalog.CALIBRATIONS.values() for a in (c.reads, c.local_link))]:
         if a is not None and a.file == FILE and a.key:
             out.setdefault(a.key, a)
     return tuple(out.values())
