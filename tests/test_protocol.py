@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -356,6 +357,16 @@ def test_leaderboard_command_writes_beside_the_results_and_into_the_readme(tmp_p
     text = (tmp_path / "README.md").read_text()
     assert "| 1 | " in text and "![Drive-v0 leaderboard](run/leaderboard.png)" in text
     assert "`python -m uno_gym.agents.benchmark.leaderboard run --readme README.md`" in text
+    perception = tmp_path / "perception" / "drive"
+    perception.mkdir(parents=True)
+    shutil.copy(ROOT / "docs" / "results" / "perception" / "drive" / "results.json", perception)
+    assert leaderboard._main([str(tmp_path / "run"), "--readme", str(tmp_path / "README.md"),
+                              "--perception-root", str(tmp_path / "perception")]) == 0
+    text = (tmp_path / "README.md").read_text()
+    assert "--readme README.md --perception-root perception`" in text
+    board = json.loads((tmp_path / "run" / "leaderboard.json").read_text())
+    assert board["perception_source"] == str(perception / "results.json")  # outside docs/: recorded as given
+    assert next(r for r in board["rows"] if r["front_end"] == "ssma")["perception"]["miou_ood"] > 0
     del res["protocol"]
     (tmp_path / "run" / "results.json").write_text(json.dumps(res))
     assert leaderboard._main([str(tmp_path / "run")]) == 2  # no protocol recorded, none given

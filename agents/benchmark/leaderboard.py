@@ -23,7 +23,7 @@ from uno_gym import catalog
 from uno_gym.agents.benchmark.endpoints import Endpoint, analyse, check_protocol_record
 from uno_gym.agents.benchmark.protocol import Protocol
 from uno_gym.agents.report import stats
-from uno_gym.project_files import docs_path
+from uno_gym.project_files import docs_path, recorded_path
 from uno_gym.provenance import write_json_atomic
 
 PERCEPTION_ROOT = docs_path("docs/results/perception")
@@ -111,8 +111,10 @@ def build_leaderboard(results: dict, proto: Protocol, perception_root: str | Pat
     priv = [r for r in rows if r["privileged"]]
     for r in priv:
         r["rank"] = None
+    source = Path(perception_root) / catalog.env_entry(env).folder / "results.json" if env else None
     return {"env_id": env, "protocol": proto.version, "families": [f.name for f in proto.families],
-            "rows": ranked + priv, "seeds": [proto.seeds.start, proto.seeds.stop - 1], "episodes": proto.episodes}
+            "rows": ranked + priv, "seeds": [proto.seeds.start, proto.seeds.stop - 1], "episodes": proto.episodes,
+            "perception_source": recorded_path(source) if source is not None and source.is_file() else None}
 
 
 def resistance(row: dict, proto: Protocol) -> dict[str, float | None]:
@@ -189,7 +191,9 @@ def leaderboard_section(board: dict, figure: str | None = None, command: str | N
              f"{board['episodes']} paired episodes per pair). Success rates with seed-clustered 95 % Wilson intervals; "
              "worst single-sensor ratio: the lowest success ratio to the healthy single expert over the one-sensor "
              "conditions, with its one-sided 95 % lower bound (exact paired test); mIoU (95 % scene-bootstrap interval) "
-             "and ms per frame from the perception evaluation. Privileged references are shown, never ranked.", "",
+             "and ms per frame from the perception evaluation"
+             + (f" `{board['perception_source']}`" if board.get("perception_source") else "")
+             + ". Privileged references are shown, never ranked.", "",
              *render_table(board), "",
              "Resistance: each OOD family's success relative to the row's own clean success (fog 0), "
              "how much of its in-distribution success a front-end keeps:", "", *render_resistance(board), ""]
@@ -234,9 +238,10 @@ def write_leaderboard(results: dict, proto: Protocol, out_dir: str | Path,
 
 
 def _main(argv: list[str] | None = None) -> int:
-    """``python -m uno_gym.agents.benchmark.leaderboard RESULTS_DIR [--protocol FILE] [--readme README.md]``: write the
-    leaderboard of a protocol run (the protocol recorded in its results unless given) beside its results, and with
-    ``--readme`` rewrite that page's ``leaderboard:<Env>`` block."""
+    """``python -m uno_gym.agents.benchmark.leaderboard RESULTS_DIR [--protocol FILE] [--readme README.md]
+    [--perception-root DIR]``: write the leaderboard of a protocol run (the protocol recorded in its results unless
+    given) beside its results, its mIoU columns from the perception evaluations under ``DIR``, and with ``--readme``
+    rewrite that page's ``leaderboard:<Env>`` block."""
     import argparse
     import os
     import sys
@@ -250,6 +255,9 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("results_dir", type=Path)
     p.add_argument("--protocol", type=Path, default=None)
     p.add_argument("--readme", type=Path, default=None)
+    p.add_argument("--perception-root", type=Path, default=None,
+                   help=f"folder of the perception evaluations the mIoU columns read, one sub-folder per environment "
+                        f"(default: {PERCEPTION_ROOT})")
     args = p.parse_args(argv)
     try:
         results = json.loads((args.results_dir / "results.json").read_text())
@@ -261,11 +269,15 @@ def _main(argv: list[str] | None = None) -> int:
         from uno_gym.agents.benchmark.endpoints import check_results
 
         check_results(results, proto, proto.front_ends)
-        board = write_leaderboard(results, proto, args.results_dir, protocol_file=path)
+        root = args.perception_root or PERCEPTION_ROOT
+        board = write_leaderboard(results, proto, args.results_dir, perception_root=root, protocol_file=path)
         if args.readme is not None:
             rel = os.path.relpath(args.results_dir.resolve(), args.readme.resolve().parent)
             rel = Path(rel).as_posix()
             command = f"python -m uno_gym.agents.benchmark.leaderboard {rel} --readme {args.readme.name}"
+            if args.perception_root is not None:
+                proot = Path(os.path.relpath(root.resolve(), args.readme.resolve().parent)).as_posix()
+                command += f" --perception-root {proot}"
             replace_block(args.readme, f"leaderboard:{str(board['env_id']).split('/')[-1]}",
                           leaderboard_section(board, f"{rel}/leaderboard.png", command))
     except (ValueError, OSError) as err:
