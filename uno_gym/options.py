@@ -20,6 +20,7 @@ FLAGS: dict[str, str] = {
     # the options built below, shared by many commands
     "--seeds": "episode seeds A-B (inclusive)",
     "--seed": "one random seed",
+    "--seed-runs": "evaluations of the same recipe's other training seeds (a perception report's spread)",
     "--frame-width": "camera frame width in pixels",
     "--frame-height": "camera frame height in pixels",
     "--weights": "input perception weights directory",
