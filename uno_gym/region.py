@@ -48,7 +48,8 @@ def region_fuse(logits: torch.Tensor, delta: torch.Tensor, leak_logits: torch.Te
     """Fused probabilities ``(B, C, H, W)`` from expert logits ``(E, B, C, H, W)`` and δ maps ``(E, B, H, W)``.
 
     ``noisy_or``: Noisy-Or over ``softmax(z_e · δ_e)`` per pixel (and the leak's ``softmax(z · min_e δ_e)``), each
-    weighted by its relative link ``(δ_e / max_j δ_j)^k`` where ``link_power`` k > 0 (the leak's δ: the min);
+    modality expert weighted by its relative link ``(δ_e / max_j δ_j)^k`` where ``link_power`` k > 0 (the leak is
+    not linked: its min δ already scales it, and in distribution it carries most of the evidence);
     ``delta_switch``: per pixel, the softmax of the expert with the highest δ (within ``SWITCH_MARGIN``: the
     first), no leak, no link."""
     if rule not in REGION_RULES:
@@ -67,10 +68,10 @@ def region_fuse(logits: torch.Tensor, delta: torch.Tensor, leak_logits: torch.Te
     if leak_logits is not None:
         leak_delta = delta.amin(dim=0)
         inputs.append(torch.softmax(leak_logits * leak_delta.unsqueeze(1), dim=1))
-    if link_power:
+    if link_power:  # the modality experts only: the leak is already scaled by their min δ
         power = torch.full(delta.shape[1:], float(link_power), dtype=delta.dtype)
-        weights = relative_weights(delta, leak_delta, power, None)  # (E[+1], B, H, W)
-        inputs = [p * w.unsqueeze(1) for p, w in zip(inputs, weights.unbind(0))]
+        weights = relative_weights(delta, None, power, None)  # (E, B, H, W)
+        inputs = [p * w.unsqueeze(1) for p, w in zip(inputs, weights.unbind(0))] + inputs[len(weights):]
     return fusion.combine(inputs)
 
 
