@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+import uno_gym
 from uno_gym import catalog
 from uno_gym.agents.benchmark import subject_rule as rule
 from uno_gym.cli import check_recorded_command
@@ -74,7 +75,8 @@ def test_targets_compare_the_pick_with_the_best_switch_and_each_healthy_expert()
 
 def test_the_selection_run_is_a_command_users_type_today():
     argv = rule.selection_argv("uno_gym/Drive-v0", "docs/results/v2_selection/Drive-v0")
-    check_recorded_command("uno-gym " + " ".join(argv))
+    with uno_gym.registry_scope():  # parsing loads its --plugins: the region front-ends stay registered only here
+        check_recorded_command("uno-gym " + " ".join(argv))
     assert "--seeds" in argv and argv[argv.index("--seeds") + 1] == "600-629"
     assert rule.REFERENCE in argv[argv.index("--front-ends") + 1].split(",")
     assert rule.healthy_expert("depth_holes") == "rgb" and rule.healthy_expert("val_comp_signal_loss_lr") is None
