@@ -19,7 +19,7 @@ from uno_gym import catalog
 from uno_gym import conditions as cond_lib
 from uno_gym.provenance import write_json_atomic
 
-from .tables import LEARNED_FUSIONS, label, methods
+from .tables import best_learned, label, methods
 
 SCOPES = ("in_dist_average", "ood_average", "average")
 """The averages given a spread (each condition's figure gets one too)."""
@@ -40,12 +40,11 @@ def figure(results: dict, method: str, key: str) -> float | None:
 
 
 def headline_ratio(results: dict) -> float | None:
-    """UNO++'s OOD mean over the best learned fusion's (the max of them on that mean), as the tables compute it."""
-    h = catalog.HEADLINE
-    if figure(results, h, "ood_average") is None:
+    """UNO++'s OOD mean over the best learned fusion's (``tables.best_learned`` on that mean), as the tables give it."""
+    ours = figure(results, catalog.HEADLINE, "ood_average")
+    if ours is None:
         return None
-    best = max(figure(results, n, "ood_average") or float("-inf") for n in LEARNED_FUSIONS)
-    return figure(results, h, "ood_average") / best
+    return ours / figure(results, best_learned(results, _scope_conditions(results)["ood_average"]), "ood_average")
 
 
 def _interval(results: dict, method: str, key: str) -> list[float] | None:
