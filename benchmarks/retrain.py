@@ -211,16 +211,23 @@ def shared_steps(families: list[str], runs: Path) -> list[Step]:
 
 
 def ordered(families: list[str], runs: Path) -> list[Step]:
-    """Every step of the plan, each after what it needs (the shared steps after the last weights install)."""
-    per = {fam: plan(fam, runs) for fam in families}
-    head = [s for fam in families for s in per[fam] if s.name.split(":")[1] in _UP_TO_INSTALL]
-    tail = [s for fam in families for s in per[fam] if s.name.split(":")[1] not in _UP_TO_INSTALL]
-    return [*head, *shared_steps(families, runs), *tail]
+    """Every step of the plan, each after what it needs, in the order a free job takes them: the shipped chain
+    (data, seed 0, the sweep, the policy, the refits) first, the variance seeds 1-2 where a job is spare (they feed
+    only the spread, so they never hold up the chain), then the spread and the tables."""
+    per = [s for fam in families for s in plan(fam, runs)]
+    def phase(step: Step) -> int:
+        kind = step.name.split(":")[1]
+        return 0 if kind in _UP_TO_INSTALL else 2 if kind in _VARIANCE else 3 if kind in _REPORT else 1
+    shared = shared_steps(families, runs)
+    return [*(s for s in per if phase(s) == 0), *shared, *sorted((s for s in per if phase(s) > 0), key=phase)]
 
 
-_UP_TO_INSTALL = ("collect-train", "collect-val", "collect-test",
-                  *(f"{k}-seed{s}" for s in SEEDS for k in ("train", "eval")), "install-weights")
+_UP_TO_INSTALL = ("collect-train", "collect-val", "collect-test", "train-seed0", "eval-seed0", "install-weights")
 """Per-environment steps listed before the shared ones (the rest need the tolerance applied, or come after it)."""
+_VARIANCE = tuple(f"{k}-seed{s}" for s in SEEDS[1:] for k in ("train", "eval"))
+"""The training-variance seeds: listed after the shipped chain, so a free job takes them only when it has none."""
+_REPORT = ("spread", "install-tables")
+"""The last steps: they need every seed's evaluation."""
 
 
 def check_tie_tolerance(sweep: Path = ROOT / "docs" / "results" / "determinism" / "tie_tolerance_sweep.json") -> str | None:

@@ -42,6 +42,8 @@ def test_every_step_parses_and_comes_after_what_it_needs(family, tmp_path):
     assert names.index(f"{family.lower()}:accept") < names.index(f"{family.lower()}:calibrate-loop")
     dagger = next(s for s in steps if s.name.endswith(":dagger"))  # the policy learns the maps of the applied pick
     assert retrain.APPLY_TOLERANCE in dagger.after and names.index(retrain.SWEEP_SEED0) > install
+    f = family.lower()  # a free job takes the shipped chain first; the variance seeds never hold it up
+    assert names.index(f"{f}:train-seed1") > names.index(f"{f}:eval-shipped") > names.index(f"{f}:dagger")
 
 
 def test_the_repeated_sweep_changes_the_installed_networks_only_if_its_pick_differs(tmp_path, monkeypatch):
