@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
             f"at the nominal rate: {mc[0]:.4f} and {mc[1]:.5f}.")
     print("\n".join(lines) + "\n\n" + note)
     if args.out:
-        cmd = command_line(prog="python benchmarks/noninferiority_size.py")
+        cmd = command_line(argv, prog="python benchmarks/noninferiority_size.py")
         args.out.write_text(f"# Type-I error of the non-inferiority test at its null boundary\n\n`{cmd}`\n\n"
                             + "\n".join(lines) + "\n\n" + note + "\n")
 

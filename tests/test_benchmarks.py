@@ -116,3 +116,11 @@ def test_episode_agreement_runs_each_configuration(tmp_path):
         ["uno_gym/Navigate-v0", "--conditions", "fog_0", "--front-ends", "oracle", "--seeds", "1000-1000",
          "--configs", "w1-fast,w1-eager-no-onednn", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "a.json")])
     assert result["configs"]["w1-eager-no-onednn"]["identical"] == 1
+
+
+def test_noninferiority_size_script_writes_every_boundary_point(tmp_path):
+    out = tmp_path / "size.md"
+    _module("noninferiority_size").main(["--draws", "400", "--out", str(out)])
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| 0.9")]
+    assert len(rows) == 14 and all(float(r.split("|")[4]) <= 0.05 + 3 * 0.011 for r in rows)
+    assert "python benchmarks/noninferiority_size.py --draws 400" in out.read_text()
