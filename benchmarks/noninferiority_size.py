@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     mc = [math.sqrt(a * (1 - a) / args.draws) for a in LEVELS]
-    lines = [f"| margin | p_b | dependence of the arms | rejected at {LEVELS[0]:g} | rejected at {LEVELS[1]:.5f} |", "|---|---|---|---|---|"]
+    lines = [f"| margin | p_b | dependence of the arms | rejected at {LEVELS[0]:g} | rejected at {LEVELS[1]:.5f} |",
+             "|---|---|---|---|---|"]
     for margin in (0.9, 0.95):
         for p_b in (0.8, 0.95, 1.0):
             for row in rejection_rates(margin, p_b, args.seeds, args.draws, rng):
