@@ -22,23 +22,11 @@ LEVELS = (0.05, 0.05 / 24)
 """The nominal level and the strictest Holm threshold over v1's 24 endpoints per environment."""
 
 
-def boundary_cells(margin: float, p_b: float) -> dict[str, np.ndarray]:
-    """Cell probabilities (both succeed, only a, only b, neither) on the null boundary, by dependence."""
-    p_a = margin * p_b
-    joint = {"concordant": min(p_a, p_b), "independent": p_a * p_b, "discordant": max(0.0, p_a + p_b - 1.0)}
-    cells: dict[str, np.ndarray] = {}
-    for name, p11 in joint.items():
-        c = np.clip([p11, p_a - p11, p_b - p11, 1.0 - p_a - p_b + p11], 0.0, 1.0)
-        if not any(np.allclose(c, other) for other in cells.values()):
-            cells[name] = c
-    return cells
-
-
 def rejection_rates(margin: float, p_b: float, seeds: int, draws: int, rng: np.random.Generator) -> list[dict]:
     """One row per boundary point: the rejection rate at each level."""
     _, pvalues = ni._pvalue_table(seeds, margin)
     rows = []
-    for name, cells in boundary_cells(margin, p_b).items():
+    for name, cells in ni.null_boundary_cells(margin, p_b).items():
         sample = rng.multinomial(seeds, cells / cells.sum(), size=draws)
         p = pvalues[np.asarray([ni.table_index(int(a), int(b), int(c), seeds) for a, b, c, _ in sample])]
         rows.append({"margin": margin, "p_b": p_b, "dependence": name,

@@ -17,13 +17,8 @@ LEVELS = (0.05, 0.05 / 24)  # nominal, and the strictest Holm threshold over v1'
 
 
 def _boundary_cells(margin: float, p_b: float) -> list[np.ndarray]:
-    """Cell probabilities on the null boundary p_a = margin p_b: the most and least concordant pairs, and independent
-    arms (one point when p_b = 1)."""
-    p_a = margin * p_b
-    out = []
-    for p11 in sorted({round(x, 12) for x in (min(p_a, p_b), p_a * p_b, max(0.0, p_a + p_b - 1.0))}):
-        out.append(np.clip([p11, p_a - p11, p_b - p11, 1.0 - p_a - p_b + p11], 0.0, 1.0))
-    return out
+    """Cell probabilities on the null boundary p_a = margin p_b (most and least concordant pairs, independent arms)."""
+    return list(ni.null_boundary_cells(margin, p_b).values())
 
 
 @pytest.mark.parametrize("margin", [0.9, 0.95])

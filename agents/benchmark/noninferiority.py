@@ -206,3 +206,15 @@ def ratio_lower_bound(a: np.ndarray, b: np.ndarray, level: float = 0.05, tol: fl
         else:
             hi = mid
     return lo
+
+
+def null_boundary_cells(margin: float, p_b: float) -> dict[str, np.ndarray]:
+    """Cell probabilities of one seed's pair (both succeed, only a, only b, neither) on the null boundary, by dependence."""
+    p_a = margin * p_b
+    joint = {"concordant": min(p_a, p_b), "independent": p_a * p_b, "discordant": max(0.0, p_a + p_b - 1.0)}
+    cells: dict[str, np.ndarray] = {}
+    for name, p11 in joint.items():
+        c = np.clip([p11, p_a - p11, p_b - p11, 1.0 - p_a - p_b + p11], 0.0, 1.0)
+        if not any(np.allclose(c, other) for other in cells.values()):
+            cells[name] = c
+    return cells
